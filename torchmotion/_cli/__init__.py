@@ -1,0 +1,1 @@
+"""Subcommands of the ``torchmotion`` command, one module each (see :mod:`torchmotion.cli`)."""

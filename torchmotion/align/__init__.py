@@ -1,0 +1,1 @@
+"""torchmotion.align (see DESIGN.md section 2)."""

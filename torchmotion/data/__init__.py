@@ -1,0 +1,1 @@
+"""torchmotion.data (see DESIGN.md section 2)."""

@@ -1,0 +1,1 @@
+"""torchmotion.datasets (see DESIGN.md section 2)."""

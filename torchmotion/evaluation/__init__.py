@@ -1,0 +1,1 @@
+"""torchmotion.evaluation (see DESIGN.md section 2)."""

@@ -1,0 +1,1 @@
+"""torchmotion.functional (see DESIGN.md section 2)."""

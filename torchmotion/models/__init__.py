@@ -1,0 +1,1 @@
+"""torchmotion.models (see DESIGN.md section 2)."""

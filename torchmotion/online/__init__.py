@@ -1,0 +1,1 @@
+"""torchmotion.online (see DESIGN.md section 2)."""

@@ -1,0 +1,1 @@
+"""torchmotion.training (see DESIGN.md section 2)."""
