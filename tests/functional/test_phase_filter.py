@@ -1,0 +1,138 @@
+"""IEKF on the phase speed: against a NumPy float64 matrix-form reference, speed recovery, constraint."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchmotion.functional.phase_filter import DEFAULT_P0, iekf_phase_update
+
+AMPL = np.array([[30.0, 20.0], [25.0, 35.0]])  # (M, D): two toy models of D=2 joints
+
+
+def toy_mean(s: torch.Tensor):
+    """m(s) = [a1 sin(pi s), a2 (1 - cos(2 pi s))/2] per model; returns (mean, dmean) (*B, M, D)."""
+    a = torch.as_tensor(AMPL, dtype=s.dtype)
+    mean = torch.stack([torch.sin(math.pi * s), 0.5 * (1 - torch.cos(2 * math.pi * s))], -1) * a
+    dmean = torch.stack([math.pi * torch.cos(math.pi * s), math.pi * torch.sin(2 * math.pi * s)], -1) * a
+    return mean, dmean
+
+
+def toy_mean_np(s, m):
+    a = AMPL[m]
+    return (np.array([math.sin(math.pi * s), 0.5 * (1 - math.cos(2 * math.pi * s))]) * a,
+            np.array([math.pi * math.cos(math.pi * s), math.pi * math.sin(2 * math.pi * s)]) * a)
+
+
+def reference_iekf(v, P, t, z, T, r, Q, tol=1e-6, max_iter=200):
+    """Textbook matrix-form IEKF with Simon & Chia's gain projection and the Joseph form (one model)."""
+    v_prior, p_prior = v, P + Q
+    D = z.shape[0]
+    R = r * np.eye(D)
+    vi = v_prior
+    for _ in range(max_iter):
+        s = vi * t / T
+        m, dm = toy_mean_np(s, MODEL)
+        J = (dm * t / T).reshape(D, 1)
+        S = J @ J.T * p_prior + R
+        K = np.linalg.solve(S, J * p_prior).T  # (1, D) = P J^T S^-1
+        nu = (z - m - J[:, 0] * (v_prior - vi)).reshape(D, 1)
+        v_unc = v_prior + (K @ nu).item()
+        v_new = min(max(v_unc, 0.0), T / t)
+        if v_new != v_unc:  # project the gain onto the active constraint, minimum trace
+            delta = v_new - v_prior
+            w = np.linalg.solve(S, nu).T  # nu^T S^-1
+            K = K - ((K @ nu).item() - delta) * w / (w @ nu).item()
+        step = abs(v_new - vi)
+        vi = v_new
+        if step < tol:
+            break
+    IKH = 1.0 - (K @ J).item()
+    P_post = IKH * p_prior * IKH + (K @ R @ K.T).item()
+    return vi, P_post
+
+
+MODEL = 0
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_matches_matrix_form_reference(dtype):
+    global MODEL
+    rng = np.random.default_rng(1)
+    T = np.array([1.5, 2.0])
+    r = np.array([4.0, 9.0])
+    Q = 1e-3
+    cases = []
+    for _ in range(6):
+        v = rng.uniform(0.7, 1.3, size=2)
+        P = rng.uniform(0.001, 0.05, size=2)
+        t = rng.uniform(0.1, 1.4)
+        z = rng.normal(0, 1, size=2) * 3 + toy_mean_np(min(1.0, 1.1 * t / 1.5), 0)[0]
+        cases.append((v, P, t, z))
+    # one case driven hard against the s <= 1 bound so the projection is exercised
+    cases.append((np.array([1.3, 1.3]), np.array([0.05, 0.05]), 1.4, np.array([-10.0, 5.0])))
+    V = torch.tensor(np.stack([c[0] for c in cases]), dtype=dtype)
+    P = torch.tensor(np.stack([c[1] for c in cases]), dtype=dtype)
+    t = torch.tensor([c[2] for c in cases], dtype=dtype)
+    Z = torch.tensor(np.stack([c[3] for c in cases]), dtype=dtype)
+    # tight tolerance: the batch iterates until its slowest member converges, the reference per model
+    tight = 1e-12 if dtype == torch.float64 else 1e-6
+    out = iekf_phase_update(V, P, t, Z, toy_mean, torch.tensor(T, dtype=dtype), torch.tensor(r, dtype=dtype), Q,
+                            tol=tight)
+    tol = 1e-4 if dtype == torch.float32 else 1e-8
+    n_clipped = 0
+    for i, (v, p, ti, z) in enumerate(cases):
+        for m in range(2):
+            MODEL = m
+            ref_v, ref_p = reference_iekf(v[m], p[m], ti, z, T[m], r[m], Q, tol=1e-12)
+            n_clipped += ref_v * ti / T[m] >= 1 - 1e-12
+            assert float(out.speed[i, m]) == pytest.approx(ref_v, rel=tol, abs=tol)
+            assert float(out.variance[i, m]) == pytest.approx(ref_p, rel=10 * tol, abs=tol * 1e-2)
+    MODEL = 0
+    assert n_clipped >= 1  # the constrained branch was compared too
+
+
+@pytest.mark.parametrize("true_speed", [0.8, 1.0, 1.25])
+def test_recovers_known_speed(true_speed):
+    torch.manual_seed(0)
+    rate, T = 100.0, torch.tensor([1.5, 1.5], dtype=torch.float64)
+    n = int(1.5 / true_speed * rate)
+    v = torch.ones(1, 2, dtype=torch.float64)
+    P = torch.full((1, 2), DEFAULT_P0, dtype=torch.float64)
+    for k in range(1, n):
+        t = torch.tensor([k / rate], dtype=torch.float64)
+        s = min(1.0, true_speed * k / rate / 1.5)
+        z = toy_mean(torch.tensor([[s, s]], dtype=torch.float64))[0][:, 0] + torch.randn(1, 2, dtype=torch.float64)
+        out = iekf_phase_update(v, P, t, z, toy_mean, T, torch.tensor([4.0, 4.0], dtype=torch.float64), 1e-4)
+        v, P = out.speed, out.variance
+        assert 0.0 <= float(out.phase.min()) and float(out.phase.max()) <= 1.0
+    assert float(v[0, 0]) == pytest.approx(true_speed, rel=0.04)
+    assert float(out.phase[0, 0]) > 0.9
+
+
+def test_constraint_keeps_phase_in_unit_interval():
+    # observations far past the end of the motion push v up; the clipped phase stays at 1
+    v = torch.full((5, 2), 1.2)
+    P = torch.full((5, 2), 0.5)
+    t = torch.linspace(0.2, 3.0, 5)
+    z = torch.full((5, 2), -40.0)
+    out = iekf_phase_update(v, P, t, z, toy_mean, torch.tensor([1.5, 2.0]), torch.tensor([1.0, 1.0]), 1e-3)
+    assert torch.all(out.phase >= 0) and torch.all(out.phase <= 1)
+    assert torch.all(out.speed >= 0) and torch.all(out.speed * t[:, None] / torch.tensor([1.5, 2.0]) <= 1 + 1e-6)
+    assert torch.all(out.variance > 0)
+
+
+def test_gradients_reach_q_and_r():
+    Q = torch.tensor(1e-3, dtype=torch.float64, requires_grad=True)
+    r = torch.tensor([4.0, 9.0], dtype=torch.float64, requires_grad=True)
+    v = torch.ones(3, 2, dtype=torch.float64)
+    P = torch.full((3, 2), DEFAULT_P0, dtype=torch.float64)
+    t = torch.tensor([0.3, 0.6, 0.9], dtype=torch.float64)
+    z = toy_mean(torch.tensor([[0.25, 0.25], [0.45, 0.45], [0.7, 0.7]], dtype=torch.float64))[0][:, 0]
+    out = iekf_phase_update(v, P, t, z, toy_mean, torch.tensor([1.5, 2.0], dtype=torch.float64), r, Q)
+    (out.speed.sum() + out.variance.sum()).backward()
+    assert Q.grad is not None and torch.isfinite(Q.grad) and Q.grad != 0
+    assert torch.all(torch.isfinite(r.grad)) and torch.all(r.grad != 0)

@@ -1,0 +1,139 @@
+"""Iterated EKF on the scalar phase speed of every motion model at once (paper III-C).
+
+The state of one filter is the phase speed ``v`` of one model; the phase of the ongoing motion is
+``s_n = v t_n / T_nom`` with ``t_n`` the time since the onset. The measurement function is the model's
+mean trajectory, ``h(v) = m(v t_n / T_nom)`` with ``m(s) = H(s) mu_x + b(s)``, so its Jacobian is
+``J = (t_n / T_nom) m'(s)`` (a ``D``-vector). With ``R = r I`` the ``D``-dimensional update reduces to
+scalars (information form): ``S^{-1} J = J / (r + P |J|^2)``, hence
+
+.. math::
+
+    K \\nu = \\frac{P^- J^T \\nu}{r + P^- |J|^2}, \\qquad
+    P^+ = \\frac{r P^-}{r + P^- |J|^2} + \\frac{(v_{clip} - v_{unc})^2}{\\nu^T S^{-1} \\nu}
+
+The constraint ``0 <= s_n <= 1`` is ``A v <= c`` with ``A = [-t_n/T, t_n/T]``; for a scalar state the
+projected state is exactly the updated ``v`` clipped to ``[0, T_nom / t_n]``. The gain is the
+minimum-trace Joseph-form gain subject to that constraint (the paper's argmin, Simon & Chia's gain
+projection), whose Joseph-form covariance is the second term above. The iterations are unrolled Python steps without in-place updates, so
+gradients reach ``Q``, ``R`` and the observations.
+
+References:
+    Tanghe et al., "Predicting seat-off and detecting start-of-assistance events for sit-to-stand
+    with an exoskeleton" (IEKF with constrained gain); Simon & Chia 2002, "Kalman filtering with state
+    equality constraints".
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = ["PhaseFilterResult", "iekf_phase_update", "DEFAULT_P0", "DEFAULT_V0"]
+
+#: Initial variance of the phase speed in the paper, from the spread of execution times.
+DEFAULT_P0 = 0.0038691
+#: Initial phase speed: the motion runs at the nominal speed.
+DEFAULT_V0 = 1.0
+
+MeanFn = Callable[[Tensor], tuple[Tensor, Tensor]]
+
+
+class PhaseFilterResult(NamedTuple):
+    """Posterior of the phase speed after one IEKF update.
+
+    Attributes:
+        speed: updated phase speed ``v`` (*B, M).
+        variance: its variance ``P`` (*B, M).
+        phase: ``s = v t / T_nom`` at the update (*B, M), in ``[0, 1]``.
+        iterations: number of IEKF iterations that ran (a Python int, the same for the whole batch).
+    """
+
+    speed: Tensor
+    variance: Tensor
+    phase: Tensor
+    iterations: int
+
+
+def iekf_phase_update(
+    speed: Tensor,
+    variance: Tensor,
+    elapsed: Tensor,
+    observation: Tensor,
+    mean_fn: MeanFn,
+    duration: Tensor,
+    noise_variance: Tensor,
+    process_noise: Tensor | float,
+    *,
+    tol: float = 1e-6,
+    max_iter: int = 200,
+) -> PhaseFilterResult:
+    """One predict + iterated, constrained update of the phase-speed filter of every model.
+
+    Args:
+        speed: prior phase speed ``v_{n-1}`` per model.
+        variance: its variance ``P_{n-1}``.
+        elapsed: time since the onset ``t_n`` in seconds (per stream, or per stream and model).
+        observation: the current sample ``z_n``.
+        mean_fn: ``s (*B, M) -> (m(s) (*B, M, D), m'(s) (*B, M, D))``, the models' mean trajectories
+            and their phase derivatives.
+        duration: nominal durations ``T_nom`` in seconds per model.
+        noise_variance: ``r`` in ``R = r I`` per model (``sigma_avg^2`` times a scale).
+        process_noise: ``Q``, scalar or per model.
+        tol: stop when every ``|v_{i+1} - v_i| < tol``.
+        max_iter: at most this many iterations.
+
+    Returns:
+        :class:`PhaseFilterResult`.
+
+    Shape:
+        speed, variance: (*B, M); elapsed: (*B,) or (*B, M); observation: (*B, D);
+        duration, noise_variance: (M,) or broadcastable to (*B, M).
+
+    >>> import math, torch
+    >>> mean_fn = lambda s: (torch.sin(math.pi * s)[..., None] * 30, (math.pi * 30 * torch.cos(math.pi * s))[..., None])
+    >>> v = torch.ones(1, 1); P = torch.full((1, 1), 0.0038691)
+    >>> out = iekf_phase_update(v, P, torch.tensor([0.3]), torch.tensor([[15.0]]), mean_fn,
+    ...                         torch.tensor([1.0]), torch.tensor([1.0]), 1e-3)
+    >>> 0.0 <= float(out.phase) <= 1.0
+    True
+    """
+    if elapsed.dim() == speed.dim() - 1:
+        elapsed = elapsed.unsqueeze(-1)
+    ratio = elapsed / duration  # ds/dv = t_n / T_nom, (*B, M)
+    tiny = torch.finfo(speed.dtype).tiny
+    # Upper bound of v so that s <= 1; unbounded (a large finite number) before any time has elapsed.
+    v_max = torch.where(ratio > 0, 1.0 / ratio.clamp_min(tiny), torch.full_like(ratio, 1e6))
+    v_prior = speed
+    p_prior = variance + process_noise
+    obs = observation.unsqueeze(-2)  # (*B, 1, D) against (*B, M, D)
+
+    v_i = v_prior
+    iterations = 0
+    for iterations in range(1, max_iter + 1):
+        mean, dmean = mean_fn(v_i * ratio)
+        jac = dmean * ratio.unsqueeze(-1)
+        # IEKF innovation linearised at v_i: z - h(v_i) - J (v^- - v_i)
+        innovation = obs - mean - jac * (v_prior - v_i).unsqueeze(-1)
+        jj = (jac * jac).sum(-1)
+        jnu = (jac * innovation).sum(-1)
+        denom = noise_variance + p_prior * jj
+        v_unc = v_prior + p_prior * jnu / denom
+        v_next = torch.minimum(torch.maximum(v_unc, torch.zeros_like(v_unc)), v_max)
+        step = (v_next - v_i).detach().abs().max()
+        v_i = v_next
+        if float(step) < tol:
+            break
+
+    # Projected gain (Simon & Chia): the minimum-trace gain subject to K nu = v_clip - v^- is
+    # K_p = K - (K nu - delta) nu^T S^-1 / (nu^T S^-1 nu); its Joseph-form covariance is the optimal
+    # one plus (v_clip - v_unc)^2 / (nu^T S^-1 nu). With S = r I + P J J^T everything stays scalar.
+    nn_ = (innovation * innovation).sum(-1)
+    nu_s_nu = (nn_ - p_prior * jnu**2 / denom) / noise_variance
+    excess = v_i - v_unc
+    clipped = (excess != 0) & (nu_s_nu > tiny)
+    correction = torch.where(clipped, excess**2 / torch.where(clipped, nu_s_nu, torch.ones_like(nu_s_nu)),
+                             torch.zeros_like(nu_s_nu))
+    p_post = p_prior * noise_variance / denom + correction
+    return PhaseFilterResult(v_i, p_post, (v_i * ratio).clamp(0.0, 1.0), iterations)
