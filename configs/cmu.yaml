@@ -1,0 +1,35 @@
+# CMU motion-capture exercise routines (subjects 13 and 14, resampled to 100 Hz by the adapter).
+# Data: ../shared/data/cmu-mocap6 (or $TORCHMOTION_DATA/cmu-mocap6, or dataset.root); where absent, the
+# compact subset shipped inside torchmotion is used (dataset.root null and no folder found).
+# Motions: the exercises present for both subjects. Leave one subject out: models learned from the other
+# subject's repetitions; the held-out subject's whole routines are the live streams (the exercises run straight
+# into each other, with no rests: a hard case for onset detection). The labels mark 0.1 s blocks holding
+# several repetitions: repetitions are segmented by DTW against one reference repetition per exercise, the
+# first repetition of its first training block (its length from the block's autocorrelation period).
+name: cmu
+dataset:
+  name: cmu_mocap6
+  folder: cmu-mocap6
+  root: null
+  options: {}
+joints: null                 # every channel the adapter keeps (femur, tibia, humerus, lower back)
+labels: [auto]               # "auto" = every exercise present for both subjects
+lift_labels: []
+cv: subject
+segmentation:
+  method: dtw
+  reference: autocorrelation # one repetition per exercise, cut from its first training block
+  min_period_s: 0.6
+  max_period_s: 3.0
+models:
+  ppca: {n_latent: 5}
+  promp: {n_basis: 20}
+align: {method: ltw_nlaaf, n_samples: 100}
+online: {}
+evaluation:
+  onset_tolerance: 30
+  lifting: false
+quick:
+  evaluation: {folds: 2, max_recordings: 2, mhe: false}
+tiny:
+  evaluation: {folds: 1, max_recordings: 1, figures: false, iekf_runs: false}
