@@ -1,0 +1,231 @@
+"""Gaussian building blocks: a PSD-safe Cholesky and the linear-Gaussian marginal of DESIGN.md eq. 4.
+
+A trajectory model ``f(s) = H(s) x + b(s) + eps`` with ``x ~ N(mu, Sigma)`` and ``eps ~ N(0, diag(noise))`` has,
+at ``T`` phases, the marginal
+
+.. math::
+
+    \\operatorname{vec}(Y) \\sim \\mathcal{N}(H \\mu + b,\\; H \\Sigma H^\\top + I_T \\otimes \\operatorname{diag}(r)).
+
+Flattened trajectories are time-major: element ``t * D + d`` is joint ``d`` at phase ``t`` (``Y.reshape(*B, T * D)``).
+
+The log-density uses the Woodbury identity with ``W = H L`` (``L L^T = Sigma``): only an ``m x m`` matrix is
+factored, ``C = I + W^T R^{-1} W``. It is hand-written rather than built on
+``torch.distributions.LowRankMultivariateNormal`` because the online filter evaluates it at 100 Hz for every
+model: constructing a distribution object per call costs more than the maths, and the caller can pass a cached
+``scale_tril`` of ``Sigma`` so no factorisation of the prior is repeated. :func:`marginal` still returns the
+``torch.distributions`` object for users who want sampling and entropy; tests check the two agree.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import torch
+from torch.distributions import LowRankMultivariateNormal, MultivariateNormal
+
+from torchmotion import settings
+
+__all__ = [
+    "NumericalWarning",
+    "NotPSDError",
+    "psd_safe_cholesky",
+    "linear_gaussian_moments",
+    "linear_gaussian_mean_var",
+    "linear_gaussian_log_prob",
+    "marginal",
+]
+
+
+class NumericalWarning(RuntimeWarning):
+    """A computation needed a numerical rescue (jitter, clamping); the result may be less accurate."""
+
+
+class NotPSDError(ValueError):
+    """A matrix that should be positive definite could not be factored, even with jitter."""
+
+
+def psd_safe_cholesky(A: torch.Tensor, upper: bool = False, max_tries: int | None = None) -> torch.Tensor:
+    """Cholesky factor of a batch of symmetric PSD matrices, adding jitter only where factoring fails.
+
+    Only the batch members whose factorisation failed get a diagonal jitter, starting at
+    ``settings.cholesky_jitter.value(dtype)`` times the mean diagonal magnitude (at least the absolute
+    value) and growing x10 per try, up to ``settings.cholesky_max_tries``.
+
+    Args:
+        A: symmetric matrices.
+        upper: return the upper factor instead.
+        max_tries: overrides ``settings.cholesky_max_tries``.
+
+    Returns:
+        ``L`` with ``L @ L.mT == A`` (+ jitter where needed).
+
+    Shape:
+        ``A``: ``(*B, n, n)``; returns ``(*B, n, n)``.
+
+    Raises:
+        NotPSDError: some member still fails after the last try (NaN inputs always do).
+
+    >>> L = psd_safe_cholesky(torch.eye(3, dtype=torch.float64))
+    >>> bool(torch.equal(L, torch.eye(3, dtype=torch.float64)))
+    True
+    """
+    L, info = torch.linalg.cholesky_ex(A, upper=upper)
+    if not torch.any(info):
+        return L
+    if torch.isnan(A).any():
+        raise NotPSDError("psd_safe_cholesky: the matrix contains NaN")
+    tries = settings.cholesky_max_tries.value() if max_tries is None else max_tries
+    jitter0 = settings.cholesky_jitter.value(A.dtype)
+    eye = torch.eye(A.shape[-1], dtype=A.dtype, device=A.device)
+    # Jitter relative to the matrix scale so degrees^2 and radians^2 behave alike; never below the absolute value.
+    scale = A.diagonal(dim1=-2, dim2=-1).abs().mean(-1).clamp_min(1.0)
+    failed = info > 0
+    jitter = jitter0
+    for _ in range(tries):
+        mask = failed.to(A.dtype)[..., None, None]
+        A_j = A + mask * (jitter * scale)[..., None, None] * eye
+        L_j, info_j = torch.linalg.cholesky_ex(A_j, upper=upper)
+        L = torch.where(failed[..., None, None], L_j, L)
+        failed = failed & (info_j > 0)
+        if not torch.any(failed):
+            warnings.warn(
+                f"psd_safe_cholesky: matrix not positive definite, added jitter {jitter:.1e} (relative)",
+                NumericalWarning,
+                stacklevel=2,
+            )
+            return L
+        jitter *= 10.0
+    raise NotPSDError(
+        f"psd_safe_cholesky: matrix not positive definite after {tries} tries (last jitter {jitter / 10:.1e}); "
+        f"{int(failed.sum())} of {failed.numel()} batch members failed"
+    )
+
+
+def _check_shapes(H: torch.Tensor, b: torch.Tensor, mu: torch.Tensor, noise: torch.Tensor) -> None:
+    if H.dim() < 3 or b.shape[-2:] != H.shape[-3:-1] or mu.shape[-1] != H.shape[-1] or noise.shape[-1] != H.shape[-2]:
+        raise ValueError(
+            f"linear-Gaussian shapes do not fit: H {tuple(H.shape)} (*B, T, D, m), b {tuple(b.shape)} (*B, T, D), "
+            f"mu {tuple(mu.shape)} (*B, m), noise {tuple(noise.shape)} (*B, D)"
+        )
+
+
+def linear_gaussian_moments(
+    H: torch.Tensor, b: torch.Tensor, mu: torch.Tensor, Sigma: torch.Tensor, noise: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and full covariance of the flattened trajectory (eq. 4).
+
+    Args:
+        H: basis at the phases. b: offset at the phases. mu, Sigma: latent mean and covariance.
+        noise: diagonal observation-noise variances per joint.
+
+    Returns:
+        ``(mean, covariance)`` of ``vec(Y)`` (time-major).
+
+    Shape:
+        ``H`` ``(*B, T, D, m)``, ``b`` ``(*B, T, D)``, ``mu`` ``(*B, m)``, ``Sigma`` ``(*B, m, m)``,
+        ``noise`` ``(*B, D)``; returns ``(*B, T*D)`` and ``(*B, T*D, T*D)``.
+    """
+    _check_shapes(H, b, mu, noise)
+    T, D, m = H.shape[-3:]
+    Hf = H.reshape(*H.shape[:-3], T * D, m)
+    mean = (Hf @ mu.unsqueeze(-1)).squeeze(-1) + b.reshape(*b.shape[:-2], T * D)
+    r = noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], T * D)
+    cov = Hf @ Sigma @ Hf.mT + torch.diag_embed(r)
+    return mean, cov
+
+
+def linear_gaussian_mean_var(
+    H: torch.Tensor, b: torch.Tensor, mu: torch.Tensor, Sigma: torch.Tensor, noise: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and per-sample variance of eq. 4 without building the ``T*D x T*D`` covariance.
+
+    ``var[t, d] = H[t, d] Sigma H[t, d]^T + noise[d]`` (``noise=None`` gives the latent part only).
+
+    Shape:
+        ``H`` ``(*B, T, D, m)``, ``b`` ``(*B, T, D)``, ``mu`` ``(*B, m)``, ``Sigma`` ``(*B, m, m)``,
+        ``noise`` ``(*B, D)``; returns mean ``(*B, T, D)`` and var ``(*B, T, D)``.
+    """
+    mean = (H @ mu[..., None, :, None]).squeeze(-1) + b
+    var = ((H @ Sigma.unsqueeze(-3)) * H).sum(-1)
+    if noise is not None:
+        var = var + noise.unsqueeze(-2)
+    return mean, var
+
+
+def linear_gaussian_log_prob(
+    y: torch.Tensor,
+    H: torch.Tensor,
+    b: torch.Tensor,
+    mu: torch.Tensor,
+    Sigma: torch.Tensor | None,
+    noise: torch.Tensor,
+    scale_tril: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Log-density of observed trajectories under eq. 4, by the Woodbury identity (no ``T*D`` factorisation).
+
+    .. math::
+
+        \\log p(y) = -\\tfrac12\\big[r^\\top R^{-1} r - u^\\top C^{-1} u + \\log|C| + \\textstyle\\sum \\log R
+        + TD \\log 2\\pi\\big],\\quad W = HL,\\; C = I + W^\\top R^{-1} W,\\; u = W^\\top R^{-1} r.
+
+    Args:
+        y: observations. H, b: basis and offset at their phases. mu: latent mean.
+        Sigma: latent covariance (ignored when ``scale_tril`` is given).
+        noise: observation-noise variances per joint.
+        scale_tril: a cached Cholesky factor of ``Sigma`` (faster on hot paths).
+
+    Returns:
+        Log-density of each observation set.
+
+    Shape:
+        ``y`` ``(*B, T, D)``, ``H`` ``(*B, T, D, m)``, ``b`` ``(*B, T, D)``, ``mu`` ``(*B, m)``,
+        ``Sigma``/``scale_tril`` ``(*B, m, m)``, ``noise`` ``(*B, D)``; returns ``(*B,)`` (broadcast).
+    """
+    _check_shapes(H, b, mu, noise)
+    if y.shape[-2:] != H.shape[-3:-1]:
+        raise ValueError(f"observations {tuple(y.shape)} do not match the basis {tuple(H.shape)} (*B, T, D, m)")
+    L = psd_safe_cholesky(Sigma) if scale_tril is None else scale_tril
+    T, D, m = H.shape[-3:]
+    r = y - b - (H @ mu[..., None, :, None]).squeeze(-1)  # (*B, T, D)
+    W = H @ L.unsqueeze(-3)  # (*B, T, D, m)
+    rinv = noise.reciprocal().unsqueeze(-2)  # (*B, 1, D)
+    Wr = W * rinv.unsqueeze(-1)  # R^-1 W
+    C = torch.einsum("...tda,...tdb->...ab", Wr, W) + torch.eye(m, dtype=H.dtype, device=H.device)
+    u = torch.einsum("...tda,...td->...a", Wr, r)
+    Lc = psd_safe_cholesky(C)
+    v = torch.linalg.solve_triangular(Lc, u.unsqueeze(-1), upper=False).squeeze(-1)
+    maha = (r * r * rinv).sum((-2, -1)) - (v * v).sum(-1)
+    logdet = 2.0 * Lc.diagonal(dim1=-2, dim2=-1).log().sum(-1) + T * noise.log().sum(-1)
+    return -0.5 * (maha + logdet + T * D * math.log(2.0 * math.pi))
+
+
+def marginal(
+    H: torch.Tensor, b: torch.Tensor, mu: torch.Tensor, Sigma: torch.Tensor, noise: torch.Tensor
+) -> MultivariateNormal | LowRankMultivariateNormal:
+    """The marginal of eq. 4 as a ``torch.distributions`` object over the flattened (time-major) trajectory.
+
+    Low rank (``LowRankMultivariateNormal`` with factor ``H L``) when ``m < T*D``, full ``MultivariateNormal``
+    otherwise.
+
+    Shape:
+        ``H`` ``(*B, T, D, m)``, ``b`` ``(*B, T, D)``, ``mu`` ``(*B, m)``, ``Sigma`` ``(*B, m, m)``,
+        ``noise`` ``(*B, D)``; the distribution has ``batch_shape`` ``*B`` and ``event_shape`` ``(T*D,)``.
+    """
+    _check_shapes(H, b, mu, noise)
+    T, D, m = H.shape[-3:]
+    if m < T * D:
+        L = psd_safe_cholesky(Sigma)
+        W = (H @ L.unsqueeze(-3)).reshape(*H.shape[:-3], T * D, m)
+        loc = (H @ mu[..., None, :, None]).squeeze(-1) + b
+        r = noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D)
+        batch = torch.broadcast_shapes(W.shape[:-2], loc.shape[:-2], r.shape[:-2])
+        return LowRankMultivariateNormal(
+            loc.reshape(*loc.shape[:-2], T * D).expand(*batch, T * D),
+            W.expand(*batch, T * D, m),
+            r.reshape(*r.shape[:-2], T * D).expand(*batch, T * D),
+            validate_args=False,
+        )
+    mean, cov = linear_gaussian_moments(H, b, mu, Sigma, noise)
+    return MultivariateNormal(mean, scale_tril=psd_safe_cholesky(cov), validate_args=False)
