@@ -6,12 +6,24 @@ and column. The datasets themselves (the embedded synthetic default and real-dat
 :mod:`torchmotion.datasets`.
 """
 
+from torchmotion.data.acclaim import (
+    CMU_ACTIONS,
+    CMU_SKELETON,
+    channel_names,
+    labels_to_segments,
+    read_amc,
+    read_cmu_labels,
+    read_skeleton_key,
+)
 from torchmotion.data.dataset import Fold, MotionDataset
 from torchmotion.data.errors import DataFileNotFoundError, DataFormatError, UnknownDatasetError
+from torchmotion.data.opensim import read_mot, read_sto, write_mot
 from torchmotion.data.recording import Demonstration, Recording, Segment
 from torchmotion.data.resample import interpolate_linear, uniform_times
 
 __all__ = [
+    "CMU_ACTIONS",
+    "CMU_SKELETON",
     "DataFileNotFoundError",
     "DataFormatError",
     "Demonstration",
@@ -20,6 +32,14 @@ __all__ = [
     "Recording",
     "Segment",
     "UnknownDatasetError",
+    "channel_names",
     "interpolate_linear",
+    "labels_to_segments",
+    "read_amc",
+    "read_cmu_labels",
+    "read_mot",
+    "read_skeleton_key",
+    "read_sto",
     "uniform_times",
+    "write_mot",
 ]
