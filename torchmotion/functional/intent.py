@@ -1,0 +1,95 @@
+"""Intent estimation: the log-posterior over the models of a database (paper III-D, eq. 7).
+
+``log p(y_obs | a)`` is the log-density of eq. 4 of model ``a`` (unconditioned) at the phases
+``s_n = v_a t_n / T_a`` of at most ``l = 30`` observations spread evenly over the observed interval; the
+posterior is ``log p(a | y) = log p(y | a) + log p(a) - logsumexp_a(...)``. Streams in a batch see different
+numbers of observations, so the density is computed with a mask by the Woodbury identity
+(``R = diag(noise)``, ``Sigma_x = L L^T``, ``W = H L``):
+
+.. math::
+
+    \\log p(y) = -\\tfrac12\\big[r^T R^{-1} r - u^T C^{-1} u + \\log|C| + \\textstyle\\sum_{obs} \\log R
+    + n D \\log 2\\pi\\big],\\quad C = I + W^T R^{-1} W,\\; u = W^T R^{-1} r,
+
+where masked samples contribute nothing (their ``R^{-1}`` is zero): that is exactly the marginal of the
+unmasked samples.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from torchmotion.functional.gaussian import psd_safe_cholesky
+
+__all__ = ["evenly_spread", "masked_linear_gaussian_log_prob", "intent_log_posterior"]
+
+
+def evenly_spread(first: Tensor, last: Tensor, n_max: int) -> tuple[Tensor, Tensor]:
+    """At most ``n_max`` integer indices spread evenly over ``[first, last]`` (both ends included).
+
+    With fewer than ``n_max`` samples in the interval every sample is taken once (and the rest masked).
+
+    Returns:
+        ``(index, mask)``; masked entries repeat ``last``.
+
+    Shape:
+        first, last: (*B,) long -> index (*B, n_max) long, mask (*B, n_max) bool.
+    """
+    span = (last - first).clamp_min(0)
+    n = torch.minimum(span + 1, torch.full_like(span, n_max))
+    k = torch.arange(n_max, device=first.device)
+    denom = (n - 1).clamp_min(1).unsqueeze(-1)
+    offset = torch.round(k * span.unsqueeze(-1).double() / denom.double()).long()
+    mask = k < n.unsqueeze(-1)
+    index = torch.where(mask, first.unsqueeze(-1) + offset, last.unsqueeze(-1))
+    return index, mask
+
+
+def masked_linear_gaussian_log_prob(
+    y: Tensor, mask: Tensor, H: Tensor, b: Tensor, mu: Tensor, scale_tril: Tensor, noise: Tensor
+) -> Tensor:
+    """Log-density of eq. 4 at the unmasked samples only.
+
+    Args:
+        y: observations. mask: True for samples that count.
+        H, b: basis and offset at their phases. mu: latent mean. scale_tril: Cholesky factor of ``Sigma_x``.
+        noise: observation-noise variances per joint.
+
+    Returns:
+        ``log p(y[mask])`` per batch element.
+
+    Shape:
+        y: (*B, T, D); mask: (*B, T); H: (*B, T, D, m); b: (*B, T, D); mu: (*B, m); scale_tril: (*B, m, m);
+        noise: (*B, D) -> (*B,).
+    """
+    m = H.shape[-1]
+    maskf = mask.to(y.dtype).unsqueeze(-1)  # (*B, T, 1)
+    r = (y - b - (H @ mu[..., None, :, None]).squeeze(-1)) * maskf
+    W = H @ scale_tril.unsqueeze(-3)
+    rinv = noise.reciprocal().unsqueeze(-2) * maskf  # zero where masked
+    Wr = W * rinv.unsqueeze(-1)
+    C = torch.einsum("...tda,...tdb->...ab", Wr, W) + torch.eye(m, dtype=H.dtype, device=H.device)
+    u = torch.einsum("...tda,...td->...a", Wr, r)
+    Lc = psd_safe_cholesky(C)
+    v = torch.linalg.solve_triangular(Lc, u.unsqueeze(-1), upper=False).squeeze(-1)
+    maha = (r * r * rinv).sum((-2, -1)) - (v * v).sum(-1)
+    n_obs = maskf.sum((-2, -1))
+    logdet = 2.0 * Lc.diagonal(dim1=-2, dim2=-1).log().sum(-1) + n_obs * noise.log().sum(-1)
+    return -0.5 * (maha + logdet + n_obs * y.shape[-1] * math.log(2.0 * math.pi))
+
+
+def intent_log_posterior(log_likelihood: Tensor, log_prior: Tensor) -> Tensor:
+    """``log p(a | y)`` from ``log p(y | a)`` and ``log p(a)`` by ``logsumexp`` over the models.
+
+    Shape:
+        log_likelihood: (*B, M); log_prior: (M,) -> (*B, M).
+
+    >>> lp = intent_log_posterior(torch.tensor([[-10.0, -12.0]]), torch.log(torch.tensor([0.5, 0.5])))
+    >>> round(float(lp.exp()[0, 0]), 4)
+    0.8808
+    """
+    joint = log_likelihood + log_prior
+    return joint - torch.logsumexp(joint, dim=-1, keepdim=True)
