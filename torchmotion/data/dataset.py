@@ -12,7 +12,7 @@ from torchmotion.data.recording import Demonstration, Recording
 __all__ = ["MotionDataset", "Fold"]
 
 
-@dataclass
+@dataclass(eq=False)
 class MotionDataset:
     """A named collection of recordings that share joint names and sampling rate.
 

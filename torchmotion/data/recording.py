@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
@@ -42,7 +43,7 @@ class Segment:
         return self.end - self.start
 
 
-@dataclass
+@dataclass(eq=False)  # tensors inside: equality is identity
 class Demonstration:
     """One cut-out motion: the samples of a :class:`Segment`, times restarting at 0.
 
@@ -71,7 +72,7 @@ class Demonstration:
         return self.values.shape[0]
 
 
-@dataclass
+@dataclass(eq=False)  # tensors inside: equality is identity
 class Recording:
     """A raw recording: joint angles over time, with labelled segments and, for synthetic data, the true phase.
 
@@ -84,6 +85,7 @@ class Recording:
         segments: labelled demonstrations (may be empty: unsegmented raw data).
         phase: true phase in [0, 1] inside segments, NaN outside (synthetic data only).
         source: the file it came from, for error messages.
+        meta: free extra information (e.g. ``box_held_at_start`` in :func:`torchmotion.datasets.paper_like`).
 
     Shape:
         ``times (T,)``, ``values (T, D)``, ``phase (T,)``.
@@ -98,6 +100,7 @@ class Recording:
     segments: list[Segment] = field(default_factory=list)
     phase: torch.Tensor | None = None
     source: str | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.joint_names = tuple(self.joint_names)
