@@ -106,3 +106,19 @@ def test_invalid_sample_leaves_rows_untouched():
     new = streaming_dtw_update(rows, torch.rand(2, 2), reference, torch.tensor([0, 1]),
                                valid=torch.tensor([False, True]))
     assert torch.equal(new[0], rows[0]) and not torch.equal(new[1], rows[1])
+
+
+def test_spring_row_is_unwindowed_subsequence_dtw():
+    from torchmotion.functional.streaming_dtw import spring_update
+
+    g = torch.Generator().manual_seed(7)
+    N, D = 10, 2
+    reference = torch.cumsum(torch.randn(1, N, D, generator=g, dtype=torch.float64), 1)
+    stream = torch.cumsum(torch.randn(18, D, generator=g, dtype=torch.float64), 0)
+    row = torch.full((1, 1, N), BIG, dtype=torch.float64)
+    start = torch.zeros(1, 1, N, dtype=torch.long)
+    for t in range(len(stream)):
+        row, start = spring_update(row, start, stream[t][None], reference, torch.tensor([t]))
+        ref_row, ref_start = window_dtw(stream[: t + 1].numpy(), reference[0].numpy())  # window = whole stream
+        np.testing.assert_allclose(row[0, 0].numpy(), ref_row, rtol=1e-12)
+        np.testing.assert_array_equal(start[0, 0].numpy(), ref_start)

@@ -17,6 +17,12 @@ row update is vectorised over ``j``: with ``A_j = min(D(t-1, j-1) + 2 d_j, D(t-1
 
 A path's first cell is ``(i1, 1)``; the first column never takes a vertical step (``D(i, 1) = d(i, 1)``),
 as in the windowed DTW.
+
+For thousands of streams the ``X`` rows per model are too much memory traffic; :func:`spring_update` keeps
+SPRING's single row per model with the start of each cell's best path, and :func:`spring_match` keeps a
+match only if that start lies in the window. It differs from the windowed DTW only where the best path
+into a cell starts before the window (the windowed DTW would then report a worse path that starts inside
+it, SPRING reports nothing there); see tests/functional/test_streaming_dtw.py for the counted differences.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["BIG", "OnsetMatch", "streaming_dtw_update", "streaming_dtw_match", "soft_streaming_dtw_onset",
-           "slot_starts"]
+           "slot_starts", "spring_update", "spring_match"]
 
 #: Finite stand-in for +inf (keeps soft-min gradients finite); costs at or above it mean "no path".
 BIG = 1e10
@@ -199,3 +205,68 @@ def soft_streaming_dtw_onset(
     found = lse > -BIG / 2  # some admissible cell holds a real path
     cost = torch.where(found, -gamma * lse, torch.full_like(lse, BIG))
     return OnsetMatch(cost, start, end, found)
+
+
+def spring_update(
+    row: Tensor,
+    start: Tensor,
+    sample: Tensor,
+    reference: Tensor,
+    index: Tensor,
+    reference_mask: Tensor | None = None,
+    valid: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """SPRING: one DP row per model with start tracking, start free along the stream.
+
+    Args:
+        row: ``D(t-1, .)`` per model (``BIG`` initially). start: the start index of each cell's best path.
+        sample: the new sample. reference: model means at the stream rate. index: the new sample's index.
+        reference_mask: False on padded reference samples. valid: False where the sample is skipped.
+
+    Returns:
+        ``(row, start)`` after the sample.
+
+    Shape:
+        row, start: (*B, M, N) (start long); sample: (*B, D); reference: (M, N, D); index: (*B,) long.
+    """
+    d = (sample[..., None, :] - reference).pow(2).sum(-1)  # (*B, M, N)
+    if reference_mask is not None:
+        d = torch.where(reference_mask, d, torch.full_like(d, BIG))
+    c = d.cumsum(-1)
+    diag = F.pad(row[..., :-1], (1, 0), value=BIG) + 2 * d
+    diag_start = F.pad(start[..., :-1], (1, 0))
+    vert = row + d
+    take_diag = diag <= vert
+    arrive = torch.where(take_diag, diag, vert)
+    arrive_start = torch.where(take_diag, diag_start, start)
+    first = torch.zeros(row.shape[-1], dtype=torch.bool, device=row.device)
+    first[0] = True
+    arrive = torch.where(first, d, arrive)  # a new path starts at (t, 1)
+    arrive_start = torch.where(first, index[..., None, None].expand_as(start), arrive_start)
+    best, arg = torch.cummin(arrive - c, dim=-1)
+    new_row = (c + best).clamp(max=BIG)
+    new_start = torch.gather(arrive_start, -1, arg)
+    if valid is not None:
+        keep = valid[..., None, None]
+        new_row, new_start = torch.where(keep, new_row, row), torch.where(keep, new_start, start)
+    return new_row, new_start
+
+
+def spring_match(
+    row: Tensor, start: Tensor, index: Tensor, window: int, r1: float, r2: float, r3: float,
+    min_start: Tensor | None = None,
+) -> OnsetMatch:
+    """The onset rule on SPRING's row: local minima with ``i2 - i1 > r1``, ``j2 - 1 > r2``, cost ``< r3`` and
+    the start inside the window (``i1 > i2 - X``, and ``i1 >= min_start``).
+
+    Shape:
+        row, start: (*B, M, N); index: (*B,) index ``i2`` of the newest sample -> fields (*B, M).
+    """
+    j = torch.arange(row.shape[-1], device=row.device)
+    i2 = index[..., None, None]
+    valid = _local_minima(row) & (j > r2) & (i2 - start > r1) & (row < r3) & (start > i2 - window)
+    if min_start is not None:
+        valid = valid & (start >= min_start[..., None, None])
+    cost = torch.where(valid, row, torch.full_like(row, BIG))
+    best_cost, end = cost.min(dim=-1)
+    return OnsetMatch(best_cost, torch.gather(start, -1, end[..., None])[..., 0], end, valid.any(-1))
