@@ -121,7 +121,7 @@ def conditioning_indices(phases: torch.Tensor, level: float, every: float = 0.05
         phases (T,) -> list of indices, increasing.
     """
     out: list[int] = []
-    n_steps = int(round(level / every))
+    n_steps = int(math.floor(level / every + 1e-9))
     p = torch.nan_to_num(phases.to(torch.float64), nan=-1.0)
     for k in range(1, n_steps + 1):
         hit = torch.nonzero(p >= k * every - 1e-9).reshape(-1)
@@ -159,8 +159,13 @@ def conditioned_prediction(
     idx = conditioning_indices(observed_phases, level, every)
     nis = None
     with torch.no_grad():
-        if idx:
-            s_obs = observed_phases[idx].to(dtype).clamp(0.0, 1.0)
-            model, nis = model.condition(s_obs, observed[idx].to(dtype), process_noise=process_noise)
+        # one Kalman update per crossing, each after the constant-process-model prediction (eqs. 8-10), as
+        # the framework runs it online; the NIS of each update has D degrees of freedom
+        values = []
+        for i in idx:
+            s_obs = observed_phases[i : i + 1].to(dtype).clamp(0.0, 1.0)
+            model, n = model.condition(s_obs, observed[i : i + 1].to(dtype), process_noise=process_noise)
+            values.append(torch.as_tensor(n).reshape(()))
+        nis = torch.stack(values) if values else None
         mean, var = model.predict_mean_var(phases_future.to(dtype))
     return mean, var.clamp_min(0).sqrt(), nis

@@ -1,0 +1,189 @@
+"""The study's experiments (section IV) as inter-subject cross-validation runs, with baselines.
+
+For every fold (one subject, or one trial, held out) and every model type (PPCA, ProMP):
+
+1. the training demonstrations of each motion are aligned (:func:`torchmotion.align.align_demos`) and learned
+   into a database (:meth:`MotionDatabase.from_aligned`), cached for the run;
+2. the held-out raw recordings are played through :meth:`MotionPredictor.run` (all streams of the fold in one
+   batch);
+3. IV-A: detected onsets against the labelled ones (:mod:`.metrics` rules);
+   IV-B: the IEKF from the labelled onset of every demonstration with its true model, the 10-observation MHE and
+   the full-horizon MHE benchmark (:mod:`.phase_runs`);
+   IV-C/D: at 20/50/80 % the selected model and the prediction of the rest of the motion, against the baselines
+   on the same instances (:mod:`.instances`);
+   IV-E: lifting with onset and phase switched off, against a squat + stoop + lift database (:mod:`.lifting`).
+
+The per-instance records are pooled into the tables of :mod:`.report`.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from torchmotion.evaluation.folds import FoldData, make_folds
+from torchmotion.evaluation.progress import Progress
+
+__all__ = ["learn_database", "online_config", "run_streams", "run_experiments", "RunState"]
+
+
+def learn_database(train: dict[str, list[torch.Tensor]], kind: str, cfg: dict, rate: float, joint_names,
+                   align_method: str | None = None):
+    """Align each motion's demonstrations and learn one model per motion.
+
+    Args:
+        train: label -> demonstrations (T_i, D).
+        kind: ``"ppca"`` or ``"promp"``.
+        cfg: the evaluation config (``align`` and ``models`` blocks are used).
+        align_method: override of ``align.method`` (lifting uses linear resampling, as the study did).
+
+    Returns:
+        A :class:`torchmotion.models.MotionDatabase`.
+    """
+    from torchmotion.align import align_demos
+    from torchmotion.models import MotionDatabase
+
+    method = align_method or cfg["align"]["method"]
+    n = int(cfg["align"]["n_samples"])
+    aligned = {}
+    for label, demos in train.items():
+        a = align_demos([d.to(torch.float64) for d in demos], rate, method=method, n_samples=n)
+        aligned[label] = (a.values, a.durations)
+    return MotionDatabase.from_aligned(aligned, model=kind, joint_names=tuple(joint_names), rate=rate,
+                                       **dict(cfg["models"][kind] or {}))
+
+
+def online_config(cfg: dict):
+    """``OnlineConfig`` from the config's ``online`` block (its own defaults are the study's settings)."""
+    from torchmotion.online import OnlineConfig
+
+    try:
+        return OnlineConfig(**dict(cfg.get("online") or {}))
+    except TypeError as error:
+        from torchmotion.evaluation.config import ConfigError
+
+        raise ConfigError(f"{cfg['_path']}: online: {error}") from None
+
+
+def run_streams(db, streams, ocfg) -> tuple[list[dict], float]:
+    """Play the streams through one batched :class:`MotionPredictor` run.
+
+    Streams are padded to a common length by repeating their last sample; each result is cut back to its own
+    length (streams are independent, so the padding cannot change what happened before it).
+
+    Returns:
+        Per stream a dict of tensors ``active (T,)``, ``onset (T,)``, ``phase (T, M)``, ``speed (T, M)``,
+        ``log_posterior (T, M)``, ``selected (T,)``; and the wall time per sample and stream in seconds.
+    """
+    from torchmotion.online import MotionPredictor
+
+    dtype = db.models[0].prior_mean.dtype
+    lengths = [s.values.shape[0] for s in streams]
+    T = max(lengths)
+    Y = torch.stack([torch.cat([s.values, s.values[-1:].expand(T - s.values.shape[0], -1)]) for s in streams])
+    predictor = MotionPredictor(db, ocfg)
+    start = time.perf_counter()
+    with torch.no_grad():
+        out = predictor.run(Y.to(dtype))
+    elapsed = time.perf_counter() - start
+    results = []
+    for b, n in enumerate(lengths):
+        results.append({
+            name: getattr(out, name)[b, :n].detach()
+            for name in ("active", "onset", "phase", "speed", "log_posterior", "selected")
+        })
+    return results, elapsed / (T * len(streams))
+
+
+@dataclass
+class RunState:
+    """Everything a run produced, per model type: records for the tables, curves for the figures."""
+
+    cfg: dict
+    info: dict
+    onset: dict = field(default_factory=dict)  # kind -> list of OnsetCounts
+    phase_runs: dict = field(default_factory=dict)  # kind -> list of run dicts
+    instances: dict = field(default_factory=dict)  # kind -> list of instance dicts
+    lifting: dict = field(default_factory=dict)  # kind -> list of instance dicts
+    timing: dict = field(default_factory=dict)  # kind -> name -> list of seconds
+    examples: dict = field(default_factory=dict)  # kind -> Fig. 4 data of one demonstration
+    seconds: float = 0.0
+
+    def time(self, kind: str, name: str, seconds: float, count: int = 1) -> None:
+        entry = self.timing.setdefault(kind, {}).setdefault(name, [0.0, 0])
+        entry[0] += seconds
+        entry[1] += count
+
+
+def run_experiments(cfg: dict, progress: bool = True, data=None) -> RunState:
+    """Run every enabled experiment of the config over all folds and model types.
+
+    Args:
+        cfg: a config from :func:`torchmotion.evaluation.config.load_config`.
+        progress: draw the stderr progress bar over folds.
+        data: an already loaded dataset (tests); default loads the config's.
+    """
+    from torchmotion.evaluation.instances import evaluate_streams
+    from torchmotion.evaluation.lifting import evaluate_lifting
+    from torchmotion.evaluation.phase_runs import evaluate_phase_runs
+
+    torch.manual_seed(int(cfg.get("seed", 0)))
+    start = time.perf_counter()
+    folds, info = make_folds(cfg, data)
+    state = RunState(cfg, info)
+    ocfg = online_config(cfg)
+    kinds = list(cfg["models"])
+    ev = cfg["evaluation"]
+    cache: dict = {}
+    bar = Progress(len(folds) * len(kinds), f"evaluate {cfg['name']}", enabled=progress)
+    for fold in folds:
+        for kind in kinds:
+            bar.draw(f"fold {fold.name} {kind}: learning")
+            key = (fold.name, kind, tuple(sorted(fold.train)))
+            if key not in cache:
+                t0 = time.perf_counter()
+                cache[key] = learn_database(fold.train, kind, cfg, info["rate"], info["joints"])
+                state.time(kind, "learn_database", time.perf_counter() - t0)
+            db = cache[key]
+            if fold.streams:
+                bar.draw(f"fold {fold.name} {kind}: streams")
+                outputs, per_sample = run_streams(db, fold.streams, ocfg)
+                state.time(kind, "predictor_step", per_sample)
+                evaluate_streams(state, kind, fold, db, outputs, ocfg)
+                if ev.get("iekf_runs", True):
+                    bar.draw(f"fold {fold.name} {kind}: phase runs")
+                    evaluate_phase_runs(state, kind, fold, db, ocfg)
+            if ev.get("lifting", True) and info["lift_labels"] and fold.lift_test and fold.lift_train:
+                bar.draw(f"fold {fold.name} {kind}: lifting")
+                key3 = (fold.name, kind, "lifting")
+                if key3 not in cache:
+                    cache[key3] = _lifting_database(fold, kind, cfg, info)
+                evaluate_lifting(state, kind, fold, cache[key3], ocfg)
+            bar.update(f"fold {fold.name} {kind}")
+    bar.close()
+    state.seconds = time.perf_counter() - start
+    return state
+
+
+def _lifting_database(fold: FoldData, kind: str, cfg: dict, info: dict):
+    """Squat and stoop as formatted for the main experiments, plus one lift model from all lifting heights.
+
+    The study segmented lifts by box velocity and resampled them to equal length: linear alignment here.
+    """
+    from torchmotion.models import MotionDatabase
+
+    main = learn_database(fold.train, kind, cfg, info["rate"], info["joints"])
+    lift = learn_database({"lift": fold.lift_train}, kind, cfg, info["rate"], info["joints"], align_method="linear")
+    return MotionDatabase(list(main.names) + list(lift.names), list(main.models) + list(lift.models))
+
+
+def versions() -> dict:
+    import sys
+
+    import torchmotion
+
+    return {"python": sys.version.split()[0], "torch": torch.__version__, "torchmotion": torchmotion.__version__,
+            "platform": platform.platform()}

@@ -1,0 +1,266 @@
+"""Write a run's ``report.md``, ``results.json`` and PNG figures (study Fig. 3 and Fig. 4), atomically.
+
+matplotlib is imported inside the figure functions (Agg backend), never at import time of this package.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+from torchmotion.evaluation.summary import STUDY, summarise
+
+__all__ = ["write_report", "atomic_write_text", "render_markdown"]
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _savefig(fig, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items() if not str(k).startswith("_") or k in ("_path", "_mode")}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if torch.is_tensor(x):
+        return _jsonable(x.tolist())
+    return x
+
+
+def write_report(state, out_dir: str | os.PathLike, figures: bool | None = None) -> dict:
+    """Summarise ``state`` and write the report files into ``out_dir``; returns the summary dict."""
+    from torchmotion.evaluation.experiments import versions
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarise(state)
+    summary["config"] = state.cfg
+    summary["versions"] = versions()
+    summary["study"] = STUDY
+    figs = []
+    if state.cfg["evaluation"].get("figures", True) if figures is None else figures:
+        figs = write_figures(state, out)
+    summary["figures"] = figs
+    atomic_write_text(out / "results.json", json.dumps(_jsonable(summary), indent=1, sort_keys=False) + "\n")
+    atomic_write_text(out / "report.md", render_markdown(summary))
+    return summary
+
+
+# ---------------------------------------------------------------------------------------------------- markdown
+def _f(x, digits=2, pct=False) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    if isinstance(x, int):
+        return str(x)
+    return f"{x:.{digits}f}"
+
+
+def _table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def render_markdown(s: dict) -> str:
+    cfg, data = s["config"], s["data"]
+    kinds = list(s["models"])
+    K = {k: s["models"][k] for k in kinds}
+    title = {"ppca": "PPCA", "promp": "ProMP"}
+    levels = [str(float(x)) for x in cfg["evaluation"]["levels"]]
+    lv = lambda l: f"{round(float(l) * 100)} %"  # noqa: E731
+    md = [f"# torchmotion evaluation: `{cfg['name']}`\n"]
+    md.append(
+        f"Dataset `{data['dataset']}`, motions {', '.join(data['labels'])}, joints {', '.join(data['joints'])} at "
+        f"{data['rate']:g} Hz; {len(data['folds'])} folds ({cfg['cv']} held out: {', '.join(map(str, data['folds']))}), "
+        f"{data['streams']} held-out streams with {data['test_demonstrations']} labelled demonstrations. "
+        f"Config `{os.path.relpath(cfg['_path']) if cfg.get('_path') else 'defaults'}`"
+        f"{' (' + cfg['_mode'] + ')' if cfg.get('_mode') else ''}; run time {s['seconds']:.0f} s; "
+        f"torch {s['versions']['torch']}, torchmotion {s['versions']['torchmotion']}, python {s['versions']['python']}.\n"
+    )
+    md.append("The study's figures (8 real subjects, Vicon + OpenSim) are quoted for orientation only: the data differ.\n")
+
+    if any("onset" in K[k] for k in kinds):
+        md.append("## IV-A Onset detection (study Table I)\n")
+        rows = []
+        for name, key, d in (("P+ correct (%)", "p_plus", 1), ("P− false positives (%)", "p_minus", 1),
+                             ("N− missed (%)", "n_minus", 1), ("E_abs,avg (samples)", "mean_abs_error", 1),
+                             ("labelled onsets", "n_segments", 0)):
+            rows.append([name] + [_f(K[k].get("onset", {}).get(key), d) for k in kinds])
+        rows.append(["predictor step per sample and stream (ms)"] + [_f(K[k]["timing_ms"].get("predictor_step"), 3) for k in kinds])
+        md.append(_table([""] + [title[k] for k in kinds], rows))
+        md.append(f"A detection counts as P+ inside the labelled segment or up to {cfg['evaluation']['onset_tolerance']} "
+                  "samples before its labelled onset (the nearest one per segment); others are P−. The study does not "
+                  "quote its table I values in the text; it needed 90 ms per onset evaluation.\n")
+
+    if any("phase" in K[k] for k in kinds):
+        md.append("## IV-B Phase speed (IEKF from the labelled onset)\n")
+        st = STUDY["phase"]
+        rows = [["runs"] + [_f(K[k].get("phase", {}).get("runs")) for k in kinds] + [st["runs"]],
+                ["failures (final phase < 0.7)"] + [_f(K[k].get("phase", {}).get("failures")) for k in kinds] + [st["failures"]],
+                ["IEKF success (%)"] + [_f(K[k].get("phase", {}).get("success_rate")) for k in kinds] + [st["success_rate"]],
+                ["avg cumulative distance IEKF → full MHE"] + [_f(K[k].get("phase", {}).get("dist_iekf"), 3) for k in kinds] + [st["dist_iekf"]],
+                ["avg cumulative distance MHE(10) → full MHE"] + [_f(K[k].get("phase", {}).get("dist_mhe"), 3) for k in kinds] + [st["dist_mhe"]],
+                ["time per IEKF estimate (ms)"] + [_f(K[k]["timing_ms"].get("iekf_update"), 3) for k in kinds] + [st["iekf_ms"]],
+                ["time per MHE(10) estimate (ms)"] + [_f(K[k]["timing_ms"].get("mhe10_estimate"), 3) for k in kinds] + [st["mhe_ms"]]]
+        md.append(_table([""] + [title[k] for k in kinds] + ["study (PPCA)"], rows))
+        md.append("IEKF time is per sample for all demonstrations of one label in a batch (batched filter).\n")
+
+    if any("intent" in K[k] for k in kinds):
+        md.append("## IV-C Intent estimation (study Table II)\n")
+        rows = []
+        for name, key in (("Total # demos", None), ("Total # instances", "instances"), ("→ onset detection failure", "onset_failures"),
+                          ("→ IEKF failure", "iekf_failures"), ("Registered instances", "registered"),
+                          ("Correct estimated", "correct"), ("Intent estimation accuracy (%)", "accuracy"),
+                          ("Overall performance (%)", "overall")):
+            ours = [_f(K[k].get("demonstrations") if key is None else K[k]["intent"]["all"][key], 1) for k in kinds]
+            stud = [STUDY["intent"][k].get({None: "demos"}.get(key, key), "–") for k in kinds]
+            rows.append([name] + ours + stud)
+        md.append(_table([""] + [title[k] for k in kinds] + [f"study {title[k]}" for k in kinds], rows))
+        rows = []
+        for l in levels:
+            rows.append([lv(l)] + sum(([_f(K[k]["intent"][l]["accuracy"], 1), _f(K[k]["intent"][l]["overall"], 1),
+                                        _f(K[k]["nn_dtw_intent"][l]["accuracy"], 1)] for k in kinds), []))
+        md.append("Per level; the nearest-neighbour DTW baseline (open-end DTW of the same observed prefix against every "
+                  "training demonstration) is scored on the same registered instances:\n\n")
+        md.append(_table(["level"] + sum(([f"{title[k]} accuracy", f"{title[k]} overall", f"{title[k]} NN-DTW accuracy"]
+                                          for k in kinds), []), rows))
+
+    if any("prediction" in K[k] for k in kinds):
+        md.append("## IV-D Prediction of the rest of the motion (mean absolute error, degrees)\n")
+        rows = []
+        for l in levels:
+            for k in kinds:
+                p = K[k]["prediction"][l]
+                rows.append([lv(l), title[k], _f(p["framework"]["mae_deg"]), _f(STUDY["prediction"][k].get(float(l))),
+                             _f(p["model_mean"]["mae_deg"]), _f(p["hold_last"]["mae_deg"]), _f(p["oracle"]["mae_deg"]),
+                             _f(p["framework"]["nlpd"]), _f(p["framework"]["coverage95_pct"], 1),
+                             _f(p["oracle"]["coverage95_pct"], 1), p["framework"]["n"]])
+        md.append(_table(["level", "model", "framework", "study", "unconditioned mean", "hold last obs.", "oracle (true phase+model)",
+                          "framework NLPD", "framework 95 % coverage", "oracle 95 % coverage", "elements"], rows))
+        md.append("Framework, unconditioned mean and hold-last are scored on the same registered instances, from the sample "
+                  "after the last conditioning to the end of the shorter of prediction and truth; the oracle on every "
+                  "demonstration (it needs no onset or phase estimate). NLPD: mean negative log predictive density per "
+                  "element (nats); coverage: share of true samples inside the predicted 95 % band (the study did not "
+                  "report calibration).\n")
+        rows = [[title[k], _f(K[k]["timing_ms"].get("conditioning_and_prediction"), 3), STUDY["conditioning_ms"][k]] for k in kinds]
+        md.append(_table(["model", "conditioning + prediction per instance (ms)", "study: conditioning (ms)"], rows))
+
+    if any("lifting" in K[k] for k in kinds):
+        md.append("## IV-E Lifting (onset and phase estimation off, database: squat, stoop, lift)\n")
+        rows = []
+        for l in levels:
+            for k in kinds:
+                p = K[k]["lifting"][l]
+                rows.append([lv(l), title[k], _f(p["accuracy"], 1), STUDY["lifting"]["accuracy"], _f(p["framework"]["mae_deg"]),
+                             _f(STUDY["lifting"][k].get(float(l))), _f(p["model_mean"]["mae_deg"]), _f(p["hold_last"]["mae_deg"]),
+                             _f(p["framework"]["coverage95_pct"], 1)])
+        md.append(_table(["level", "model", "accuracy (%)", "study", "MAE framework", "study", "unconditioned mean",
+                          "hold last obs.", "95 % coverage"], rows))
+
+    md.append("## Where the framework loses to a baseline\n")
+    losses = s["losses_to_baselines"]
+    if not losses:
+        md.append("Nowhere in this run: every framework number beats the baselines on the same instances.\n")
+    else:
+        for d in losses:
+            md.append(f"- {title[d['model']]}, {lv(d['level'])}, {d['metric']}: framework {_f(d['framework'])} vs "
+                      f"{d['baseline']} {_f(d['baseline_value'])} (gap {_f(d['gap'])})\n")
+    if s.get("figures"):
+        md.append("\n## Figures\n")
+        for f in s["figures"]:
+            md.append(f"![{f}]({f})\n")
+    return "\n".join(md) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------------- figures
+def write_figures(state, out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    names = []
+    for kind, runs in state.phase_runs.items():
+        if not runs:
+            continue
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+        for r in runs:
+            t = torch.arange(r["speed"].numel()) / state.info["rate"]
+            color, alpha, z = ("tab:blue", 0.9, 3) if r["failed"] else ("0.6", 0.35, 1)
+            axes[0].plot(t, r["speed"], color=color, alpha=alpha, lw=0.8, zorder=z)
+            axes[1].plot(t, r["phase"], color=color, alpha=alpha, lw=0.8, zorder=z)
+        n_fail = sum(r["failed"] for r in runs)
+        axes[0].set(xlabel="time since onset (s)", ylabel="phase speed v", title=f"{kind.upper()}: phase speed")
+        axes[1].set(xlabel="time since onset (s)", ylabel="phase s", title=f"phase; failures (blue): {n_fail}/{len(runs)}")
+        axes[1].axhline(state.cfg["evaluation"]["failure_phase"], color="tab:red", ls="--", lw=0.8)
+        name = f"fig3_phase_{kind}.png"
+        _savefig(fig, out / name)
+        plt.close(fig)
+        names.append(name)
+    if state.examples:
+        names.append(_fig4(state, out, plt))
+    return names
+
+
+def _fig4(state, out: Path, plt) -> str:
+    kinds = [k for k in state.cfg["models"] if k in state.examples]
+    levels = [float(x) for x in state.cfg["evaluation"]["levels"]]
+    D = len(state.info["joints"])
+    fig, axes = plt.subplots(D * len(kinds), len(levels), figsize=(4 * len(levels), 2.4 * D * len(kinds)), squeeze=False)
+    for ki, kind in enumerate(kinds):
+        ex = state.examples[kind]
+        rate, onset, end = ex["rate"], ex["onset"], ex["end"]
+        lo, hi = max(0, onset - 20), min(ex["values"].shape[0], end + 40)
+        t = torch.arange(lo, hi) / rate
+        for li, panel in enumerate(ex["panels"]):
+            tp = panel["t"]
+            ft = torch.arange(tp + 1, tp + 1 + panel["mean"].shape[0]) / rate
+            for d in range(D):
+                ax = axes[ki * D + d, li]
+                ax.plot(t, ex["values"][lo:hi, d], color="k", lw=1, label="truth")
+                ax.plot(ft, panel["mean"][:, d], color="tab:orange", lw=1.2, label="prediction")
+                ax.fill_between(ft.numpy(), (panel["mean"][:, d] - 1.96 * panel["std"][:, d]).numpy(),
+                                (panel["mean"][:, d] + 1.96 * panel["std"][:, d]).numpy(), color="tab:orange", alpha=0.25)
+                ax.axvline(tp / rate, color="tab:blue", lw=1)
+                ax.axvline(onset / rate, color="0.5", lw=0.8, ls=":")
+                if li == 0:
+                    ax.set_ylabel(f"{kind.upper()}\n{ex['joints'][d]} (deg)", fontsize=8)
+                if d == 0:
+                    p = panel["posterior"].get(ex["label"], float("nan"))
+                    nis = "–" if panel["nis"] is None else f"{panel['nis']:.2f}"
+                    ax.set_title(f"{round(panel['level'] * 100)} %: p({ex['label']})={p:.2f}, NIS({D} df)={nis}", fontsize=8)
+        axes[0, 0].legend(fontsize=7, loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    name = "fig4_prediction.png"
+    _savefig(fig, out / name)
+    plt.close(fig)
+    return name
