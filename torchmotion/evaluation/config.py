@@ -99,6 +99,8 @@ def load_config(path: str | os.PathLike | None = None, mode: str | None = None, 
     # the model set is replaced, not merged, so a config can ask for one model type only
     base = dict(DEFAULTS, models={}) if "models" in raw else DEFAULTS
     cfg = merge(base, raw, str(path or "config"))
+    if "models" in overrides:
+        cfg["models"] = {}
     cfg = merge(cfg, overrides, "overrides")
     if mode not in (None, "quick", "tiny"):
         raise ConfigError(f"mode must be None, 'quick' or 'tiny', got {mode!r}")

@@ -159,13 +159,18 @@ def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
                 if s.label in labels and not held:
                     train[s.label].append(demo)
                 elif s.label in lift:
-                    (lift_test if held else lift_train).append(demo)
+                    if held:
+                        lift_test.append((demo, s.label))
+                    else:
+                        lift_train.append(demo)
             segs = [(s.start, s.end, s.label) for s in r.segments if s.label in labels]
             if held and segs:
                 streams.append(Stream(r.values, segs, r.phase, r.subject, r.trial))
         if ev.get("max_recordings"):
-            streams = streams[: int(ev["max_recordings"])]
-            lift_test = lift_test[: int(ev["max_recordings"])]
+            # balanced over motions: the first recording of each label in turn
+            streams = _interleave(streams, lambda st: st.segments[0][2])[: int(ev["max_recordings"])]
+            lift_test = _interleave(lift_test, lambda item: item[1])[: int(ev["max_recordings"])]
+        lift_test = [demo for demo, _ in lift_test]
         if ev.get("max_train_demos"):
             n = int(ev["max_train_demos"])
             train = {k: v[:n] for k, v in train.items()}
@@ -187,6 +192,19 @@ def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
         "test_demonstrations": sum(len(s.segments) for f in folds for s in f.streams),
     }
     return folds, info
+
+
+def _interleave(items: list, key) -> list:
+    """Reorder so that consecutive items cycle through the groups of ``key`` (order kept inside a group)."""
+    groups: dict = {}
+    for item in items:
+        groups.setdefault(key(item), []).append(item)
+    out, queues = [], list(groups.values())
+    while any(queues):
+        for q in queues:
+            if q:
+                out.append(q.pop(0))
+    return out
 
 
 def _present_for_all_subjects(recordings) -> list[str]:

@@ -91,8 +91,8 @@ def _table(header, rows) -> str:
 
 def render_markdown(s: dict) -> str:
     cfg, data = s["config"], s["data"]
-    kinds = list(s["models"])
-    K = {k: s["models"][k] for k in kinds}
+    all_kinds = list(s["models"])
+    K = {k: s["models"][k] for k in all_kinds}
     title = {"ppca": "PPCA", "promp": "ProMP"}
     levels = [str(float(x)) for x in cfg["evaluation"]["levels"]]
     lv = lambda l: f"{round(float(l) * 100)} %"  # noqa: E731
@@ -107,7 +107,8 @@ def render_markdown(s: dict) -> str:
     )
     md.append("The study's figures (8 real subjects, Vicon + OpenSim) are quoted for orientation only: the data differ.\n")
 
-    if any("onset" in K[k] for k in kinds):
+    kinds = [k for k in all_kinds if "onset" in K[k]]
+    if kinds:
         md.append("## IV-A Onset detection (study Table I)\n")
         rows = []
         for name, key, d in (("P+ correct (%)", "p_plus", 1), ("P− false positives (%)", "p_minus", 1),
@@ -120,7 +121,8 @@ def render_markdown(s: dict) -> str:
                   "samples before its labelled onset (the nearest one per segment); others are P−. The study does not "
                   "quote its table I values in the text; it needed 90 ms per onset evaluation.\n")
 
-    if any("phase" in K[k] for k in kinds):
+    kinds = [k for k in all_kinds if "phase" in K[k]]
+    if kinds:
         md.append("## IV-B Phase speed (IEKF from the labelled onset)\n")
         st = STUDY["phase"]
         rows = [["runs"] + [_f(K[k].get("phase", {}).get("runs")) for k in kinds] + [st["runs"]],
@@ -133,7 +135,8 @@ def render_markdown(s: dict) -> str:
         md.append(_table([""] + [title[k] for k in kinds] + ["study (PPCA)"], rows))
         md.append("IEKF time is per sample for all demonstrations of one label in a batch (batched filter).\n")
 
-    if any("intent" in K[k] for k in kinds):
+    kinds = [k for k in all_kinds if "intent" in K[k]]
+    if kinds:
         md.append("## IV-C Intent estimation (study Table II)\n")
         rows = []
         for name, key in (("Total # demos", None), ("Total # instances", "instances"), ("→ onset detection failure", "onset_failures"),
@@ -153,7 +156,8 @@ def render_markdown(s: dict) -> str:
         md.append(_table(["level"] + sum(([f"{title[k]} accuracy", f"{title[k]} overall", f"{title[k]} NN-DTW accuracy"]
                                           for k in kinds), []), rows))
 
-    if any("prediction" in K[k] for k in kinds):
+    kinds = [k for k in all_kinds if "prediction" in K[k]]
+    if kinds:
         md.append("## IV-D Prediction of the rest of the motion (mean absolute error, degrees)\n")
         rows = []
         for l in levels:
@@ -173,7 +177,8 @@ def render_markdown(s: dict) -> str:
         rows = [[title[k], _f(K[k]["timing_ms"].get("conditioning_and_prediction"), 3), STUDY["conditioning_ms"][k]] for k in kinds]
         md.append(_table(["model", "conditioning + prediction per instance (ms)", "study: conditioning (ms)"], rows))
 
-    if any("lifting" in K[k] for k in kinds):
+    kinds = [k for k in all_kinds if "lifting" in K[k]]
+    if kinds:
         md.append("## IV-E Lifting (onset and phase estimation off, database: squat, stoop, lift)\n")
         rows = []
         for l in levels:
