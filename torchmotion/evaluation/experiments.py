@@ -31,25 +31,25 @@ __all__ = ["learn_database", "online_config", "run_streams", "run_experiments", 
 
 
 def learn_database(train: dict[str, list[torch.Tensor]], kind: str, cfg: dict, rate: float, joint_names,
-                   align_method: str | None = None):
+                   align_methods: dict[str, str] | None = None):
     """Align each motion's demonstrations and learn one model per motion.
 
     Args:
         train: label -> demonstrations (T_i, D).
         kind: ``"ppca"`` or ``"promp"``.
         cfg: the evaluation config (``align`` and ``models`` blocks are used).
-        align_method: override of ``align.method`` (lifting uses linear resampling, as the study did).
+        align_methods: per-label override of ``align.method`` (lifting is resampled linearly, as in the study).
 
     Returns:
-        A :class:`torchmotion.models.MotionDatabase`.
+        A :class:`torchmotion.models.MotionDatabase` with the labels in the order of ``train``.
     """
     from torchmotion.align import align_demos
     from torchmotion.models import MotionDatabase
 
-    method = align_method or cfg["align"]["method"]
     n = int(cfg["align"]["n_samples"])
     aligned = {}
     for label, demos in train.items():
+        method = (align_methods or {}).get(label, cfg["align"]["method"])
         a = align_demos([d.to(torch.float64) for d in demos], rate, method=method, n_samples=n)
         aligned[label] = (a.values, a.durations)
     return MotionDatabase.from_aligned(aligned, model=kind, joint_names=tuple(joint_names), rate=rate,
@@ -173,11 +173,9 @@ def _lifting_database(fold: FoldData, kind: str, cfg: dict, info: dict):
 
     The study segmented lifts by box velocity and resampled them to equal length: linear alignment here.
     """
-    from torchmotion.models import MotionDatabase
-
-    main = learn_database(fold.train, kind, cfg, info["rate"], info["joints"])
-    lift = learn_database({"lift": fold.lift_train}, kind, cfg, info["rate"], info["joints"], align_method="linear")
-    return MotionDatabase(list(main.names) + list(lift.names), list(main.models) + list(lift.models))
+    train = dict(fold.train)
+    train["lift"] = fold.lift_train
+    return learn_database(train, kind, cfg, info["rate"], info["joints"], align_methods={"lift": "linear"})
 
 
 def versions() -> dict:

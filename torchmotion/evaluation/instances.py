@@ -16,7 +16,6 @@ when the phase never got there. At a registered instance:
 
 from __future__ import annotations
 
-import math
 import time
 
 import torch
@@ -43,11 +42,8 @@ def registration_index(active, onset, phase_selected, start: int, stop: int, det
 
 
 def _process_noise(ocfg) -> float:
-    for name in ("rho_cond_sq", "process_noise", "conditioning_noise"):
-        if hasattr(ocfg, name):
-            return float(getattr(ocfg, name))
-    rho = getattr(ocfg, "rho_cond", math.sqrt(0.001))
-    return float(rho) ** 2
+    """``rho_cond^2`` of the conditioning's constant process model (OnlineConfig.conditioning_noise)."""
+    return float(ocfg.conditioning_noise)
 
 
 def evaluate_streams(state, kind: str, fold, db, outputs: list[dict], ocfg) -> None:

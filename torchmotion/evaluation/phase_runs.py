@@ -34,10 +34,7 @@ def model_mean_fn(model):
 
 def filter_settings(ocfg, model) -> dict:
     """``Q``, ``P0``, ``v0`` and ``R = (scale sigma_avg)^2`` as the online predictor uses them."""
-    q = next((getattr(ocfg, n) for n in ("Q", "q", "process_noise_speed", "speed_process_noise") if hasattr(ocfg, n)), 1e-4)
-    p0 = next((getattr(ocfg, n) for n in ("P0", "p0", "initial_variance") if hasattr(ocfg, n)), 0.0038691)
-    v0 = next((getattr(ocfg, n) for n in ("v0", "initial_speed") if hasattr(ocfg, n)), 1.0)
-    r_scale = next((getattr(ocfg, n) for n in ("R_scale", "r_scale", "measurement_scale") if hasattr(ocfg, n)), 1.0)
+    q, p0, v0, r_scale = ocfg.process_noise, ocfg.initial_variance, ocfg.initial_speed, ocfg.noise_scale
     with torch.no_grad():
         r = (float(r_scale) * model.sigma_avg()) ** 2
     return {"Q": float(q), "P0": float(p0), "v0": float(v0), "R": r.reshape(1)}
