@@ -73,3 +73,43 @@ def sample_motions(toy: ToyStacked, label: int, n: int, rate: float = 25.0, gene
         y = (H @ x) + b + 2.0 * torch.randn(T, toy.D, generator=generator, dtype=x.dtype)
         out.append((y, speed))
     return out
+
+
+class ToyDatabase:
+    """Database-like wrapper of :class:`ToyStacked` (names, log_prior, stacked())."""
+
+    def __init__(self, **kw) -> None:
+        self._stacked = ToyStacked(**kw)
+        self.names = ["squat", "stoop"]
+        self.log_prior = self._stacked.log_prior
+
+    def stacked(self) -> ToyStacked:
+        return self._stacked
+
+
+def toy_pair_datasets(progress_train=None, n: int = 4, rate: float = 25.0, seed: int = 0):
+    """(train, val) PairDatasets of toy motions: random progress for train, 20/50/80 % for val."""
+    from torchmotion.training.pairs import PairDataset
+
+    toy = ToyStacked()
+    g = torch.Generator().manual_seed(seed)
+    demos = [(y, label, rate) for label in (0, 1) for y, _ in sample_motions(toy, label, n, rate, g)]
+    return PairDataset(demos, progress=progress_train), PairDataset(demos, progress=(0.2, 0.5, 0.8))
+
+
+def _toy_save(self, path) -> None:
+    s = self._stacked
+    torch.save({"prior_mean": s.prior_mean, "prior_covariance": s.prior_covariance,
+                "noise_covariance": s.noise_covariance, "duration": s.duration, "sigma_avg": s.sigma_avg}, path)
+
+
+def _toy_load(path) -> ToyDatabase:
+    state = torch.load(path, weights_only=True)
+    db = ToyDatabase()
+    for k, v in state.items():
+        setattr(db._stacked, k, v)
+    return db
+
+
+ToyDatabase.save = _toy_save
+ToyDatabase.load = staticmethod(_toy_load)

@@ -1,1 +1,41 @@
-"""torchmotion.training (see DESIGN.md section 2)."""
+"""torchmotion.training: end-to-end tuning of the online pipeline's noise parameters with Lightning.
+
+The only subpackage that imports Lightning, and only when one of its Lightning classes is first used
+(``import torchmotion.training`` stays light):
+
+- :class:`TuningSystem` (LightningModule) and :class:`FoldDataModule` (LightningDataModule);
+- plain-PyTorch pieces: :class:`NoiseParameters`, :class:`NoiseValues`, :data:`HAND_SET`,
+  :func:`run_episode` (the objective), :func:`fold_split`, :class:`PairDataset`, :func:`collate_pairs`,
+  :func:`learn_database`, :func:`score_pairs`.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "TuningSystem": "system",
+    "CheckpointError": "system",
+    "FoldDataModule": "datamodule",
+    "NoiseParameters": "parameters",
+    "NoiseValues": "parameters",
+    "HAND_SET": "parameters",
+    "run_episode": "objective",
+    "Episode": "objective",
+    "fold_split": "pairs",
+    "FoldSplit": "pairs",
+    "PairDataset": "pairs",
+    "collate_pairs": "pairs",
+    "learn_database": "learn",
+    "load_dataset": "learn",
+    "score_pairs": "scoring",
+    "read_scalars": "figures",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"torchmotion.training.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'torchmotion.training' has no attribute {name!r}")

@@ -1,0 +1,91 @@
+"""Reading tuning checkpoints without Lightning: validation with clear errors, and the tuned values they hold.
+
+A Lightning checkpoint of :class:`~torchmotion.training.system.TuningSystem` is a ``torch.save`` dict with
+``state_dict`` (the raw log-parameters ``noise.raw_<name>``), ``hyper_parameters``, ``global_step`` and the
+``torchmotion`` entry (format version, the database's portable file as bytes, the model names, the noise values).
+Everything in it is plain tensors and built-in types, so it loads with ``weights_only=True``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from torchmotion.training.parameters import NAMES, NoiseValues
+
+__all__ = ["CheckpointError", "TunedCheckpoint", "read_checkpoint", "CHECKPOINT_KEY", "CHECKPOINT_FORMAT"]
+
+CHECKPOINT_KEY = "torchmotion"
+CHECKPOINT_FORMAT = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is not a torchmotion tuning checkpoint, is damaged, or does not match its database."""
+
+
+@dataclass
+class TunedCheckpoint:
+    """What a tuning checkpoint holds, read without Lightning."""
+
+    path: Path
+    noise: NoiseValues
+    database_bytes: torch.Tensor  # (n,) uint8, the database's portable file
+    names: list[str]
+    hyper_parameters: dict
+    global_step: int
+
+    def database(self, loader=None):
+        """The embedded database (``loader`` defaults to ``MotionDatabase.load``)."""
+        from torchmotion.training.system import database_from_tensor
+
+        try:
+            return database_from_tensor(self.database_bytes, loader)
+        except CheckpointError:
+            raise
+        except Exception as error:
+            raise CheckpointError(f"{self.path}: the embedded database cannot be read: {error}") from error
+
+
+def read_checkpoint(path: str | os.PathLike) -> TunedCheckpoint:
+    """Load and check a tuning checkpoint; every failure is a :class:`CheckpointError` naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # truncated zip, random bytes, a pickle with foreign classes
+        raise CheckpointError(f"{path}: not a readable PyTorch checkpoint (truncated or corrupt?): "
+                              f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}") from None
+    if not isinstance(raw, dict):
+        raise CheckpointError(f"{path}: expected a checkpoint dict, got {type(raw).__name__}")
+    payload = raw.get(CHECKPOINT_KEY)
+    if not isinstance(payload, dict):
+        hint = " (a database file? export takes the Lightning checkpoint of a tuning run)" if "models" in raw else ""
+        raise CheckpointError(f"{path}: not a torchmotion tuning checkpoint: no '{CHECKPOINT_KEY}' entry{hint}; "
+                              f"keys: {sorted(map(str, raw))}")
+    if payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: tuning checkpoint format {payload.get('format')!r}; this torchmotion reads "
+                              f"format {CHECKPOINT_FORMAT}")
+    state = raw.get("state_dict")
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: no state_dict")
+    values = {}
+    for name in NAMES:
+        key = f"noise.raw_{name}"
+        if key not in state:
+            raise CheckpointError(f"{path}: state_dict lacks {key!r} (a checkpoint of another module?); "
+                                  f"has {sorted(state)}")
+        value = math.exp(float(state[key]))
+        if not math.isfinite(value) or value <= 0:
+            raise CheckpointError(f"{path}: tuned {name} = {value} is not a finite positive number")
+        values[name] = value
+    data = payload.get("database")
+    if not isinstance(data, torch.Tensor) or data.dtype != torch.uint8 or data.dim() != 1 or data.numel() == 0:
+        raise CheckpointError(f"{path}: the embedded database is missing or not a byte tensor")
+    return TunedCheckpoint(path=path, noise=NoiseValues(**values), database_bytes=data,
+                           names=list(payload.get("names", [])), hyper_parameters=dict(raw.get("hyper_parameters", {})),
+                           global_step=int(raw.get("global_step", 0)))

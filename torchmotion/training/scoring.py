@@ -1,0 +1,80 @@
+"""Scores of the tuning objective per progress level: intent accuracy, prediction error, log predictive density.
+
+Shared by the Lightning system (validation/test logging) and by the fold report, which scores the study's
+hand-set values and the tuned ones on the same pairs without Lightning.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import torch
+
+from torchmotion.training.objective import Episode, EpisodeResult, run_episode
+from torchmotion.training.parameters import NoiseValues
+
+__all__ = ["LevelScores", "score_pairs", "level_name"]
+
+
+def level_name(level: float) -> str:
+    """``0.2 -> "20"``: the suffix of per-level metric names (``val/intent_accuracy_20``)."""
+    return f"{round(100 * level):d}"
+
+
+class LevelScores:
+    """Running sums of per-episode scores, overall and per progress level.
+
+    Args:
+        levels: progress levels to report separately (episodes at other progress count only overall).
+    """
+
+    def __init__(self, levels: Sequence[float] = (0.2, 0.5, 0.8)) -> None:
+        self.levels = tuple(float(x) for x in levels)
+        self._sums: dict[str, dict[str, float]] = {}
+
+    def _add(self, key: str, result: EpisodeResult, select: torch.Tensor) -> None:
+        n = int(select.sum())
+        if n == 0:
+            return
+        s = self._sums.setdefault(key, {"n": 0, "nlpd": 0.0, "correct": 0.0, "rmse": 0.0, "cross_entropy": 0.0})
+        s["n"] += n
+        s["nlpd"] += float(result.nlpd.detach()[select].sum())
+        s["correct"] += float(result.correct[select].sum())
+        s["rmse"] += float(result.rmse.detach()[select].sum())
+        s["cross_entropy"] += float(result.cross_entropy.detach()[select].sum())
+
+    def update(self, result: EpisodeResult, progress: torch.Tensor) -> None:
+        """Add a batch. Shape: result fields (B,), progress (B,)."""
+        self._add("all", result, torch.ones_like(progress, dtype=torch.bool))
+        for level in self.levels:
+            self._add(level_name(level), result, (progress - level).abs() < 1e-6)
+
+    def compute(self) -> dict[str, float]:
+        """``{"nlpd": .., "lpd": .., "intent_accuracy": .., "rmse": .., "cross_entropy": .., "nlpd_20": .., ...}``."""
+        out: dict[str, float] = {}
+        for key, s in self._sums.items():
+            suffix = "" if key == "all" else f"_{key}"
+            n = max(s["n"], 1)
+            out[f"nlpd{suffix}"] = s["nlpd"] / n
+            out[f"lpd{suffix}"] = -s["nlpd"] / n
+            out[f"intent_accuracy{suffix}"] = s["correct"] / n
+            out[f"rmse{suffix}"] = s["rmse"] / n
+            out[f"cross_entropy{suffix}"] = s["cross_entropy"] / n
+            out[f"count{suffix}"] = float(s["n"])
+        return out
+
+
+@torch.no_grad()
+def score_pairs(stacked, log_prior: torch.Tensor, batches: Iterable[Episode], values: NoiseValues,
+                levels: Sequence[float] = (0.2, 0.5, 0.8), **options) -> dict[str, float]:
+    """Score fixed noise ``values`` on ``batches`` of pairs (see :meth:`LevelScores.compute` for the keys).
+
+    ``options`` go to :func:`~torchmotion.training.objective.run_episode` (``iekf_iterations``, ...).
+    """
+    scores = LevelScores(levels)
+    as_tensor = {k: torch.tensor(v, dtype=torch.float64) for k, v in values.to_dict().items()}
+    for batch in batches:
+        result = run_episode(stacked, log_prior, batch, as_tensor["q"], as_tensor["p0"], as_tensor["r_scale"],
+                             as_tensor["rho_cond"], as_tensor["obs_noise_scale"], **options)
+        scores.update(result, batch.progress)
+    return scores.compute()

@@ -1,0 +1,253 @@
+"""The tuning *system*: a LightningModule around a motion-model database whose noise parameters it learns.
+
+The database (learned in closed form or by EM, never by this optimiser) is held fixed; only the noise
+parameters of the online pipeline (:class:`~torchmotion.training.parameters.NoiseParameters`) are trained, on
+held-out subjects' (observed prefix, future) pairs, by the loss
+
+    NLPD(true future | posterior mixture of conditioned models) + cross_entropy_weight * CE(intent posterior)
+
+through the unrolled IEKF (:func:`~torchmotion.training.objective.run_episode`).
+
+The database travels inside every Lightning checkpoint (``checkpoint["torchmotion"]``, its portable file as
+bytes), so a checkpoint reloads and exports without the data that built it.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+
+import lightning.pytorch as L
+import torch
+
+from torchmotion.training.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_KEY, CheckpointError, read_checkpoint
+from torchmotion.training.objective import Episode, EpisodeResult, run_episode
+from torchmotion.training.parameters import HAND_SET, NAMES, NoiseParameters, NoiseValues
+from torchmotion.training.scoring import LevelScores
+
+__all__ = ["TuningSystem", "CheckpointError", "CHECKPOINT_KEY", "database_to_tensor", "database_from_tensor"]
+
+DEFAULT_TUNE = ("q", "p0", "r_scale", "rho_cond", "obs_noise_scale")
+
+
+def _database_class():
+    from torchmotion.models import MotionDatabase
+
+    return MotionDatabase
+
+
+def database_to_tensor(database) -> torch.Tensor:
+    """The database's portable file as a uint8 tensor (safe for ``torch.load(weights_only=True)``)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "database.pt")
+        database.save(path)
+        with open(path, "rb") as f:
+            data = f.read()
+    return torch.frombuffer(bytearray(data), dtype=torch.uint8).clone()
+
+
+def database_from_tensor(data: torch.Tensor, loader=None):
+    """Inverse of :func:`database_to_tensor` (``loader`` defaults to ``MotionDatabase.load``)."""
+    loader = loader or _database_class().load
+    if not isinstance(data, torch.Tensor) or data.dtype != torch.uint8 or data.dim() != 1:
+        raise CheckpointError(f"embedded database must be a 1-D uint8 tensor, got {type(data).__name__} "
+                              f"{getattr(data, 'dtype', '')}")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "database.pt")
+        with open(path, "wb") as f:
+            f.write(bytes(data.numpy().tobytes()))
+        return loader(path)
+
+
+class TuningSystem(L.LightningModule):
+    """Learns the noise parameters of the online pipeline end to end.
+
+    Args:
+        database: path of a database file (``torchmotion fit``); None takes the data module's fold database
+            at ``setup`` (the fold protocol), or the one restored from a checkpoint.
+        initial: starting noise values by name (missing names: the study's hand-set values).
+        tune: names of the parameters to learn (others stay at ``initial``); ``gamma`` only matters with a
+            soft-DTW onset.
+        cross_entropy_weight: weight of the intent cross-entropy in the loss.
+        lr: Adam learning rate on the log-parameters (a relative step per update).
+        iekf_iterations: unrolled IEKF iterations per sample.
+        max_intent_obs: observations used for intent (the study's 30).
+        conditioning_every: conditioning step in phase (the study's 5 %).
+        levels: progress levels reported separately.
+        figures: log a figure of predictions with bands at every validation epoch (TensorBoard only).
+
+    Shape:
+        batches are :class:`~torchmotion.training.objective.Episode` s; see there.
+    """
+
+    #: reads a database file (a static method so that a system over another database kind can override it)
+    load_database = staticmethod(lambda path: _database_class().load(path))
+
+    def __init__(
+        self,
+        database: str | None = None,
+        initial: dict[str, float] | None = None,
+        tune: Sequence[str] = DEFAULT_TUNE,
+        cross_entropy_weight: float = 1.0,
+        lr: float = 0.05,
+        iekf_iterations: int = 3,
+        max_intent_obs: int = 30,
+        conditioning_every: float = 0.05,
+        levels: Sequence[float] = (0.2, 0.5, 0.8),
+        figures: bool = True,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        start = {**HAND_SET.to_dict(), **(initial or {})}
+        unknown = sorted(set(start) - set(NAMES))
+        if unknown:
+            raise ValueError(f"initial: unknown noise parameter(s) {unknown}; known: {list(NAMES)}")
+        self.noise = NoiseParameters(NoiseValues(**start), tuple(tune))
+        self._database = None
+        self._stacked = None
+        self._scores: dict[str, LevelScores] = {}
+        self._figure_batch: Episode | None = None
+        if database is not None:
+            self.set_database(self.load_database(database))
+
+    # -- the database ---------------------------------------------------------------------------------
+    def set_database(self, database) -> None:
+        """Use ``database`` (a MotionDatabase, or any object with ``stacked()``, ``log_prior``, ``save``)."""
+        self._database = database.double() if hasattr(database, "double") else database
+        self._stacked = self._database.stacked()
+
+    @property
+    def database(self):
+        return self._database
+
+    def setup(self, stage: str) -> None:
+        if self._database is None:
+            provided = getattr(getattr(self.trainer, "datamodule", None), "database", None)
+            if provided is not None:
+                self.set_database(provided)
+            # else: a checkpoint being resumed provides it (on_load_checkpoint runs after setup)
+
+    def _require_database(self) -> None:
+        if self._database is None:
+            raise ValueError("TuningSystem has no database: pass database=PATH, or a data module with a "
+                             "'database' attribute (FoldDataModule), or resume from a tuning checkpoint")
+
+    def on_fit_start(self) -> None:
+        self._require_database()
+
+    def on_test_start(self) -> None:
+        self._require_database()
+
+    def on_validation_start(self) -> None:
+        self._require_database()
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        if self._database is None:
+            raise CheckpointError("cannot checkpoint a TuningSystem without a database")
+        checkpoint[CHECKPOINT_KEY] = {
+            "format": CHECKPOINT_FORMAT,
+            "database": database_to_tensor(self._database),
+            "names": list(self._database.names),
+            "noise": self.noise.values().to_dict(),
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        payload = checkpoint.get(CHECKPOINT_KEY)
+        if not isinstance(payload, dict) or "database" not in payload:
+            raise CheckpointError(f"not a torchmotion tuning checkpoint: no '{CHECKPOINT_KEY}' entry with a database "
+                                  f"(keys present: {sorted(checkpoint)})")
+        if payload.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"tuning checkpoint format {payload.get('format')!r}; this torchmotion reads "
+                                  f"format {CHECKPOINT_FORMAT}")
+        try:
+            database = database_from_tensor(payload["database"], self.load_database)
+        except CheckpointError:
+            raise
+        except Exception as error:  # a damaged embedded file: say so, not a deep unpickling traceback
+            raise CheckpointError(f"the database embedded in the checkpoint cannot be read: {error}") from error
+        if self._database is not None and list(self._database.names) != list(database.names):
+            raise CheckpointError(f"checkpoint was tuned for models {list(database.names)}, but this system holds "
+                                  f"{list(self._database.names)}")
+        self.set_database(database)
+
+    # -- the objective --------------------------------------------------------------------------------
+    def forward(self, batch: Episode) -> EpisodeResult:
+        self._require_database()
+        n = self.noise
+        return run_episode(self._stacked, self._database.log_prior, batch, n.q, n.p0, n.r_scale, n.rho_cond,
+                           n.obs_noise_scale, iekf_iterations=self.hparams.iekf_iterations,
+                           max_intent_obs=self.hparams.max_intent_obs,
+                           conditioning_every=self.hparams.conditioning_every)
+
+    def _loss(self, result: EpisodeResult) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        nlpd, ce = result.nlpd.mean(), result.cross_entropy.mean()
+        return nlpd + self.hparams.cross_entropy_weight * ce, nlpd, ce
+
+    def training_step(self, batch: Episode, batch_idx: int) -> torch.Tensor:
+        result = self(batch)
+        loss, nlpd, ce = self._loss(result)
+        size = batch.y.shape[0]
+        self.log_dict({"train/loss": loss, "train/nlpd": nlpd, "train/cross_entropy": ce,
+                       "train/intent_accuracy": result.correct.double().mean()}, batch_size=size)
+        self.log_dict({f"param/{k}": v for k, v in self.noise.values().to_dict().items()}, batch_size=size)
+        return loss
+
+    def _eval_step(self, stage: str, batch: Episode, batch_idx: int) -> None:
+        result = self(batch)
+        loss, _, _ = self._loss(result)
+        self.log(f"{stage}/loss", loss, batch_size=batch.y.shape[0], sync_dist=True)
+        self._scores.setdefault(stage, LevelScores(self.hparams.levels)).update(result, batch.progress)
+        if batch_idx == 0 and stage == "val":
+            self._figure_batch = batch
+
+    def validation_step(self, batch: Episode, batch_idx: int) -> None:
+        self._eval_step("val", batch, batch_idx)
+
+    def test_step(self, batch: Episode, batch_idx: int) -> None:
+        self._eval_step("test", batch, batch_idx)
+
+    def _eval_epoch_end(self, stage: str) -> None:
+        scores = self._scores.pop(stage, None)
+        if scores is None:
+            return
+        metrics = {f"{stage}/{k}": v for k, v in scores.compute().items() if not k.startswith("count")}
+        self.log_dict(metrics, sync_dist=True)
+
+    def on_validation_epoch_end(self) -> None:
+        self._eval_epoch_end("val")
+        if self.hparams.figures and self._figure_batch is not None and self.global_rank == 0:
+            self._log_figure(self._figure_batch)
+        self._figure_batch = None
+
+    def on_test_epoch_end(self) -> None:
+        self._eval_epoch_end("test")
+
+    def configure_optimizers(self):
+        params = [p for p in self.noise.parameters() if p.requires_grad]
+        if not params:
+            raise ValueError("TuningSystem: 'tune' names no parameter to learn")
+        return torch.optim.Adam(params, lr=self.hparams.lr)
+
+    # -- figures ----------------------------------------------------------------------------------------
+    def _log_figure(self, batch: Episode) -> None:
+        experiment = getattr(self.logger, "experiment", None)
+        if not hasattr(experiment, "add_figure"):
+            return
+        from torchmotion.training.figures import prediction_figure
+
+        with torch.no_grad():
+            result = self(batch)
+        names = list(self._database.names)
+        experiment.add_figure("val/predictions", prediction_figure(batch, result, names), self.global_step)
+
+    @classmethod
+    def from_checkpoint(cls, path: str) -> "TuningSystem":
+        """Reload a tuning checkpoint (checked first: a damaged or foreign file raises :class:`CheckpointError`)."""
+        read_checkpoint(path)
+        return cls.load_from_checkpoint(path, map_location="cpu", weights_only=True)
+
+    def tuned_values(self) -> NoiseValues:
+        """The current noise values (plain floats)."""
+        return self.noise.values()
+
