@@ -1,0 +1,65 @@
+"""Noise calibration on data shaped like the study's: 95 % band coverage of held-out futures before/after."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torchmotion.models import PPCA, ProMP
+
+N = 40
+
+
+def _aligned(demos):
+    """Align by the synthetic data's true phase (linear interpolation onto the common grid)."""
+    g = np.linspace(0, 1, N)
+    return torch.tensor(np.stack([
+        np.stack([np.interp(g, d.phase.numpy(), d.values[:, j].double().numpy()) for j in range(d.values.shape[1])], -1)
+        for d in demos]))
+
+
+@pytest.fixture(scope="module")
+def squats():
+    datasets = pytest.importorskip("torchmotion.datasets")
+    ds = datasets.paper_like(seed=0)
+    demos = ds.demonstrations(label="squat")
+    train = [d for d in demos if d.subject in ("S1", "S2", "S3")]
+    test = [d for d in demos if d.subject in ("S7", "S8")]
+    return ds.joint_names, _aligned(train), torch.tensor([d.duration for d in train]), _aligned(test)
+
+
+def _coverage(model, Y):
+    grid = torch.linspace(0, 1, N, dtype=torch.float64)
+    past, future = torch.arange(0, 20, 2), torch.arange(21, N)
+    hits = []
+    for y in Y:
+        cond, _ = model.condition(grid[past], y[past])
+        mean, var = cond.predict_mean_var(grid[future])
+        hits.append(((y[future] - mean).abs() < 1.96 * var.sqrt()).double().mean())
+    return float(torch.stack(hits).mean())
+
+
+@pytest.mark.parametrize("factory", [lambda: ProMP(n_basis=20), lambda: PPCA(n_latent=5)], ids=["promp", "ppca"])
+def test_calibration_restores_band_coverage(squats, factory):
+    joints, Ytr, dur, Yte = squats
+    model = factory().fit(Ytr, dur, joints, 100.0)
+    before = _coverage(model, Yte)
+    scale = model.calibrate_noise(Ytr, dur)
+    after = _coverage(model, Yte)
+    print(f"{type(model).__name__}: {Ytr.shape[0]} training demos, 95% band coverage of held-out subjects' "
+          f"futures {before:.3f} -> {after:.3f} (noise scale {float(scale):.3g})")
+    assert float(scale) > 1.0  # residual noise was overconfident
+    assert after > before + 0.05
+    assert 0.85 <= after <= 0.995
+    scales, scores = model.calibration_
+    assert int(torch.argmax(scores)) == int(torch.argmin((scales - scale).abs()))
+
+
+def test_calibration_input_errors(squats):
+    joints, Ytr, dur, _ = squats
+    model = ProMP(n_basis=10).fit(Ytr, dur, joints, 100.0)
+    with pytest.raises(ValueError, match="hip_flexion_r"):
+        model.calibrate_noise(Ytr[..., :1], dur)
+    with pytest.raises(ValueError, match="no past or no future"):
+        model.calibrate_noise(Ytr, dur, split=1.0)

@@ -1,0 +1,113 @@
+"""Observation-noise calibration by leave-one-demonstration-out predictive density.
+
+Residual-based noise makes a model overconfident about the future of a new motion: the residual of a fit
+to a demonstration says nothing about how far a new demonstration strays from the span of the training
+ones. This picks the multiplier ``alpha`` of ``Sigma_y`` that best predicts each training demonstration's
+future from its past, with that demonstration left out of the fit:
+
+.. math::
+
+    \\hat\\alpha = \\arg\\max_\\alpha \\sum_i \\sum_{t \\in \\text{future}} \\log \\mathcal N\\big(y_{i,t};\\,
+    \\mu_{t \\mid \\text{past}_i}^{(-i)}(\\alpha),\\, \\operatorname{diag} \\Sigma_{t \\mid \\text{past}_i}^{(-i)}(\\alpha)\\big)
+
+(the per-sample marginal density, the quantity the 95 % bands summarise), over a log-spaced grid of scales.
+The past is ``n_past`` grid samples evenly in ``[0, split]`` (the paper conditions every 5 % of progress),
+the future ``n_future`` samples evenly in ``(split, 1]``. Only the demonstrations passed in are used.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchmotion.functional.conditioning import condition
+from torchmotion.functional.gaussian import linear_gaussian_mean_var
+
+__all__ = ["calibrate_noise_scale", "leave_one_out_scores"]
+
+
+def _even(indices: torch.Tensor, k: int) -> torch.Tensor:
+    if indices.numel() <= k:
+        return indices
+    pick = torch.linspace(0, indices.numel() - 1, k).round().long()
+    return indices[pick]
+
+
+def leave_one_out_scores(
+    model,
+    demos: torch.Tensor,
+    durations: torch.Tensor | None,
+    scales: torch.Tensor,
+    split: float = 0.5,
+    n_past: int = 10,
+    n_future: int = 20,
+) -> torch.Tensor:
+    """Summed leave-one-out predictive log-density of the futures for each candidate scale.
+
+    Shape:
+        ``demos`` ``(n, N, D)``, ``scales`` ``(A,)``; returns ``(A,)``.
+    """
+    model._require_fitted()
+    if demos.dim() != 3 or demos.shape[-1] != model.n_joints:
+        raise ValueError(
+            f"calibrate_noise: demos {tuple(demos.shape)} must be (n, N, {model.n_joints}) for joints "
+            f"{list(model.joint_names)}"
+        )
+    if torch.isnan(demos).any():
+        raise ValueError("calibrate_noise: demos contain NaN; calibrate on complete demonstrations")
+    n, N, _ = demos.shape
+    if durations is None:
+        durations = torch.full((n,), float(model.duration), dtype=torch.float64)
+    grid = torch.linspace(0, 1, N, dtype=demos.dtype)
+    samples = torch.arange(N)
+    past = _even(samples[grid <= split], n_past)
+    future = _even(samples[grid > split], n_future)
+    if past.numel() == 0 or future.numel() == 0:
+        raise ValueError(f"calibrate_noise: split={split} leaves no past or no future on a grid of {N} samples")
+    durations = torch.as_tensor(durations, dtype=torch.float64).reshape(-1)
+    if durations.shape != (n,):
+        raise ValueError(f"calibrate_noise: {durations.numel()} durations for {n} demonstrations")
+    scales = scales.to(demos.dtype)
+    idx = torch.arange(n)
+    total = torch.zeros_like(scales)
+    for i in range(n):
+        keep = torch.cat([idx[:i], idx[i + 1 :]]) if n > 1 else idx
+        sub = type(model)(**model.config()).fit(
+            demos[keep], durations[keep], model.joint_names, model.rate, **model._fit_options
+        )
+        Hp, bp = sub.basis(grid[past])
+        Hf, bf = sub.basis(grid[future])
+        noise = sub.noise_covariance * scales[:, None]  # (A, D)
+        mu, Sigma, _ = condition(sub.prior_mean, sub.prior_covariance, Hp, bp, noise, demos[i, past])
+        mean, var = linear_gaussian_mean_var(Hf, bf, mu, Sigma, noise)  # (A, F, D)
+        y = demos[i, future]
+        total = total - 0.5 * (((y - mean) ** 2) / var + var.log() + math.log(2 * math.pi)).sum((-2, -1))
+    return total
+
+
+def calibrate_noise_scale(
+    model,
+    demos: torch.Tensor,
+    durations: torch.Tensor | None = None,
+    scales: torch.Tensor | None = None,
+    split: float = 0.5,
+    n_past: int = 10,
+    n_future: int = 20,
+) -> torch.Tensor:
+    """The noise scale maximising :func:`leave_one_out_scores` (default grid ``10^[-1, 4]``, 51 values).
+
+    Args:
+        model: a fitted model (its class, config and fit method are reused for each left-out refit).
+        demos: the training demonstrations ``(n, N, D)`` (same grid as the fit). durations: their durations.
+        scales: candidate scales. split, n_past, n_future: the past/future partition of the phase grid.
+
+    Returns:
+        The chosen scale (0-dim tensor). ``model.calibration_`` holds ``(scales, scores)``.
+    """
+    if scales is None:
+        scales = torch.logspace(-1, 4, 51, dtype=torch.float64)
+    scores = leave_one_out_scores(model, demos, durations, scales, split, n_past, n_future)
+    model.calibration_ = (scales, scores)
+    best = int(torch.argmax(scores))
+    return scales[best].clone()
