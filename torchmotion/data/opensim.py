@@ -7,14 +7,13 @@ This is what OpenSim inverse kinematics writes, and what the original study's jo
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from torchmotion.data._atomic import atomic_open
 from torchmotion.data.errors import DataFormatError, check_file, where
 from torchmotion.data.recording import Recording
 
@@ -191,17 +190,7 @@ def write_mot(path: str | Path, recording: Recording, name: str | None = None) -
     )
     table = np.column_stack([recording.times.numpy(), recording.values.double().numpy()])
     fmt = ["%.10f"] + [f"%.{digits}g"] * D
-    handle = tempfile.NamedTemporaryFile(
-        "w", dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False, encoding="utf-8"
-    )
-    try:
-        with handle:
-            handle.write(header)
-            np.savetxt(handle, table, fmt=fmt, delimiter="\t")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(handle.name, path)
-    except BaseException:
-        Path(handle.name).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as handle:
+        handle.write(header)
+        np.savetxt(handle, table, fmt=fmt, delimiter="\t")
     return path
