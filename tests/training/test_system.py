@@ -10,15 +10,13 @@ L = pytest.importorskip("lightning.pytorch")
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint  # noqa: E402
 from lightning.pytorch.loggers import TensorBoardLogger  # noqa: E402
 
-from tests.training.toy import ToyDatabase, toy_pair_datasets  # noqa: E402
+from tests.training.toy import ToyDatabase, toy_pair_datasets, toy_system_class  # noqa: E402
 from torchmotion.training.checkpoint import CheckpointError, read_checkpoint  # noqa: E402
 from torchmotion.training.figures import read_scalars  # noqa: E402
 from torchmotion.training.pairs import collate_pairs  # noqa: E402
-from torchmotion.training.system import TuningSystem  # noqa: E402
 
 
-class ToyTuningSystem(TuningSystem):
-    load_database = staticmethod(ToyDatabase.load)
+ToyTuningSystem = toy_system_class()
 
 
 def _loaders(rate=10.0):

@@ -113,3 +113,27 @@ def _toy_load(path) -> ToyDatabase:
 
 ToyDatabase.save = _toy_save
 ToyDatabase.load = staticmethod(_toy_load)
+
+
+def toy_system_class():
+    """TuningSystem reading toy database files (defined lazily: importing Lightning is slow)."""
+    global _TOY_SYSTEM
+    if _TOY_SYSTEM is None:
+        from torchmotion.training.system import TuningSystem
+
+        class ToyTuningSystem(TuningSystem):
+            load_database = staticmethod(ToyDatabase.load)
+
+        ToyTuningSystem.__qualname__ = "ToyTuningSystem"
+        _TOY_SYSTEM = ToyTuningSystem
+        globals()["ToyTuningSystem"] = ToyTuningSystem  # picklable by reference (ddp_spawn)
+    return _TOY_SYSTEM
+
+
+_TOY_SYSTEM = None
+
+
+def __getattr__(name: str):
+    if name == "ToyTuningSystem":  # unpickling in a spawned process (ddp_spawn) looks it up here
+        return toy_system_class()
+    raise AttributeError(name)

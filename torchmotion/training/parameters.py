@@ -37,7 +37,7 @@ class NoiseValues:
     p0: float = 0.0038691
     r_scale: float = 1.0
     rho_cond: float = math.sqrt(0.001)
-    gamma: float = 1.0
+    gamma: float = 10.0
     obs_noise_scale: float = 1.0
 
     def __post_init__(self) -> None:

@@ -1,0 +1,46 @@
+"""Scale-out is Lightning's: a tiny tuning on 2 CPU processes (DDP over gloo) ends with equal parameters."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+L = pytest.importorskip("lightning.pytorch")
+
+from lightning.pytorch.callbacks import Callback  # noqa: E402
+
+from tests.training.toy import ToyDatabase, toy_pair_datasets, toy_system_class  # noqa: E402
+from torchmotion.training.pairs import collate_pairs  # noqa: E402
+
+
+class RecordParameters(Callback):
+    """Each rank writes its final raw parameters (and world size) to ``folder/rank<k>.json``."""
+
+    def __init__(self, folder: str) -> None:
+        self.folder = folder
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        values = {n: float(p.detach()) for n, p in pl_module.noise.named_parameters()}
+        with open(f"{self.folder}/rank{trainer.global_rank}.json", "w") as f:
+            json.dump({"world": trainer.world_size, "step": trainer.global_step, "raw": values}, f)
+
+
+@pytest.mark.slow
+def test_two_process_ddp_on_gloo_ends_with_equal_parameters(tmp_path):
+    train, _ = toy_pair_datasets(n=4, rate=8.0)
+    loader = torch.utils.data.DataLoader(train, batch_size=2, collate_fn=collate_pairs)
+    system = toy_system_class()(lr=0.1, figures=False)
+    system.set_database(ToyDatabase())
+    initial = {n: float(p.detach()) for n, p in system.noise.named_parameters()}
+    trainer = L.Trainer(accelerator="cpu", devices=2, num_nodes=1, strategy="ddp_spawn", max_steps=2,
+                        enable_progress_bar=False, enable_model_summary=False, logger=False,
+                        enable_checkpointing=False, callbacks=[RecordParameters(str(tmp_path))],
+                        limit_val_batches=0, default_root_dir=tmp_path)
+    trainer.fit(system, loader)
+    ranks = [json.loads((tmp_path / f"rank{k}.json").read_text()) for k in range(2)]
+    assert [r["world"] for r in ranks] == [2, 2] and [r["step"] for r in ranks] == [2, 2]
+    assert ranks[0]["raw"] == ranks[1]["raw"]  # exactly equal: gradients were all-reduced
+    moved = [n for n in system.noise.tuned if ranks[0]["raw"][f"raw_{n}"] != initial[f"raw_{n}"]]
+    assert moved == list(system.noise.tuned)
