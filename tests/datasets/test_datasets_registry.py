@@ -22,6 +22,8 @@ def test_unknown_name_lists_known():
 
 def test_load_normalises_names():
     assert load("Paper-Like").counts() == paper_like().counts()
+    assert load("paper_like", seed=3, joints=("hip_flexion_r",)).joint_names == ("hip_flexion_r",)
+    assert load("cmu_mocap6", channels=["rtibia_rx"], rate=50.0).rate == 50.0
 
 
 def test_cheap_counts_agree_with_loading():
@@ -49,4 +51,5 @@ def test_present_with_shared(shared_data):
     rows = {row["name"]: row for row in info(root=shared_data)}
     assert rows["opencap_expert1"]["present"] and rows["opencap_expert1"]["recordings"] == 25
     assert rows["cmu_mocap6_10fps"]["recordings"] == 6
+    assert (rows["cmu_mocap6_full"]["recordings"], rows["cmu_mocap6_full"]["demonstrations"]) == (5, 30)
     assert len(load("opencap-expert1", root=shared_data)) == 25

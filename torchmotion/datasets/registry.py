@@ -21,7 +21,7 @@ class DatasetInfo:
     Attributes:
         name: registry name (``load(name)``).
         description: one line.
-        loader: ``loader(root) -> MotionDataset``.
+        loader: ``loader(root, **options) -> MotionDataset``.
         folder: sub-folder of the data root holding its files; None for data that lives in the package.
         marker: glob inside ``folder`` that must match for the files to count as present.
         embedded: loads without any external file.
@@ -29,7 +29,7 @@ class DatasetInfo:
 
     name: str
     description: str
-    loader: Callable[[Path | None], MotionDataset]
+    loader: Callable[..., MotionDataset]
     folder: str | None = None
     marker: str = "*"
     embedded: bool = False
@@ -87,6 +87,15 @@ def _count_cmu_shipped(_: Path | None) -> tuple[int, int]:
     return len(blocks), sum(int((np.diff(b) != 0).sum()) + 1 for b in blocks)
 
 
+def _count_cmu_full(folder: Path | None) -> tuple[int, int]:
+    from torchmotion.data import read_cmu_labels
+
+    stems = [p.stem for p in (folder / "amc").glob("*.amc") if (folder / "truelabels" / f"{p.stem}.txt").exists()]
+    labels = [read_cmu_labels(folder / "truelabels" / f"{stem}.txt") for stem in stems]
+    # runs of equal labels; a run made only of the one block past the last frame (14_20) is not counted
+    return len(stems), sum(int((z[1:] != z[:-1]).sum()) + 1 for z in labels)
+
+
 def _count_cmu_10fps(folder: Path | None) -> tuple[int, int]:
     import numpy as np
     from scipy.io import loadmat
@@ -102,21 +111,21 @@ _REGISTRY = {
         DatasetInfo(
             "paper_like",
             "synthetic squat/stoop/lift trials like the study's: 8 subjects, 100 Hz, arm_flex_r + hip_flexion_r",
-            lambda root: synthetic.paper_like(),
+            lambda root, **options: synthetic.paper_like(**options),
             embedded=True,
             count=_count_paper_like,
         ),
         DatasetInfo(
             "cmu_mocap6",
             "CMU exercise routines, 11 joint angles, 0.1 s block labels, resampled to 100 Hz (shipped subset)",
-            lambda root: cmu.cmu_mocap6(root),
+            lambda root, **options: cmu.cmu_mocap6(root, **options),
             embedded=True,
             count=_count_cmu_shipped,
         ),
         DatasetInfo(
             "opencap_expert1",
             "OpenSim IK of one subject (squats, sit-to-stand, drop jumps, walking), 100 Hz, unsegmented",
-            lambda root: opencap.opencap_expert1(root),
+            lambda root, **options: opencap.opencap_expert1(root, **options),
             folder=opencap.FOLDER,
             marker="*.mot",
             count=_count_opencap,
@@ -124,15 +133,15 @@ _REGISTRY = {
         DatasetInfo(
             "cmu_mocap6_full",
             "CMU exercise routines from the raw AMC files (62 channels available), block labels, 100 Hz",
-            lambda root: cmu.cmu_mocap6(default_root() if root is None else root),
+            lambda root, **options: cmu.cmu_mocap6(default_root() if root is None else root, **options),
             folder=cmu.FOLDER,
             marker="amc/*.amc",
-            count=lambda folder: (len(list((folder / "amc").glob("*.amc"))), None),
+            count=_count_cmu_full,
         ),
         DatasetInfo(
             "cmu_mocap6_10fps",
             "mocap6.mat: the six routines (14_06 included), 12 zero-mean channels at 10 Hz, labels per frame",
-            lambda root: cmu.cmu_mocap6_10fps(root),
+            lambda root, **options: cmu.cmu_mocap6_10fps(root, **options),
             folder=cmu.FOLDER,
             marker="mocap6.mat",
             count=_count_cmu_10fps,
@@ -153,19 +162,21 @@ def _lookup(name: str) -> DatasetInfo:
     return _REGISTRY[key]
 
 
-def load(name: str, root: str | Path | None = None) -> MotionDataset:
+def load(name: str, root: str | Path | None = None, **options: Any) -> MotionDataset:
     """Load a dataset by registry name (``-`` and ``_`` are interchangeable, case is ignored).
 
     Args:
         name: e.g. ``"paper_like"``, ``"opencap_expert1"``, ``"cmu_mocap6"``.
         root: data root for datasets with files (default ``$TORCHMOTION_DATA`` or ``../shared/data``); for
             ``cmu_mocap6`` None means the shipped subset.
+        **options: passed to the dataset's function (e.g. ``seed``, ``joints`` for ``paper_like``; ``columns`` for
+            ``opencap_expert1``; ``channels``, ``rate`` for ``cmu_mocap6``).
 
     Raises:
         UnknownDatasetError: the name is not in :func:`registry` (the message lists the known names).
         DataFileNotFoundError: the dataset's files are not where expected.
     """
-    return _lookup(name).loader(root)
+    return _lookup(name).loader(root, **options)
 
 
 def info(name: str | None = None, root: str | Path | None = None) -> list[dict[str, Any]]:
