@@ -92,7 +92,7 @@ def _count_cmu_full(folder: Path | None) -> tuple[int, int]:
 
     stems = [p.stem for p in (folder / "amc").glob("*.amc") if (folder / "truelabels" / f"{p.stem}.txt").exists()]
     labels = [read_cmu_labels(folder / "truelabels" / f"{stem}.txt") for stem in stems]
-    # runs of equal labels; a run made only of the one block past the last frame (14_20) is not counted
+    # runs of equal labels in the files (a final one-block run past the last frame would count; none in mocap6)
     return len(stems), sum(int((z[1:] != z[:-1]).sum()) + 1 for z in labels)
 
 

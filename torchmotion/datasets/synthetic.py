@@ -44,9 +44,10 @@ DOWN_UP = {
     "squat": {"arm_flex_r": (138.0, 0.45, 0.08), "hip_flexion_r": (105.0, 0.42, 0.10), "knee_angle_r": (100.0, 0.42, 0.10)},
     "stoop": {"arm_flex_r": (98.0, 0.38, 0.08), "hip_flexion_r": (88.0, 0.36, 0.10), "knee_angle_r": (22.0, 0.36, 0.10)},
 }
-# Nominal durations, s. squats1 repetitions last 2.08 s (mean of 5, 1.89-2.43 s), squatsAsym1 2.26 s; the study's
-# trials add the grasp or release of a box at the bottom.
-NOMINAL_DURATION = {"squat": 2.3, "stoop": 2.1, "lift_knee": 1.5, "lift_shoulder": 2.6}
+# Nominal durations, s, onset to end of the raised-cosine motion. Measured like the real repetitions (hip flexion
+# more than 2 deg over standing, which misses the slow start and end), 2.5 s reads as 2.17 s: the mean of the 10
+# repetitions of squats1 + squatsAsym1 (1.89-2.43 s). The stoop is a little quicker.
+NOMINAL_DURATION = {"squat": 2.5, "stoop": 2.3, "lift_knee": 1.5, "lift_shoulder": 2.6}
 # Lifts start bent over the box on the ground and end with the box on the rack: (start, end, phase centre of the
 # change, phase width of the change) per joint. Above-shoulder: stand up first, then raise the box.
 LIFT = {
@@ -164,10 +165,14 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
 
     - ``squats1.mot`` hip_flexion_r: standing 5.0 deg (5th percentile), 5 repetition peaks 101.1-107.7 deg
       (mean 104.9) -> squat hip peak 105 at phase 0.42 (real peaks at 0.40-0.54 of the repetition, mean ~0.44).
-    - ``squats1.mot`` arm_flex_r: between repetitions 4-20 deg, peaks 131.6-144.9 (mean 138.9) -> squat 8 ->
-      138 deg. knee_angle_r 0 -> 95-105 -> squat knee peak 100.
-    - repetition durations (hip flexion above 2 deg over standing): squats1 1.89-2.43 s (mean 2.08),
-      squatsAsym1 2.05-2.40 s (mean 2.26) -> T_nom 2.3 s squat, 2.1 s stoop (adds the box grasp pause).
+    - ``squats1.mot`` arm_flex_r: between repetitions 4-20 deg, peaks 131.6-144.9 (mean 138.9; squatsAsym1
+      92-122) -> squat 8 -> 138 deg (synthetic peaks 137.4 +- 7.4). knee_angle_r 0 -> 95-105 -> squat knee 100.
+    - synthetic squat hip peaks 106.4 +- 9.4 deg (real 10 repetitions 105.4 +- 4.6; the wider spread is the
+      8 subjects' variation).
+    - repetition durations, measured on both with the same rule (hip flexion more than 2 deg over standing,
+      ``benchmarks/bench_datasets.py``): squats1 + squatsAsym1 2.17 +- 0.18 s (10 repetitions, 1.89-2.43 s);
+      synthetic squats with T_nom = 2.5 s read 2.16 +- 0.14 s (the rule misses the slow raised-cosine start and
+      end); stoop T_nom = 2.3 s. Phase of the hip peak: real 0.44 +- 0.05, synthetic 0.46 +- 0.05.
     - ``STS1.mot``: seated hip flexion ~80-85, peak 100.7 deg, arm up to 77.6 deg -> lifts start bent at hip
       95 deg, arm 55 deg.
     - stoop (no real recording here): hip peak 88, shoulder 98, knee 22 deg: same hip onset as the squat
