@@ -52,7 +52,7 @@ def condition(
     >>> H = torch.ones(1, 1, 1, dtype=torch.float64)
     >>> m, S, nis = condition(mu, Sigma, H, torch.zeros(1, 1, dtype=torch.float64),
     ...                       torch.ones(1, dtype=torch.float64), torch.full((1, 1), 2.0, dtype=torch.float64))
-    >>> float(m), float(S), float(nis)
+    >>> round(float(m), 12), round(float(S), 12), round(float(nis), 12)
     (1.0, 0.5, 2.0)
     """
     if H.dim() < 3 or y.shape[-2:] != H.shape[-3:-1] or b.shape[-2:] != H.shape[-3:-1]:
@@ -71,7 +71,8 @@ def condition(
     P = Sigma + q[..., None, None] * eye if (q.dim() > 0 or float(q) != 0.0) else Sigma
     Hf = H.reshape(*H.shape[:-3], T * D, m)
     R = noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], T * D)
-    nu = (y - b).reshape(*y.shape[:-2], T * D) - (Hf @ mu.unsqueeze(-1)).squeeze(-1)
+    yb = y - b
+    nu = yb.reshape(*yb.shape[:-2], T * D) - (Hf @ mu.unsqueeze(-1)).squeeze(-1)
     HP = Hf @ P  # (*B, TD, m)
     S = HP @ Hf.mT + torch.diag_embed(R)
     Ls = psd_safe_cholesky(S)

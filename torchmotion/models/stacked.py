@@ -1,0 +1,197 @@
+"""Every model of a database at once: the ``(*B, M, ...)`` view the online predictor evaluates at 100 Hz.
+
+Models are padded to a common latent size ``m``: the padding gets zero columns in ``H`` and an ``N(0, 1)``
+prior independent of the rest, so it never couples to an observation and every density, conditional and
+prediction is exactly that of the unpadded model. Homogeneous databases take one fused path: PPCA models on
+the same grid stack their spline tables (one gather for all models), ProMPs with the same bases share one
+basis evaluation (``H`` does not depend on the weights). Mixed databases fall back to a loop over models.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+from torchmotion.functional.conditioning import condition as _condition
+from torchmotion.functional.gaussian import linear_gaussian_log_prob, linear_gaussian_mean_var, psd_safe_cholesky
+from torchmotion.functional.interpolation import cubic_spline_evaluate, linear_interpolate
+from torchmotion.models.base import TrajectoryModel, check_phase
+from torchmotion.models.ppca import PPCA
+from torchmotion.models.promp import ProMP
+
+__all__ = ["StackedModels"]
+
+
+class StackedModels:
+    """``M`` trajectory models evaluated together; phases carry a model axis: ``s`` ``(*B, M, T)``.
+
+    Attributes:
+        names: model names. joint_names: the ``D`` joints. n_latent: common (padded) ``m``.
+        prior_mean ``(M, m)``, prior_covariance ``(M, m, m)``, prior_scale_tril ``(M, m, m)`` (cached factor),
+        noise_covariance ``(M, D)`` (the effective ``Sigma_y``, each model's ``noise_scale`` included),
+        duration ``(M,)`` (``T_nom``, s), sigma_avg ``(M,)``.
+    """
+
+    def __init__(self, models: Sequence[TrajectoryModel], names: Sequence[str] | None = None) -> None:
+        models = list(models)
+        if not models:
+            raise ValueError("StackedModels: no models")
+        for model in models:
+            model._require_fitted()
+        self.models = models
+        self.names = list(names) if names is not None else [f"model{i}" for i in range(len(models))]
+        self.joint_names = tuple(models[0].joint_names)
+        for name, model in zip(self.names, models):
+            if tuple(model.joint_names) != self.joint_names:
+                raise ValueError(f"StackedModels: {name!r} has joints {list(model.joint_names)}, "
+                                 f"expected {list(self.joint_names)}")
+        M, D = len(models), len(self.joint_names)
+        self.n_latent = m = max(model.n_latent for model in models)
+        dtype = models[0].prior_mean.dtype
+        self.prior_mean = torch.zeros(M, m, dtype=dtype)
+        self.prior_covariance = torch.eye(m, dtype=dtype).repeat(M, 1, 1)
+        for i, model in enumerate(models):
+            k = model.n_latent
+            self.prior_mean[i, :k] = model.prior_mean.to(dtype)
+            self.prior_covariance[i, :k, :k] = model.prior_covariance.to(dtype)
+        self.prior_scale_tril = psd_safe_cholesky(self.prior_covariance)
+        self.noise_covariance = torch.stack([model.observation_noise.detach().to(dtype) for model in models])
+        self.duration = torch.stack([model.duration.detach().to(dtype) for model in models])
+        self.sigma_avg = torch.stack([model.sigma_avg().detach().to(dtype) for model in models])
+        self._mode = self._choose_mode()
+
+    def _choose_mode(self) -> str:
+        first = self.models[0]
+        if all(type(model) is PPCA for model in self.models):
+            same = all(
+                model.interpolation == first.interpolation and torch.equal(model.knots, first.knots)
+                for model in self.models
+            )
+            if same:
+                M, D, m = len(self.models), len(self.joint_names), self.n_latent
+                N = first.knots.shape[0]
+
+                def padded(table):  # (N, D + D*k) -> (N, D + D*m)
+                    k = (table.shape[-1] - D) // D
+                    H = torch.zeros(N, D, m, dtype=table.dtype)
+                    H[..., :k] = table[:, D:].reshape(N, D, k)
+                    return torch.cat([table[:, :D], H.reshape(N, D * m)], -1)
+
+                self._table = torch.stack([padded(model.table) for model in self.models])  # (M, N, C)
+                self._second = torch.stack([padded(model.second) for model in self.models])
+                self._knots = first.knots
+                return "ppca"
+        if all(type(model) is ProMP for model in self.models):
+            if all(model.n_basis == first.n_basis and model.width == first.width for model in self.models):
+                return "promp"
+        return "loop"
+
+    @property
+    def n_models(self) -> int:
+        return len(self.models)
+
+    def _check_phase(self, s: torch.Tensor) -> torch.Tensor:
+        if s.dim() < 2 or s.shape[-2] != self.n_models:
+            raise ValueError(f"stacked phases must be (*B, M={self.n_models}, T), got {tuple(s.shape)}")
+        return check_phase(s)
+
+    def _basis(self, s: torch.Tensor, derivative: bool):
+        s = self._check_phase(s)
+        D, m = len(self.joint_names), self.n_latent
+        if self._mode == "ppca":
+            s = s.to(self._table.dtype)
+            if self.models[0].interpolation == "cubic":
+                val, dval = cubic_spline_evaluate(self._knots, self._table, self._second, s, derivative)
+            else:
+                val, dval = linear_interpolate(self._knots, self._table, s, derivative)
+            out = (val[..., D:].reshape(*s.shape, D, m), val[..., :D])
+            if derivative:
+                out = (dval[..., D:].reshape(*s.shape, D, m), dval[..., :D])
+            return out
+        if self._mode == "promp":
+            out = self.models[0]._basis(s, derivative)
+            return out[2:] if derivative else out
+        parts = []
+        for i, model in enumerate(self.models):
+            out = model._basis(s[..., i, :], derivative)
+            H, b = out[2:] if derivative else out
+            H = torch.nn.functional.pad(H, (0, m - H.shape[-1]))
+            parts.append((H, b))
+        return torch.stack([p[0] for p in parts], -4), torch.stack([p[1] for p in parts], -3)
+
+    def basis(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Shape: ``s`` ``(*B, M, T)``; returns ``H`` ``(*B, M, T, D, m)``, ``b`` ``(*B, M, T, D)``."""
+        return self._basis(s, False)
+
+    def basis_derivative(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Shape: ``s`` ``(*B, M, T)``; returns ``dH/ds`` ``(*B, M, T, D, m)``, ``db/ds`` ``(*B, M, T, D)``."""
+        return self._basis(s, True)
+
+    def mean(self, s: torch.Tensor, prior_mean: torch.Tensor | None = None) -> torch.Tensor:
+        """Shape: ``s`` ``(*B, M, T)``, ``prior_mean`` ``(*B, M, m)``; returns ``(*B, M, T, D)``."""
+        H, b = self.basis(s)
+        mu = self.prior_mean if prior_mean is None else prior_mean
+        return (H @ mu[..., None, :, None]).squeeze(-1) + b
+
+    def mean_derivative(self, s: torch.Tensor, prior_mean: torch.Tensor | None = None) -> torch.Tensor:
+        """Shape: ``s`` ``(*B, M, T)``; returns ``(*B, M, T, D)``."""
+        dH, db = self.basis_derivative(s)
+        mu = self.prior_mean if prior_mean is None else prior_mean
+        return (dH @ mu[..., None, :, None]).squeeze(-1) + db
+
+    def _check_obs(self, y: torch.Tensor) -> None:
+        if y.dim() < 2 or y.shape[-1] != len(self.joint_names):
+            raise ValueError(f"observations {tuple(y.shape)} must be (*B, T, {len(self.joint_names)}) with joints "
+                             f"{list(self.joint_names)}")
+
+    def log_prob(self, y: torch.Tensor, s: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Log-density of each observation set under every (prior) model, eq. 4.
+
+        Args:
+            y: observations. s: their phases under each model. noise: overrides ``noise_covariance``.
+
+        Shape:
+            ``y`` ``(*B, T, D)``, ``s`` ``(*B, M, T)``, ``noise`` ``(M, D)``; returns ``(*B, M)``.
+        """
+        self._check_obs(y)
+        H, b = self.basis(s)
+        noise = self.noise_covariance if noise is None else noise
+        return linear_gaussian_log_prob(
+            y.unsqueeze(-3), H, b, self.prior_mean, None, noise, scale_tril=self.prior_scale_tril
+        )
+
+    def condition(
+        self,
+        s_obs: torch.Tensor,
+        y_obs: torch.Tensor,
+        process_noise: float | torch.Tensor = 0.0,
+        prior_mean: torch.Tensor | None = None,
+        prior_covariance: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Condition every model on the observations (eqs. 8-10, Joseph form).
+
+        Shape:
+            ``s_obs`` ``(*B, M, T)``, ``y_obs`` ``(*B, T, D)``, priors ``(*B, M, m)``/``(*B, M, m, m)``;
+            returns ``mu`` ``(*B, M, m)``, ``Sigma`` ``(*B, M, m, m)``, ``nis`` ``(*B, M)``.
+        """
+        self._check_obs(y_obs)
+        H, b = self.basis(s_obs)
+        mu = self.prior_mean if prior_mean is None else prior_mean
+        Sigma = self.prior_covariance if prior_covariance is None else prior_covariance
+        noise = self.noise_covariance if noise is None else noise
+        return _condition(mu, Sigma, H, b, noise, y_obs.unsqueeze(-3), process_noise)
+
+    def predict_mean_var(
+        self,
+        s: torch.Tensor,
+        prior_mean: torch.Tensor | None = None,
+        prior_covariance: torch.Tensor | None = None,
+        observation_noise: bool = True,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and per-sample variance of every model. Shape: ``s`` ``(*B, M, T)``; returns ``(*B, M, T, D)``."""
+        H, b = self.basis(s)
+        mu = self.prior_mean if prior_mean is None else prior_mean
+        Sigma = self.prior_covariance if prior_covariance is None else prior_covariance
+        return linear_gaussian_mean_var(H, b, mu, Sigma, self.noise_covariance if observation_noise else None)
