@@ -58,6 +58,7 @@ def test_round_trip_exact(tmp_path):
         values = (torch.randn(T, 3, dtype=torch.float64) * 40).to(dtype)
         rec = Recording(times, values, ("hip_flexion_r", "arm_flex_r", "knee_angle_r"), 100.0, "s", "trial")
         path = write_mot(tmp_path / "out.mot", rec)
+        assert path.stat().st_mode & 0o777 != 0o600  # not the mode of a temporary file
         back = read_mot(path, dtype=dtype)
         assert back.joint_names == rec.joint_names and back.rate == 100.0
         assert torch.equal(back.values, rec.values)

@@ -103,3 +103,31 @@ def test_validation_errors_name_the_source():
         Recording(times, torch.zeros(4, 1), ("a",), 100.0, segments=[Segment(1, 5, "x")])
     with pytest.raises(ValueError, match="start < end"):
         Segment(3, 3, "x")
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    steps=st.lists(st.floats(0.001, 0.05), min_size=2, max_size=60),
+    new_rate=st.floats(5.0, 400.0),
+    seed=st.integers(0, 2**16),
+)
+def test_resample_property_irregular_times(steps, new_rate, seed):
+    times = torch.tensor(np.concatenate([[0.0], np.cumsum(steps)]), dtype=torch.float64)
+    values = torch.from_numpy(np.random.default_rng(seed).normal(size=(len(times), 2)))
+    T = len(times)
+    rec = Recording(times, values, ("a", "b"), 100.0, segments=[Segment(0, T, "x"), Segment(T // 2, T, "y")])
+    out = rec.resample(new_rate)
+    assert float(out.times[-1]) <= float(times[-1]) + 1e-9 and float(out.times[-1]) > float(times[-1]) - 1 / new_rate
+    for d in range(2):
+        np.testing.assert_allclose(out.values[:, d].numpy(), np.interp(out.times.numpy(), times.numpy(), values[:, d].numpy()), atol=1e-9)
+    assert (out.segments[0].start, out.segments[0].end) == (0, len(out))
+    for old, new in zip(rec.segments, out.segments):
+        assert 0 <= new.start < new.end <= len(out)
+        span = out.times[new.start : new.end]
+        t0, t1 = float(times[old.start]), float(times[old.end - 1])
+        if t1 - t0 >= 1 / new_rate:  # long enough to hold a new sample: it holds exactly those in its span
+            assert float(span[0]) >= t0 - 1e-9 and float(span[-1]) <= t1 + 1e-9

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,8 +35,11 @@ class Segment:
     speed: float | None = None
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.start, int) and isinstance(self.end, int)):
-            raise TypeError(f"Segment start/end must be ints, got {self.start!r}, {self.end!r}")
+        try:  # accept numpy / 0-d tensor integers, store plain ints
+            object.__setattr__(self, "start", operator.index(self.start))
+            object.__setattr__(self, "end", operator.index(self.end))
+        except TypeError:
+            raise TypeError(f"Segment start/end must be integers, got {self.start!r}, {self.end!r}") from None
         if not 0 <= self.start < self.end:
             raise ValueError(f"Segment needs 0 <= start < end, got start={self.start}, end={self.end}")
 
