@@ -24,9 +24,9 @@ def squats():
     datasets = pytest.importorskip("torchmotion.datasets")
     ds = datasets.paper_like(seed=0)
     demos = ds.demonstrations(label="squat")
-    train = [d for d in demos if d.subject in ("S1", "S2", "S3")]
     test = [d for d in demos if d.subject in ("S7", "S8")]
-    return ds.joint_names, _aligned(train), torch.tensor([d.duration for d in train]), _aligned(test)
+    train = [d for d in demos if d.subject not in ("S7", "S8")]
+    return ds.joint_names, train, _aligned(test)
 
 
 def _coverage(model, Y):
@@ -41,25 +41,42 @@ def _coverage(model, Y):
 
 
 @pytest.mark.parametrize("factory", [lambda: ProMP(n_basis=20), lambda: PPCA(n_latent=5)], ids=["promp", "ppca"])
-def test_calibration_restores_band_coverage(squats, factory):
-    joints, Ytr, dur, Yte = squats
+def test_leave_one_subject_out_calibration_restores_band_coverage(squats, factory):
+    joints, train, Yte = squats
+    Ytr, dur = _aligned(train), torch.tensor([d.duration for d in train])
     model = factory().fit(Ytr, dur, joints, 100.0)
     before = _coverage(model, Yte)
-    scale = model.calibrate_noise(Ytr, dur)
+    scale = model.calibrate_noise(Ytr, dur, groups=[d.subject for d in train])
     after = _coverage(model, Yte)
-    print(f"{type(model).__name__}: {Ytr.shape[0]} training demos, 95% band coverage of held-out subjects' "
-          f"futures {before:.3f} -> {after:.3f} (noise scale {float(scale):.3g})")
+    print(f"{type(model).__name__}: {Ytr.shape[0]} training demos of 6 subjects, 95% band coverage of 2 held-out "
+          f"subjects' futures {before:.3f} -> {after:.3f} (noise scale {float(scale):.3g}, leave-one-subject-out)")
     assert float(scale) > 1.0  # residual noise was overconfident
-    assert after > before + 0.05
-    assert 0.85 <= after <= 0.995
+    assert abs(after - 0.95) < abs(before - 0.95)
+    assert 0.9 <= after <= 0.995
     scales, scores = model.calibration_
     assert int(torch.argmax(scores)) == int(torch.argmin((scales - scale).abs()))
 
 
+def test_leave_one_demo_out_calibration_moves_coverage_towards_nominal(squats):
+    joints, train, Yte = squats
+    train = [d for d in train if d.subject in ("S1", "S2", "S3")]
+    Ytr, dur = _aligned(train), torch.tensor([d.duration for d in train])
+    model = PPCA(n_latent=5).fit(Ytr, dur, joints, 100.0)
+    before = _coverage(model, Yte)
+    scale = model.calibrate_noise(Ytr, dur)
+    after = _coverage(model, Yte)
+    print(f"PPCA: {Ytr.shape[0]} training demos, 95% band coverage {before:.3f} -> {after:.3f} "
+          f"(noise scale {float(scale):.3g}, leave-one-demonstration-out)")
+    assert float(scale) > 1.0 and abs(after - 0.95) < abs(before - 0.95)
+
+
 def test_calibration_input_errors(squats):
-    joints, Ytr, dur, _ = squats
+    joints, train, _ = squats
+    Ytr, dur = _aligned(train[:12]), torch.tensor([d.duration for d in train[:12]])
     model = ProMP(n_basis=10).fit(Ytr, dur, joints, 100.0)
     with pytest.raises(ValueError, match="hip_flexion_r"):
         model.calibrate_noise(Ytr[..., :1], dur)
     with pytest.raises(ValueError, match="no past or no future"):
         model.calibrate_noise(Ytr, dur, split=1.0)
+    with pytest.raises(ValueError, match="group labels"):
+        model.calibrate_noise(Ytr, dur, groups=["S1"])

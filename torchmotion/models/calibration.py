@@ -42,8 +42,12 @@ def leave_one_out_scores(
     split: float = 0.5,
     n_past: int = 10,
     n_future: int = 20,
+    groups: list | None = None,
 ) -> torch.Tensor:
     """Summed leave-one-out predictive log-density of the futures for each candidate scale.
+
+    ``groups`` (one label per demonstration, e.g. the subject) leaves a whole group out at a time, which
+    also accounts for the spread between groups; by default each demonstration is its own group.
 
     Shape:
         ``demos`` ``(n, N, D)``, ``scales`` ``(A,)``; returns ``(A,)``.
@@ -69,20 +73,26 @@ def leave_one_out_scores(
     if durations.shape != (n,):
         raise ValueError(f"calibrate_noise: {durations.numel()} durations for {n} demonstrations")
     scales = scales.to(demos.dtype)
-    idx = torch.arange(n)
+    groups = list(range(n)) if groups is None else list(groups)
+    if len(groups) != n:
+        raise ValueError(f"calibrate_noise: {len(groups)} group labels for {n} demonstrations")
     total = torch.zeros_like(scales)
-    for i in range(n):
-        keep = torch.cat([idx[:i], idx[i + 1 :]]) if n > 1 else idx
+    for group in dict.fromkeys(groups):
+        out = torch.tensor([g == group for g in groups])
+        keep = (~out).nonzero().reshape(-1)
+        if keep.numel() == 0:
+            raise ValueError("calibrate_noise: leaving one group out leaves no demonstrations to fit")
         sub = type(model)(**model.config()).fit(
             demos[keep], durations[keep], model.joint_names, model.rate, **model._fit_options
         )
         Hp, bp = sub.basis(grid[past])
         Hf, bf = sub.basis(grid[future])
         noise = sub.noise_covariance * scales[:, None]  # (A, D)
-        mu, Sigma, _ = condition(sub.prior_mean, sub.prior_covariance, Hp, bp, noise, demos[i, past])
-        mean, var = linear_gaussian_mean_var(Hf, bf, mu, Sigma, noise)  # (A, F, D)
-        y = demos[i, future]
-        total = total - 0.5 * (((y - mean) ** 2) / var + var.log() + math.log(2 * math.pi)).sum((-2, -1))
+        held = demos[out]  # (h, N, D), conditioned for all scales at once: (h, A, ...)
+        mu, Sigma, _ = condition(sub.prior_mean, sub.prior_covariance, Hp, bp, noise, held[:, None, past])
+        mean, var = linear_gaussian_mean_var(Hf, bf, mu, Sigma, noise)  # (h, A, F, D)
+        y = held[:, None, future]
+        total = total - 0.5 * (((y - mean) ** 2) / var + var.log() + math.log(2 * math.pi)).sum((0, -2, -1))
     return total
 
 
@@ -94,20 +104,22 @@ def calibrate_noise_scale(
     split: float = 0.5,
     n_past: int = 10,
     n_future: int = 20,
+    groups: list | None = None,
 ) -> torch.Tensor:
-    """The noise scale maximising :func:`leave_one_out_scores` (default grid ``10^[-1, 4]``, 51 values).
+    """The noise scale maximising :func:`leave_one_out_scores` (default grid ``10^[-1, 4]``, 41 values).
 
     Args:
         model: a fitted model (its class, config and fit method are reused for each left-out refit).
         demos: the training demonstrations ``(n, N, D)`` (same grid as the fit). durations: their durations.
         scales: candidate scales. split, n_past, n_future: the past/future partition of the phase grid.
+        groups: optional label per demonstration (e.g. subject): leave one group out instead of one demo.
 
     Returns:
         The chosen scale (0-dim tensor). ``model.calibration_`` holds ``(scales, scores)``.
     """
     if scales is None:
-        scales = torch.logspace(-1, 4, 51, dtype=torch.float64)
-    scores = leave_one_out_scores(model, demos, durations, scales, split, n_past, n_future)
+        scales = torch.logspace(-1, 4, 41, dtype=torch.float64)
+    scores = leave_one_out_scores(model, demos, durations, scales, split, n_past, n_future, groups)
     model.calibration_ = (scales, scores)
     best = int(torch.argmax(scores))
     return scales[best].clone()

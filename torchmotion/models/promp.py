@@ -146,7 +146,11 @@ class ProMP(TrajectoryModel):
         grid = torch.linspace(0, 1, N, dtype=torch.float64)
         Phi, _ = promp_basis(grid, centers, self.width)  # (N, K)
         # Ridge regression per demonstration and joint (masked normal equations; exact ridge when complete).
-        G = torch.einsum("ntd,tk,tl->ndkl", O, Phi, Phi) + self.ridge * torch.eye(K, dtype=torch.float64)
+        ridge = self.ridge * torch.eye(K, dtype=torch.float64)
+        if mask is None:  # one shared normal matrix
+            G = Phi.mT @ Phi + ridge
+        else:
+            G = torch.einsum("ntd,tk,tl->ndkl", O, Phi, Phi) + ridge
         rhs = torch.einsum("ntd,tk->ndk", O * Y, Phi)
         w = torch.cholesky_solve(rhs.unsqueeze(-1), torch.linalg.cholesky(G)).squeeze(-1)  # (n, D, K)
         weights = w.reshape(n, D * K)
