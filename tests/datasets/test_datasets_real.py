@@ -101,3 +101,33 @@ def test_missing_folder_is_clear(tmp_path):
         opencap_expert1(tmp_path)
     with pytest.raises(DataFileNotFoundError, match="cmu-mocap6"):
         cmu_mocap6(tmp_path)
+
+
+def test_every_label_file_agrees_with_mocap6_mat(shared_data):
+    from torchmotion.data import CMU_ACTIONS, read_cmu_labels
+
+    mat = {r.trial: r for r in cmu_mocap6_10fps(shared_data).recordings}
+    files = sorted((shared_data / "cmu-mocap6" / "truelabels").glob("*.txt"))
+    assert [f.stem for f in files] == sorted(mat)  # 14_06 too: its labels are here, its AMC file is not
+    for path in files:
+        labels = read_cmu_labels(path)
+        frames = mat[path.stem]
+        # MakeDataset.m drops block 0 (for the autoregressive Xprev): frame t of the .mat is label t + 1
+        rebuilt = [s.label for s in frames.segments for _ in range(s.end - s.start)]
+        assert rebuilt == [CMU_ACTIONS[k - 1] for k in labels[1:].tolist()]
+        assert labels.shape[0] == len(frames) + 1 and float(frames.times[0]) == 0.1
+
+
+def test_shipped_angles_match_mocap6_mat_block_means(shared_data):
+    """Independent check of the AMC reading and the subset: mocap6.mat's own preprocessing of the same channels
+    (mean removed, 12-frame block means, block 0 dropped) reproduced from the shipped 120 Hz values."""
+    mat = {r.trial: r for r in cmu_mocap6_10fps(shared_data).recordings}
+    for rec in cmu_mocap6(rate=None).recordings:
+        reference = mat[rec.trial]
+        for channel in ("lowerback_rx", "rtibia_rx", "ltibia_rx"):
+            x = rec.select(channel).values[:, 0].double().numpy()
+            x = x - x.mean()
+            n_full = len(x) // 12
+            blocks = x[: n_full * 12].reshape(n_full, 12).mean(1)
+            expected = reference.select(channel).values[: n_full - 1, 0].double().numpy()
+            np.testing.assert_allclose(blocks[1:], expected, atol=1e-3)

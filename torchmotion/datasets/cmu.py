@@ -115,7 +115,10 @@ def _shipped(channels: Sequence[str] | str | None, rate: float | None) -> Motion
 def cmu_mocap6_10fps(root: str | Path | None = None) -> MotionDataset:
     """``mocap6.mat``: all six routines (14_06 included) as 12 zero-mean channels block-averaged to 10 Hz.
 
-    Channel names follow the AMC naming (``lowerback.rx`` -> ``lowerback_rx``); one label per frame.
+    Channel names follow the AMC naming (``lowerback.rx`` -> ``lowerback_rx``); one label per frame. The upstream
+    ``MakeDataset.m`` averages blocks of 12 AMC frames (block k = frames 12k..12k+11, the last block partial) and
+    drops block 0 (for its autoregressive ``Xprev``), so frame t here is block t + 1 and its time is set to the
+    block's start, ``(t + 1) / 10`` s; its label is ``truelabels`` entry t + 1.
 
     Args:
         root: the shared data root holding ``cmu-mocap6/`` (or that folder); None: the default root.
@@ -139,7 +142,7 @@ def cmu_mocap6_10fps(root: str | Path | None = None) -> MotionDataset:
         labels = torch.as_tensor(np.atleast_1d(seq.TrueZ).astype(np.int64))
         trial = str(seq.filename)
         recording = Recording(
-            times=torch.arange(X.shape[0], dtype=torch.float64) / 10.0,
+            times=(torch.arange(X.shape[0], dtype=torch.float64) + 1) / 10.0,
             values=torch.from_numpy(X).float(),
             joint_names=names,
             rate=10.0,

@@ -152,7 +152,7 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
     Generative model, per demonstration of label ``a`` (pseudo-code)::
 
         v = 1 + subject_z * 0.045 + trial_z * 0.043, rescaled so that Var(v) over all 188 squat/stoop demos
-            = 0.0038691 (ddof=1) and mean 1                               # phase speed
+            = 0.0038691 (ddof=1) and mean 1 (before durations are rounded to whole samples)  # phase speed
         duration = T_nom[a] / v ; n = round(duration * 100) + 1
         s_k = tau_k + a1/pi sin(pi tau_k) + a2/(2 pi) sin(2 pi tau_k)     # true phase, tau_k = k/(n-1)
               (a1, a2: subject timing shape, std 0.12/0.08, plus trial std 0.05/0.04)
