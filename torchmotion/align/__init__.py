@@ -1,1 +1,6 @@
-"""torchmotion.align (see DESIGN.md section 2)."""
+"""torchmotion.align: formatting demonstrations (DESIGN.md section 4): DTW segmentation, local time warping,
+NLAAF / DBA averaging."""
+
+from torchmotion.align.segment import Match, segment
+
+__all__ = ["Match", "segment"]

@@ -123,4 +123,9 @@ def local_cost_matrix(query: torch.Tensor, reference: torch.Tensor) -> torch.Ten
     Shape:
         query ``(*B, Tq, D)``, reference ``(*B, Tr, D)`` -> ``(*B, Tq, Tr)``.
     """
-    return (query.unsqueeze(-2) - reference.unsqueeze(-3)).square().sum(-1)
+    # one joint at a time: a reduction over a tiny trailing D is slow, and this keeps memory at (*B, Tq, Tr)
+    d = None
+    for k in range(query.shape[-1]):
+        term = (query[..., :, None, k] - reference[..., None, :, k]).square()
+        d = term if d is None else d + term
+    return d
