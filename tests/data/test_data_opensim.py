@@ -148,5 +148,8 @@ def test_real_squats_round_trip(shared_data, tmp_path):
     rec = read_mot(shared_data / "opencap-expert1" / "squats1.mot")
     assert rec.values.shape == (1302, 35) and rec.rate == 100.0
     assert {"hip_flexion_r", "arm_flex_r", "knee_angle_r"} <= set(rec.joint_names)
+    reference = np.loadtxt(shared_data / "opencap-expert1" / "squats1.mot", skiprows=11)  # independent parse
+    np.testing.assert_allclose(rec.values.double().numpy(), reference[:, 1:], rtol=1e-6, atol=1e-5)
+    np.testing.assert_array_equal(rec.times.numpy(), reference[:, 0])
     back = read_mot(write_mot(tmp_path / "squats1.mot", rec))
     assert torch.equal(back.values, rec.values) and back.joint_names == rec.joint_names
