@@ -76,6 +76,8 @@ class TuningSystem(L.LightningModule):
         conditioning_every: conditioning step in phase (the study's 5 %).
         levels: progress levels reported separately.
         figures: log a figure of predictions with bands at every validation epoch (TensorBoard only).
+        stride: the data's sample stride (linked from the data module by ``train/tune.py``); export turns the
+            tuned per-kept-step ``Q`` into a per-sample one with it.
 
     Shape:
         batches are :class:`~torchmotion.training.objective.Episode` s; see there.
@@ -96,6 +98,7 @@ class TuningSystem(L.LightningModule):
         conditioning_every: float = 0.05,
         levels: Sequence[float] = (0.2, 0.5, 0.8),
         figures: bool = True,
+        stride: int = 1,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()

@@ -1,0 +1,81 @@
+"""``torchmotion fit`` and ``torchmotion export`` end to end on tiny data."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchmotion.cli import main
+
+L = pytest.importorskip("lightning.pytorch")
+
+
+def _tiny_database():
+    from torchmotion.models import MotionDatabase
+
+    g = torch.Generator().manual_seed(0)
+    s = torch.linspace(0, 1, 20, dtype=torch.float64)
+    base = torch.stack([60 * torch.sin(math.pi * s), 30 * torch.sin(math.pi * s) ** 2], -1)
+    demos = {}
+    for k, (label, amp) in enumerate((("squat", 1.0), ("stoop", 0.5))):
+        x = amp * base + torch.randn(8, 1, 2, generator=g, dtype=torch.float64) * 3
+        x = x + torch.randn(8, 20, 2, generator=g, dtype=torch.float64) * 0.5
+        demos[label] = (x, torch.full((8,), 1.9 + 0.2 * k, dtype=torch.float64))
+    db = MotionDatabase.from_aligned(demos, model="ppca", joint_names=("hip", "arm"), rate=10.0, n_latent=2)
+    return db, demos
+
+
+def _tuned_checkpoint(tmp_path, stride=1):
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from torchmotion.training.pairs import PairDataset, collate_pairs
+    from torchmotion.training.system import TuningSystem
+
+    db, demos = _tiny_database()
+    pairs = PairDataset([(x[i], k, 10.0) for k, (x, _) in enumerate(demos.values()) for i in range(3)])
+    loader = torch.utils.data.DataLoader(pairs, batch_size=6, collate_fn=collate_pairs)
+    system = TuningSystem(lr=0.2, figures=False, stride=stride,
+                          tune=("q", "p0", "r_scale", "rho_cond", "obs_noise_scale"))
+    system.set_database(db)
+    ckpt = ModelCheckpoint(dirpath=tmp_path / "ckpt", save_last=True)
+    L.Trainer(max_steps=2, enable_progress_bar=False, enable_model_summary=False, logger=False,
+              callbacks=[ckpt], limit_val_batches=0, default_root_dir=tmp_path).fit(system, loader)
+    return tmp_path / "ckpt" / "last.ckpt", system, db
+
+
+def test_export_database_holds_the_tuned_values(tmp_path):
+    from torchmotion.models import MotionDatabase
+    from torchmotion.training.export import load_tuned
+
+    ckpt, system, db = _tuned_checkpoint(tmp_path, stride=2)
+    tuned = system.noise.values()
+    assert tuned.obs_noise_scale != 1.0
+    out = tmp_path / "tuned.pt"
+    assert main(["export", "--checkpoint", str(ckpt), "--out", str(out)]) == 0
+    plain = MotionDatabase.load(out)  # an ordinary database file for every reader
+    assert plain.names == ["squat", "stoop"]
+    for before, after in zip(db.models, plain.models):
+        assert float(after.noise_scale) == pytest.approx(float(before.noise_scale) * tuned.obs_noise_scale, rel=1e-9)
+        assert torch.equal(after.prior_mean.double(), before.prior_mean.double())
+    database, online = load_tuned(out)
+    assert online.process_noise == pytest.approx(tuned.q / 2, rel=1e-9)  # per sample: tuned with stride 2
+    assert online.initial_variance == pytest.approx(tuned.p0, rel=1e-9)
+    assert online.noise_scale == pytest.approx(tuned.r_scale, rel=1e-9)
+    assert online.conditioning_noise == pytest.approx(tuned.rho_cond**2, rel=1e-9)
+    assert online.gamma == pytest.approx(tuned.gamma, rel=1e-9)
+
+
+def test_export_rejects_corrupt_and_foreign_files(tmp_path, capsys):
+    db, _ = _tiny_database()
+    foreign = tmp_path / "db.pt"
+    db.save(foreign)
+    assert main(["export", "--checkpoint", str(foreign), "--out", str(tmp_path / "x.pt")]) == 2
+    err = capsys.readouterr().err
+    assert "not a torchmotion tuning checkpoint" in err and "database file" in err
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"\x00not a checkpoint at all")
+    assert main(["export", "--checkpoint", str(junk), "--out", str(tmp_path / "x.pt")]) == 2
+    assert "junk.ckpt: not a readable PyTorch checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "x.pt").exists()
