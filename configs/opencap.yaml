@@ -21,8 +21,8 @@ segmentation:
     squat: [squats1, squatsAsym1]
     sit_to_stand: [STS1, STSAsym1, STSFast1, STSweakLegs1]
   references:                # one manually segmented repetition per motion: trial, start and end (s)
-    squat: {trial: squats1, start: 0.30, end: 2.40}
-    sit_to_stand: {trial: STS1, start: 0.80, end: 2.90}
+    squat: {trial: squats1, start: 0.25, end: 2.35}
+    sit_to_stand: {trial: STS1, start: 0.55, end: 3.00}
 models:
   ppca: {n_latent: 5}
   promp: {n_basis: 20}

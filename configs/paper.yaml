@@ -37,5 +37,5 @@ evaluation:
 quick:                      # --quick: under two minutes on a 2-core machine
   evaluation: {folds: 2, max_recordings: 4, mhe: false}
 tiny:                       # the test suite's smoke run (applied after quick)
-  evaluation: {folds: 1, max_recordings: 1, max_train_demos: 6, figures: false, lifting: false,
+  evaluation: {folds: 1, max_recordings: 1, max_train_demos: 8, figures: false, lifting: false,
                iekf_runs: false, baselines: [hold_last, model_mean, oracle, nn_dtw]}

@@ -23,6 +23,7 @@ __all__ = [
     "hold_last",
     "future_phases",
     "model_mean_prediction",
+    "predictive_mean_std",
     "conditioning_indices",
     "conditioned_prediction",
 ]
@@ -101,8 +102,24 @@ def future_phases(onset: int, current: int, speed: float, duration: float, rate:
     if speed <= 0 or not math.isfinite(speed):
         return torch.zeros(0, dtype=torch.float64)
     last = onset + duration * rate / speed  # sample index at which s = 1
-    k = torch.arange(current + 1, int(math.floor(last + 1e-9)) + 1, dtype=torch.float64)
+    stop = max(int(current) + 1, int(math.floor(last + 1e-9)) + 1)  # empty when the phase is already past 1
+    k = torch.arange(int(current) + 1, stop, dtype=torch.float64)
     return speed * (k - onset) / rate / duration
+
+
+def predictive_mean_std(model, phases: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. 4 mean and marginal std of ``model`` at ``phases`` (empty ``(0, D)`` when there are none).
+
+    Shape:
+        phases (L,) -> (L, D), (L, D).
+    """
+    dtype = model.prior_mean.dtype
+    if phases.numel() == 0:
+        empty = torch.zeros(0, len(model.joint_names), dtype=dtype)
+        return empty, empty.clone()
+    with torch.no_grad():
+        mean, var = model.predict_mean_var(phases.to(dtype).clamp(0.0, 1.0))
+    return mean, var.clamp_min(0).sqrt()
 
 
 def model_mean_prediction(model, phases: torch.Tensor) -> torch.Tensor:
@@ -167,5 +184,5 @@ def conditioned_prediction(
             model, n = model.condition(s_obs, observed[i : i + 1].to(dtype), process_noise=process_noise)
             values.append(torch.as_tensor(n).reshape(()))
         nis = torch.stack(values) if values else None
-        mean, var = model.predict_mean_var(phases_future.to(dtype))
-    return mean, var.clamp_min(0).sqrt(), nis
+    mean, std = predictive_mean_std(model, phases_future)
+    return mean, std, nis

@@ -68,34 +68,58 @@ def online_config(cfg: dict):
         raise ConfigError(f"{cfg['_path']}: online: {error}") from None
 
 
-def run_streams(db, streams, ocfg) -> tuple[list[dict], float]:
-    """Play the streams through one batched :class:`MotionPredictor` run.
+def run_streams(db, streams, ocfg, levels) -> tuple[list[dict], float]:
+    """Play the streams through one batched :class:`MotionPredictor`, step by step.
 
     Streams are padded to a common length by repeating their last sample; each result is cut back to its own
-    length (streams are independent, so the padding cannot change what happened before it).
+    length (streams are independent, so the padding cannot change what happened before it). Whenever the
+    selected model's phase of an active motion first reaches a level, the predictor's own conditioned latent
+    distribution ``(mu, Sigma)`` is kept (a *snapshot*): the framework's prediction at that instance is exactly
+    what the running predictor would output.
 
     Returns:
         Per stream a dict of tensors ``active (T,)``, ``onset (T,)``, ``phase (T, M)``, ``speed (T, M)``,
-        ``log_posterior (T, M)``, ``selected (T,)``; and the wall time per sample and stream in seconds.
+        ``log_posterior (T, M)``, ``selected (T,)`` and ``snapshots`` {(onset, level): {...}}; and the wall
+        time of one batched step divided by the number of streams, in seconds.
     """
     from torchmotion.online import MotionPredictor
 
     dtype = db.models[0].prior_mean.dtype
     lengths = [s.values.shape[0] for s in streams]
-    T = max(lengths)
-    Y = torch.stack([torch.cat([s.values, s.values[-1:].expand(T - s.values.shape[0], -1)]) for s in streams])
+    T, B = max(lengths), len(streams)
+    Y = torch.stack([torch.cat([s.values, s.values[-1:].expand(T - s.values.shape[0], -1)]) for s in streams]).to(dtype)
     predictor = MotionPredictor(db, ocfg)
-    start = time.perf_counter()
+    lv = torch.tensor([float(x) for x in levels], dtype=dtype)
+    done = torch.zeros(B, len(lv), dtype=torch.bool)
+    snapshots: list[dict] = [{} for _ in streams]
+    keep = ("active", "onset", "phase", "speed", "log_posterior", "selected")
+    trace = {name: [] for name in keep}
+    step_time = 0.0
     with torch.no_grad():
-        out = predictor.run(Y.to(dtype))
-    elapsed = time.perf_counter() - start
+        state = predictor.initial_state(B)
+        for t in range(T):
+            t0 = time.perf_counter()
+            out, state = predictor.step(Y[:, t], state)
+            step_time += time.perf_counter() - t0
+            for name in keep:
+                trace[name].append(getattr(out, name))
+            done = done & ~out.detected[:, None]
+            sel = out.selected.clamp_min(0)
+            phase_sel = torch.nan_to_num(out.phase.gather(-1, sel[:, None])[:, 0], nan=-1.0)
+            hit = out.active[:, None] & (phase_sel[:, None] >= lv[None, :] - 1e-9) & ~done
+            for b, j in torch.nonzero(hit).tolist():
+                snapshots[b][(int(out.onset[b]), float(lv[j]))] = {
+                    "t": t, "selected": int(sel[b]), "mu": state.mu[b].clone(), "Sigma": state.Sigma[b].clone(),
+                    "speed": float(out.speed[b, sel[b]]), "onset_time": float(out.onset_time[b]),
+                    "nis": float(out.nis[b]), "log_posterior": out.log_posterior[b].clone()}
+            done = done | hit
+    stacked = {name: torch.stack(trace[name], 0) for name in keep}  # (T, B, ...)
     results = []
     for b, n in enumerate(lengths):
-        results.append({
-            name: getattr(out, name)[b, :n].detach()
-            for name in ("active", "onset", "phase", "speed", "log_posterior", "selected")
-        })
-    return results, elapsed / (T * len(streams))
+        r = {name: stacked[name][:n, b] for name in keep}
+        r["snapshots"] = {k: v for k, v in snapshots[b].items() if v["t"] < n}
+        results.append(r)
+    return results, step_time / (T * B)
 
 
 @dataclass
@@ -126,6 +150,17 @@ def run_experiments(cfg: dict, progress: bool = True, data=None) -> RunState:
         progress: draw the stderr progress bar over folds.
         data: an already loaded dataset (tests); default loads the config's.
     """
+    # The predictor's steps are many tiny ops: intra-op threads only add synchronisation (20x slower measured on
+    # a loaded 2-core machine), so the run uses one thread and restores the caller's setting afterwards.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _run(cfg, progress, data)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run(cfg: dict, progress: bool, data) -> RunState:
     from torchmotion.evaluation.instances import evaluate_streams
     from torchmotion.evaluation.lifting import evaluate_lifting
     from torchmotion.evaluation.phase_runs import evaluate_phase_runs
@@ -150,7 +185,7 @@ def run_experiments(cfg: dict, progress: bool = True, data=None) -> RunState:
             db = cache[key]
             if fold.streams:
                 bar.draw(f"fold {fold.name} {kind}: streams")
-                outputs, per_sample = run_streams(db, fold.streams, ocfg)
+                outputs, per_sample = run_streams(db, fold.streams, ocfg, ev["levels"])
                 state.time(kind, "predictor_step", per_sample)
                 evaluate_streams(state, kind, fold, db, outputs, ocfg)
                 if ev.get("iekf_runs", True):

@@ -68,6 +68,7 @@ def load_dataset(cfg: dict):
                 raise ConfigError(
                     f"{cfg['_path']}: opencap-expert1 recordings not found; set dataset.root or TORCHMOTION_DATA"
                 )
+            options.setdefault("columns", cfg.get("joints"))
             data = datasets.opencap_expert1(root, **options)
         elif name == "cmu_mocap6":
             data = datasets.cmu_mocap6(root, **options)  # root None = the shipped subset

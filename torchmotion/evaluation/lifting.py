@@ -61,11 +61,10 @@ def evaluate_lifting(state, kind: str, fold, db, ocfg) -> None:
             truth = Y[c + 1 :]
             mean, std, _ = B.conditioned_prediction(model, phases_obs, Y[: c + 1], float(phases_obs[-1]), future,
                                                     rho2, every)
-            with torch.no_grad():
-                m_mean, m_var = model.predict_mean_var(future.to(model.prior_mean.dtype))
+            m_mean, m_std = B.predictive_mean_std(model, future)
             records.append({
                 "fold": fold.name, "demo": k, "level": level, "selected": names[sel], "correct": names[sel] == "lift",
                 "framework": M.prediction_score(mean, truth, std),
-                "model_mean": M.prediction_score(m_mean, truth, m_var.clamp_min(0).sqrt()),
-                "hold_last": M.prediction_score(B.hold_last(Y[c], truth.shape[0]), truth),
+                "model_mean": M.prediction_score(m_mean, truth, m_std),
+                "hold_last": M.prediction_score(B.hold_last(Y[c], min(truth.shape[0], future.shape[0])), truth),
             })

@@ -174,8 +174,10 @@ def render_markdown(s: dict) -> str:
                   "demonstration (it needs no onset or phase estimate). NLPD: mean negative log predictive density per "
                   "element (nats); coverage: share of true samples inside the predicted 95 % band (the study did not "
                   "report calibration).\n")
-        rows = [[title[k], _f(K[k]["timing_ms"].get("conditioning_and_prediction"), 3), STUDY["conditioning_ms"][k]] for k in kinds]
-        md.append(_table(["model", "conditioning + prediction per instance (ms)", "study: conditioning (ms)"], rows))
+        rows = [[title[k], _f(K[k]["timing_ms"].get("prediction_of_remainder"), 3),
+                 _f(K[k]["timing_ms"].get("oracle_conditioning_and_prediction"), 3), STUDY["conditioning_ms"][k]] for k in kinds]
+        md.append(_table(["model", "predicting the remainder (ms)", "oracle: up to 16 conditionings + prediction (ms)",
+                          "study: one conditioning (ms)"], rows))
 
     kinds = [k for k in all_kinds if "lifting" in K[k]]
     if kinds:
@@ -197,7 +199,7 @@ def render_markdown(s: dict) -> str:
     else:
         for d in losses:
             md.append(f"- {title[d['model']]}, {lv(d['level'])}, {d['metric']}: framework {_f(d['framework'])} vs "
-                      f"{d['baseline']} {_f(d['baseline_value'])} (gap {_f(d['gap'])})\n")
+                      f"{d['baseline']} {_f(d['baseline_value'])} (gap {_f(d['gap'])})")
     if s.get("figures"):
         md.append("\n## Figures\n")
         for f in s["figures"]:

@@ -1,0 +1,46 @@
+# End-to-end tuning of the noise parameters on one fold of the embedded paper-like dataset.
+# Run:   python train/tune.py fit --config configs/tune.yaml [--data.fold 3] [--trainer.max_epochs 20]
+# Score: python train/tune.py test --config configs/tune.yaml --ckpt_path runs/tune/fold0/version_0/checkpoints/last.ckpt
+# Export: torchmotion export --checkpoint .../last.ckpt --out checkpoints/tuned_fold0.pt
+# Settings printed with their defaults by: python train/tune.py fit --print_config
+seed_everything: 0
+trainer:
+  accelerator: cpu
+  strategy: auto            # e.g. ddp_spawn (gloo on CPU processes) with devices: 2
+  devices: 1
+  num_nodes: 1
+  max_epochs: 12
+  log_every_n_steps: 1
+  enable_progress_bar: false
+  num_sanity_val_steps: 0
+  logger:
+    class_path: lightning.pytorch.loggers.TensorBoardLogger
+    init_args: {save_dir: runs/tune, name: fold0}
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args: {monitor: val/loss, mode: min, save_last: true, save_top_k: 1}
+model:
+  database: null            # null: the fold's database, learned by the data module on the training subjects
+  initial: null             # null: the study's hand-set values (Q 1e-4, P0 0.0038691, rho_cond^2 0.001, R = sigma_avg^2)
+  tune: [q, p0, r_scale, rho_cond, obs_noise_scale]
+  cross_entropy_weight: 1.0
+  lr: 0.08
+  iekf_iterations: 3
+  max_intent_obs: 30
+  conditioning_every: 0.05
+  figures: true
+data:
+  dataset: paper_like
+  options: {seed: 0}
+  labels: [squat, stoop]
+  fold: 0                   # held-out subject = the fold-th sorted subject; models never see it, nor does tuning
+  n_tune: 1                 # tuning subjects (after the held-out one, cyclically); the rest train the models
+  model: ppca
+  model_options: {n_latent: 5}
+  align: ltw_nlaaf
+  n_samples: 100
+  batch_size: 8
+  progress_low: 0.15
+  progress_high: 0.85
+  levels: [0.2, 0.5, 0.8]
+  stride: 2                 # every 2nd sample (50 Hz) in the unrolled filter; Q is per kept sample
