@@ -79,3 +79,29 @@ def test_export_rejects_corrupt_and_foreign_files(tmp_path, capsys):
     assert main(["export", "--checkpoint", str(junk), "--out", str(tmp_path / "x.pt")]) == 2
     assert "junk.ckpt: not a readable PyTorch checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_fit_learns_a_database_from_a_minimal_config(tmp_path, capsys):
+    from torchmotion.models import MotionDatabase
+
+    config = tmp_path / "fit.yaml"
+    config.write_text("dataset: {name: paper_like, options: {seed: 1}}\nmodels: {promp: {n_basis: 8}}\n"
+                      "align: {method: linear, n_samples: 40}\nevaluation: {max_train_demos: 4}\n")
+    out = tmp_path / "db.pt"
+    assert main(["fit", "--config", str(config), "--model", "promp", "--subjects", "S1,S2", "--out", str(out)]) == 0
+    assert "learned promp models ['squat', 'stoop'] from 2 subject(s)" in capsys.readouterr().out
+    db = MotionDatabase.load(out)
+    assert db.names == ["squat", "stoop"] and db.rate == 100.0 and len(db.joint_names) == 2
+    assert type(db.models[0]).__name__ == "ProMP"
+
+
+def test_fit_errors_name_the_problem(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("dataset: {name: paper_like}\nmodel: {ppca: {}}\n")  # 'model' is not a key
+    assert main(["fit", "--config", str(bad), "--out", str(tmp_path / "x.pt")]) == 2
+    assert "unknown key 'model'" in capsys.readouterr().err
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("dataset: {name: paper_like}\n")
+    assert main(["fit", "--config", str(ok), "--subjects", "S1,S99", "--out", str(tmp_path / "x.pt")]) == 2
+    assert "['S99'] not in dataset" in capsys.readouterr().err
+    assert not (tmp_path / "x.pt").exists()

@@ -1,0 +1,41 @@
+"""``train/tune.py``: the LightningCLI script runs configs/tune.yaml and saves its config beside its checkpoints."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+import yaml
+
+from tests.conftest import REPO_ROOT
+
+pytest.importorskip("lightning.pytorch")
+
+
+def _tune_module():
+    spec = importlib.util.spec_from_file_location("tune_script", REPO_ROOT / "train" / "tune.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_tune_script_fits_and_saves_its_config_beside_the_checkpoints(tmp_path):
+    tune = _tune_module()
+    cli = tune.main([
+        "fit", "--config", str(REPO_ROOT / "configs" / "tune.yaml"),
+        "--trainer.max_epochs", "1", "--trainer.max_steps", "1",
+        f"--trainer.logger.init_args.save_dir={tmp_path}",
+        "--data.align", "linear", "--data.n_samples", "40", "--data.max_demos", "7", "--data.max_pairs", "3",
+        "--data.stride", "4", "--data.fold", "2", "--model.figures", "false",
+    ])
+    trainer = cli.trainer
+    assert trainer.global_step == 1
+    log_dir = tmp_path / "fold0" / "version_0"
+    saved = yaml.safe_load((log_dir / "config.yaml").read_text())
+    assert saved["data"]["fold"] == 2 and saved["data"]["stride"] == 4
+    assert cli.model.hparams.stride == 4  # given once, in data, and linked into the system
+    assert saved["trainer"]["strategy"] == "auto" and saved["trainer"]["devices"] == 1
+    checkpoints = sorted(p.name for p in (log_dir / "checkpoints").iterdir())
+    assert "last.ckpt" in checkpoints
+    assert cli.datamodule.split.test == "S3" and "S3" not in cli.datamodule.split.train
