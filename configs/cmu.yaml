@@ -4,8 +4,8 @@
 # Motions: the exercises present for both subjects. Leave one subject out: models learned from the other
 # subject's repetitions; the held-out subject's whole routines are the live streams (the exercises run straight
 # into each other, with no rests: a hard case for onset detection). The labels mark 0.1 s blocks holding
-# several repetitions: repetitions are segmented by DTW against one reference repetition per exercise, the
-# first repetition of its first training block (its length from the block's autocorrelation period).
+# several repetitions: repetitions are segmented by DTW against one reference repetition per exercise and subject,
+# the start of that subject's first block of it (its length from the block's first autocorrelation peak).
 name: cmu
 dataset:
   name: cmu_mocap6
@@ -21,8 +21,11 @@ segmentation:
   reference: autocorrelation # one repetition per exercise, cut from its first training block
   min_period_s: 0.6
   max_period_s: 3.0
+  options: {max_cost_ratio: 1.0}   # torchmotion.align.segment filters; the 11-channel routines need a looser
+                                   # cost bound than its default 0.25 to find most repetitions
 models:
-  ppca: {n_latent: 5}
+  ppca: {n_latent: 1}        # one training subject gives only 3-6 repetitions per exercise (PPCA needs
+                             # n_latent + 2); "auto" labels keep the exercises with enough in every fold
   promp: {n_basis: 20}
 align: {method: ltw_nlaaf, n_samples: 100}
 online: {}

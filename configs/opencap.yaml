@@ -24,7 +24,8 @@ segmentation:
     squat: {trial: squats1, start: 0.25, end: 2.35}
     sit_to_stand: {trial: STS1, start: 0.55, end: 3.00}
 models:
-  ppca: {n_latent: 5}
+  ppca: {n_latent: 3}        # 3, not the study's 5: a held-out squat trial leaves only 5 squat repetitions
+                            # (PPCA needs n_latent + 2 demonstrations)
   promp: {n_basis: 20}
 align: {method: ltw_nlaaf, n_samples: 100}
 online: {}

@@ -6,8 +6,9 @@ Three kinds of data arrive here:
   the segments are the formatted training demonstrations and the ground truth of the held-out streams;
 * raw trials without repetition labels (OpenCap): each trial's repetitions are segmented by DTW against one
   manually segmented reference repetition per motion (``segmentation.references``), as in paper III-A-1;
-* routines labelled in blocks of several repetitions (CMU): one reference repetition per exercise is cut from
-  its first training block (length = the block's autocorrelation period) and the blocks are segmented by DTW.
+* routines labelled in blocks of several repetitions (CMU): one reference repetition per exercise and subject
+  is cut from that subject's first block of it (length = the block's first autocorrelation peak) and the blocks
+  are segmented by DTW.
 
 Folds leave one subject out (``cv: subject``) or, for single-subject sets, one trial out (``cv: trial``).
 """
@@ -92,32 +93,26 @@ def autocorrelation_period(values: torch.Tensor, rate: float, low_s: float, high
     n = x.shape[0]
     spectrum = torch.fft.rfft(x, n=2 * n, dim=0)
     ac = torch.fft.irfft(spectrum * spectrum.conj(), dim=0)[:n].sum(-1)
-    lo, hi = max(1, int(low_s * rate)), min(n - 1, int(high_s * rate))
+    lo, hi = max(1, int(low_s * rate)), min(n - 2, int(high_s * rate))
     if hi <= lo:
         return max(1, min(n, int(high_s * rate)))
-    return lo + int(torch.argmax(ac[lo : hi + 1]))
+    ac = ac / ac[0].clamp_min(1e-12)
+    # the first clear local maximum (a multiple of the period peaks too, often higher)
+    peaks = [k for k in range(lo, hi + 1) if ac[k] >= ac[k - 1] and ac[k] >= ac[k + 1] and ac[k] > 0.3]
+    return peaks[0] if peaks else lo + int(torch.argmax(ac[lo : hi + 1]))
 
 
-def _dtw_segments(recording_values: torch.Tensor, reference: torch.Tensor, rate: float) -> list[tuple[int, int]]:
-    """Repetitions of ``reference`` inside a raw recording by subsequence DTW (paper III-A-1)."""
+def _dtw_segments(recording_values: torch.Tensor, reference: torch.Tensor, rate: float,
+                  options: dict | None = None) -> list[tuple[int, int]]:
+    """Repetitions of ``reference`` inside a raw recording by subsequence DTW (paper III-A-1).
+
+    Overlapping matches keep the earlier one (the segmenter's matches are sorted by start).
+    """
     from torchmotion.align import segment
-    from torchmotion.data import Recording
 
-    n = recording_values.shape[0]
-    rec = Recording(
-        times=torch.arange(n, dtype=torch.float64) / rate,
-        values=recording_values,
-        joint_names=tuple(f"j{k}" for k in range(recording_values.shape[1])),
-        rate=rate,
-        subject="-",
-        trial="-",
-        segments=[],
-    )
-    matches = segment(rec, reference)
-    out = sorted((int(m.start), int(m.end)) for m in matches)
-    # keep repetitions that do not overlap an earlier, kept one
     kept: list[tuple[int, int]] = []
-    for s, e in out:
+    for m in segment(recording_values.to(torch.float64), reference.to(torch.float64), **(options or {})):
+        s, e = int(m.start), int(m.end)
         if e - s >= 2 and (not kept or s >= kept[-1][1]):
             kept.append((s, e))
     return kept
@@ -136,13 +131,29 @@ def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
     rate = float(data.rate)
     labels = list(cfg["labels"])
 
+    auto = labels == ["auto"]
     if seg_cfg and seg_cfg.get("references"):
         recordings = _segment_trials(cfg, recordings, rate)
     elif seg_cfg and seg_cfg.get("reference") == "autocorrelation":
-        labels = _present_for_all_subjects(recordings) if labels == ["auto"] else labels
+        labels = _present_for_all_subjects(recordings) if auto else labels
         recordings = _segment_blocks(cfg, recordings, rate, labels)
-    if labels == ["auto"]:
+    if auto:
         labels = _present_for_all_subjects(recordings)
+    need = max([2] + [int(o.get("n_latent", 0)) + 2 for k, o in cfg["models"].items() if k == "ppca" and o])
+    dropped: dict[str, int] = {}
+    if auto:
+        # "every motion present for all subjects" that the segmentation found often enough to learn from
+        # in every fold; the others are named in the report
+        key0 = (lambda r: r.subject) if cfg["cv"] == "subject" else (lambda r: f"{r.subject}/{r.trial}")
+        for label in list(labels):
+            per = {}
+            for r in recordings:
+                per[key0(r)] = per.get(key0(r), 0) + sum(s.label == label for s in r.segments)
+            total = sum(per.values())
+            fewest = min(total - n for n in per.values())
+            if fewest < need:
+                dropped[label] = fewest
+        labels = [x for x in labels if x not in dropped]
     lift = set(cfg.get("lift_labels") or []) if ev.get("lifting", True) else set()
 
     key = (lambda r: r.subject) if cfg["cv"] == "subject" else (lambda r: f"{r.subject}/{r.trial}")
@@ -176,15 +187,17 @@ def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
             n = int(ev["max_train_demos"])
             train = {k: v[:n] for k, v in train.items()}
             lift_train = lift_train[:n]
-        missing = [k for k, v in train.items() if len(v) < 2]
+        missing = [k for k, v in train.items() if len(v) < need]
         if missing:
-            raise ConfigError(f"{cfg['_path']}: fold {g!r} has fewer than 2 training demonstrations of {missing}")
+            raise ConfigError(f"{cfg['_path']}: fold {g!r} has fewer than {need} training demonstrations of {missing} "
+                              f"({ {k: len(train[k]) for k in missing} })")
         folds.append(FoldData(g, train, streams, lift_train, lift_test))
     if not folds:
         raise ConfigError(f"{cfg['_path']}: no recording holds any of the labels {labels}; present: {data.labels}")
     info = {
         "dataset": data.name,
         "labels": labels,
+        "dropped_labels": dropped,
         "lift_labels": sorted(lift),
         "joints": list(data.joint_names),
         "rate": rate,
@@ -237,7 +250,7 @@ def _segment_trials(cfg: dict, recordings, rate: float):
             if trial not in by_trial:
                 raise ConfigError(f"{cfg['_path']}: segmentation.trials.{label}: trial {trial!r} not in {sorted(by_trial)}")
             r = by_trial[trial]
-            segments = [Segment(s, e, label) for s, e in _dtw_segments(r.values, reference, rate)]
+            segments = [Segment(s, e, label) for s, e in _dtw_segments(r.values, reference, rate, seg.get("options"))]
             out.append(dataclasses.replace(r, segments=segments, phase=None))
     return out
 
@@ -249,21 +262,21 @@ def _segment_blocks(cfg: dict, recordings, rate: float, labels: list[str]):
     from torchmotion.data import Segment
 
     seg = cfg["segmentation"]
-    references: dict[str, torch.Tensor] = {}
-    for r in recordings:  # first block of each exercise, in recording order
+    references: dict[tuple[str, str], torch.Tensor] = {}
+    for r in recordings:  # per subject, the first block of each exercise, in recording order
         for s in r.segments:
-            if s.label in labels and s.label not in references:
+            if s.label in labels and (r.subject, s.label) not in references:
                 block = r.values[s.start : s.end]
                 period = autocorrelation_period(block, rate, seg.get("min_period_s", 0.6), seg.get("max_period_s", 3.0))
-                references[s.label] = block[:period]
+                references[(r.subject, s.label)] = block[:period]
     out = []
     for r in recordings:
         segments = []
         for s in r.segments:
-            if s.label not in references:
+            if (r.subject, s.label) not in references:
                 continue
             block = r.values[s.start : s.end]
-            for a, b in _dtw_segments(block, references[s.label], rate):
+            for a, b in _dtw_segments(block, references[(r.subject, s.label)], rate, seg.get("options")):
                 segments.append(Segment(s.start + a, s.start + b, s.label))
         out.append(dataclasses.replace(r, segments=segments, phase=None))
     return out

@@ -6,6 +6,12 @@ and the phase-speed filter of their true model runs over them sample by sample: 
 observations (arrival cost: the previous estimate with variance ``P0``), and the full-horizon MHE as the
 benchmark curve. A run fails when the IEKF's phase at the last sample is below ``failure_phase``.
 All demonstrations of one label in a fold run as one batch.
+
+The IEKF alone tracks the *prior* mean of the true model (the phase module on its own, as in the study's
+IV-B). Inside the framework the selected model's filter tracks its *conditioned* mean (DESIGN.md 4), so the
+same demonstrations are also played through the :class:`MotionPredictor` started at the labelled onset (its
+state set to "active since the first sample", onset detection skipped), and the true model's phase is scored
+by the same rule (``predictor_final_phase``).
 """
 
 from __future__ import annotations
@@ -89,6 +95,35 @@ def evaluate_phase_runs(state, kind: str, fold, db, ocfg) -> None:
                 run["dist_iekf"] = float(M.cumulative_distance(speed[b, :n], full[b, :n]))
                 run["dist_mhe"] = float(M.cumulative_distance(mhe[b, :n], full[b, :n]))
             runs.append(run)
+    _predictor_runs(fold, db, ocfg, runs[len(runs) - sum(len(v) for v in by_label.values()):], by_label)
+
+
+def _predictor_runs(fold, db, ocfg, runs, by_label) -> None:
+    """The true model's phase when the full predictor starts at the labelled onset (see module docstring)."""
+    from torchmotion.online import MotionPredictor
+
+    items = [(label, st, s, e) for label, its in by_label.items() for st, s, e in its]
+    if not items:
+        return
+    names = list(db.names)
+    predictor = MotionPredictor(db, ocfg)
+    tb = predictor.tables
+    dtype = tb.prior_mean.dtype
+    L = max(e - s for _, _, s, e in items)
+    Y = torch.stack([torch.cat([st.values[s:e], st.values[e - 1 : e].expand(L - (e - s), -1)])
+                     for _, st, s, e in items]).to(dtype)
+    true = torch.tensor([names.index(label) for label, *_ in items])
+    state = predictor.initial_state(len(items))
+    state = state._replace(active=torch.ones(len(items), dtype=torch.bool), selected=true,
+                           mu=tb.prior_mean[true].clone(), Sigma=tb.prior_covariance[true].clone())
+    with torch.no_grad():
+        out = predictor.run(Y, state)
+    phase = out.phase.gather(-1, true[:, None, None].expand(-1, L, 1))[..., 0]
+    for b, (run, (_, _, s, e)) in enumerate(zip(runs, items)):
+        p = phase[b, : e - s]
+        seen = p[torch.isfinite(p)]
+        # after the motion ended (phase 1) the predictor is idle and reports NaN: the last value counts
+        run["predictor_final_phase"] = float(seen[-1]) if seen.numel() else float("nan")
 
 
 def _mhe_curves(state, kind, Y, elapsed, mask, mean_fn, duration, fs, horizon: int = 10):

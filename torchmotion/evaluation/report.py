@@ -105,6 +105,9 @@ def render_markdown(s: dict) -> str:
         f"{' (' + cfg['_mode'] + ')' if cfg.get('_mode') else ''}; run time {s['seconds']:.0f} s; "
         f"torch {s['versions']['torch']}, torchmotion {s['versions']['torchmotion']}, python {s['versions']['python']}.\n"
     )
+    if data.get("dropped_labels"):
+        md.append("Motions left out because the segmentation found too few repetitions to learn from in some fold "
+                  f"(fewest training repetitions): {data['dropped_labels']}.\n")
     md.append("The study's figures (8 real subjects, Vicon + OpenSim) are quoted for orientation only: the data differ.\n")
 
     kinds = [k for k in all_kinds if "onset" in K[k]]
@@ -128,12 +131,16 @@ def render_markdown(s: dict) -> str:
         rows = [["runs"] + [_f(K[k].get("phase", {}).get("runs")) for k in kinds] + [st["runs"]],
                 ["failures (final phase < 0.7)"] + [_f(K[k].get("phase", {}).get("failures")) for k in kinds] + [st["failures"]],
                 ["IEKF success (%)"] + [_f(K[k].get("phase", {}).get("success_rate")) for k in kinds] + [st["success_rate"]],
+                ["failures inside the predictor (conditioned mean)"] + [_f(K[k].get("phase", {}).get("predictor_failures")) for k in kinds] + ["–"],
+                ["success inside the predictor (%)"] + [_f(K[k].get("phase", {}).get("predictor_success_rate")) for k in kinds] + ["–"],
                 ["avg cumulative distance IEKF → full MHE"] + [_f(K[k].get("phase", {}).get("dist_iekf"), 3) for k in kinds] + [st["dist_iekf"]],
                 ["avg cumulative distance MHE(10) → full MHE"] + [_f(K[k].get("phase", {}).get("dist_mhe"), 3) for k in kinds] + [st["dist_mhe"]],
                 ["time per IEKF estimate (ms)"] + [_f(K[k]["timing_ms"].get("iekf_update"), 3) for k in kinds] + [st["iekf_ms"]],
                 ["time per MHE(10) estimate (ms)"] + [_f(K[k]["timing_ms"].get("mhe10_estimate"), 3) for k in kinds] + [st["mhe_ms"]]]
         md.append(_table([""] + [title[k] for k in kinds] + ["study (PPCA)"], rows))
-        md.append("IEKF time is per sample for all demonstrations of one label in a batch (batched filter).\n")
+        md.append("The IEKF alone tracks the true model's prior mean (the phase module on its own, as in the study); "
+                  "inside the predictor the selected model's filter tracks its conditioned mean, started at the "
+                  "labelled onset. IEKF time is per sample for all demonstrations of one label in a batch.\n")
 
     kinds = [k for k in all_kinds if "intent" in K[k]]
     if kinds:

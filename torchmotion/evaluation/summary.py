@@ -53,6 +53,9 @@ def summarise(state) -> dict:
         if runs:
             pr = M.iekf_success([r["final_phase"] for r in runs], float(ev["failure_phase"]))
             k["phase"] = {"runs": pr.runs, "failures": pr.failures, "success_rate": pr.success_rate}
+            if any("predictor_final_phase" in r for r in runs):
+                pp = M.iekf_success([r.get("predictor_final_phase", float("nan")) for r in runs], float(ev["failure_phase"]))
+                k["phase"].update(predictor_failures=pp.failures, predictor_success_rate=pp.success_rate)
             if any("dist_iekf" in r for r in runs):
                 d = [r for r in runs if "dist_iekf" in r]
                 k["phase"]["dist_iekf"] = sum(r["dist_iekf"] for r in d) / len(d)
