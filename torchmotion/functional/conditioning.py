@@ -66,22 +66,29 @@ def condition(
             f"H {tuple(H.shape)} (*B, T, D, m)"
         )
     T, D, m = H.shape[-3:]
-    eye = torch.eye(m, dtype=Sigma.dtype, device=Sigma.device)
-    q = torch.as_tensor(process_noise, dtype=Sigma.dtype, device=Sigma.device)
-    P = Sigma + q[..., None, None] * eye if (q.dim() > 0 or float(q) != 0.0) else Sigma
+    if torch.is_tensor(process_noise) or process_noise != 0.0:
+        q = torch.as_tensor(process_noise, dtype=Sigma.dtype, device=Sigma.device)
+        P = Sigma + q[..., None, None] * torch.eye(m, dtype=Sigma.dtype, device=Sigma.device)
+    else:
+        P = Sigma
     Hf = H.reshape(*H.shape[:-3], T * D, m)
-    R = noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], T * D)
+    R = noise if T == 1 else noise.repeat(*([1] * (noise.dim() - 1)), T)  # time-major (*B, T*D)
     yb = y - b
-    nu = yb.reshape(*yb.shape[:-2], T * D) - (Hf @ mu.unsqueeze(-1)).squeeze(-1)
+    nu = yb.reshape(*yb.shape[:-2], T * D, 1) - Hf @ mu.unsqueeze(-1)  # innovation (*B, TD, 1)
     HP = Hf @ P  # (*B, TD, m)
     S = HP @ Hf.mT + torch.diag_embed(R)
     Ls = psd_safe_cholesky(S)
-    Kt = torch.cholesky_solve(HP, Ls)  # K^T = S^-1 H P, (*B, TD, m)
+    # Two triangular solves instead of cholesky_solve (much faster on batches of small matrices).
+    W = torch.linalg.solve_triangular(Ls, HP, upper=False)  # Ls^-1 H P
+    w = torch.linalg.solve_triangular(Ls, nu, upper=False)  # Ls^-1 nu, so NIS = |w|^2
+    Kt = torch.linalg.solve_triangular(Ls.mT, W, upper=True)  # K^T = S^-1 H P
     K = Kt.mT
-    mu_new = mu + (K @ nu.unsqueeze(-1)).squeeze(-1)
-    A = eye - K @ Hf
-    Sigma_new = A @ P @ A.mT + (K * R.unsqueeze(-2)) @ Kt
+    mu_new = mu + (W.mT @ w).squeeze(-1)  # K nu = (H P)^T S^-1 nu
+    # Joseph form (I - KH) P (I - KH)^T + K R K^T, associated as AP - (AP H^T - K R) K^T with AP = P - K (HP):
+    # the same expression for any gain K (so it keeps Joseph's first-order insensitivity to errors in K), in
+    # O(m^2 TD) instead of O(m^3).
+    AP = P - K @ HP
+    Sigma_new = AP - (AP @ Hf.mT - K * R.unsqueeze(-2)) @ Kt
     Sigma_new = 0.5 * (Sigma_new + Sigma_new.mT)
-    w = torch.linalg.solve_triangular(Ls, nu.unsqueeze(-1), upper=False).squeeze(-1)
-    nis = (w * w).sum(-1)
+    nis = (w * w).sum((-2, -1))
     return mu_new, Sigma_new, nis

@@ -188,15 +188,17 @@ def linear_gaussian_log_prob(
         raise ValueError(f"observations {tuple(y.shape)} do not match the basis {tuple(H.shape)} (*B, T, D, m)")
     L = psd_safe_cholesky(Sigma) if scale_tril is None else scale_tril
     T, D, m = H.shape[-3:]
-    r = y - b - (H @ mu[..., None, :, None]).squeeze(-1)  # (*B, T, D)
-    W = H @ L.unsqueeze(-3)  # (*B, T, D, m)
-    rinv = noise.reciprocal().unsqueeze(-2)  # (*B, 1, D)
-    Wr = W * rinv.unsqueeze(-1)  # R^-1 W
-    C = torch.einsum("...tda,...tdb->...ab", Wr, W) + torch.eye(m, dtype=H.dtype, device=H.device)
-    u = torch.einsum("...tda,...td->...a", Wr, r)
+    Hf = H.reshape(*H.shape[:-3], T * D, m)
+    yb = y - b
+    r = yb.reshape(*yb.shape[:-2], T * D, 1) - Hf @ mu.unsqueeze(-1)  # (*B, TD, 1)
+    W = Hf @ L  # (*B, TD, m)
+    rinv = noise.reciprocal().repeat(*([1] * (noise.dim() - 1)), T).unsqueeze(-1)  # R^-1, time-major (*B, TD, 1)
+    Wr = W * rinv
+    C = Wr.mT @ W + torch.eye(m, dtype=H.dtype, device=H.device)
+    u = Wr.mT @ r  # (*B, m, 1)
     Lc = psd_safe_cholesky(C)
-    v = torch.linalg.solve_triangular(Lc, u.unsqueeze(-1), upper=False).squeeze(-1)
-    maha = (r * r * rinv).sum((-2, -1)) - (v * v).sum(-1)
+    v = torch.linalg.solve_triangular(Lc, u, upper=False)
+    maha = (r * r * rinv).sum((-2, -1)) - (v * v).sum((-2, -1))
     logdet = 2.0 * Lc.diagonal(dim1=-2, dim2=-1).log().sum(-1) + T * noise.log().sum(-1)
     return -0.5 * (maha + logdet + T * D * math.log(2.0 * math.pi))
 

@@ -37,11 +37,14 @@ def check_phase(s: torch.Tensor, name: str = "phase") -> torch.Tensor:
     """Validate phases: finite and in ``[0, 1]`` (round-off within ``1e-6`` is clamped), else ``ValueError``."""
     if not torch.is_tensor(s) or not s.is_floating_point():
         raise ValueError(f"{name} must be a floating-point tensor, got {type(s).__name__} {getattr(s, 'dtype', '')}")
-    lo, hi = s.detach().aminmax() if s.numel() else (s.new_zeros(()), s.new_zeros(()))
-    if not (bool(torch.isfinite(lo)) and bool(torch.isfinite(hi))) or lo < -PHASE_TOLERANCE or hi > 1 + PHASE_TOLERANCE:
-        raise ValueError(f"{name} must lie in [0, 1] (got values in [{float(lo):.6g}, {float(hi):.6g}])")
-    if lo < 0 or hi > 1:
-        s = s.clamp(0.0, 1.0)
+    if s.numel() == 0:
+        return s
+    d = s.detach()
+    lo, hi = float(d.min()), float(d.max())  # two reductions: cheaper than elementwise masks on the hot path
+    if not (lo >= -PHASE_TOLERANCE and hi <= 1.0 + PHASE_TOLERANCE):  # NaN fails both
+        raise ValueError(f"{name} must lie in [0, 1] (got values in [{lo:.6g}, {hi:.6g}])")
+    if lo < 0.0 or hi > 1.0:
+        s = s.clamp(0.0, 1.0)  # only round-off is left to clamp
     return s
 
 

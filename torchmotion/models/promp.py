@@ -48,18 +48,29 @@ def promp_basis(
         ``s`` ``(*S)``, ``centers`` ``(K,)``; returns ``(*S, K)`` twice (derivative ``None`` unless asked).
     """
     diff = s.unsqueeze(-1) - centers
-    phi = torch.softmax(-(diff * diff) / (2.0 * width), dim=-1)
+    a = diff * diff * (-0.5 / width)
+    # exp(a - max) / sum by hand: torch.softmax is ~10x slower on small float64 tensors, and this runs at 100 Hz.
+    e = (a - a.amax(-1, keepdim=True)).exp()
+    phi = e / e.sum(-1, keepdim=True)
     if not derivative:
         return phi, None
-    da = -diff / width
+    da = diff * (-1.0 / width)
     dphi = phi * (da - (phi * da).sum(-1, keepdim=True))
     return phi, dphi
 
 
+_MASKS: dict = {}
+
+
 def _block(phi: torch.Tensor, D: int) -> torch.Tensor:
-    """(*S, K) -> block-diagonal H (*S, D, D*K)."""
-    eye = torch.eye(D, dtype=phi.dtype, device=phi.device)
-    return (eye[:, :, None] * phi[..., None, None, :]).reshape(*phi.shape[:-1], D, D * phi.shape[-1])
+    """(*S, K) -> block-diagonal H (*S, D, D*K): ``H[..., d, d K + k] = phi_k``."""
+    K = phi.shape[-1]
+    key = (D, K, phi.dtype, phi.device)
+    mask = _MASKS.get(key)
+    if mask is None:
+        mask = _MASKS[key] = torch.kron(torch.eye(D, dtype=phi.dtype, device=phi.device),
+                                        torch.ones(1, K, dtype=phi.dtype, device=phi.device))
+    return phi.repeat(*([1] * (phi.dim() - 1)), D).unsqueeze(-2) * mask
 
 
 class ProMP(TrajectoryModel):

@@ -1,0 +1,165 @@
+"""Speed of the motion models against movement-primitives, side by side in one run on the same data.
+
+    .venv/bin/python benchmarks/bench_models.py [--quick]
+
+Prints median and inter-quartile range (p25-p75) of each timing, and the ratio to movement-primitives where it
+has the same operation. Data: 80 demonstrations of 200 samples x 2 joints; 3 ProMPs (K = 20 per joint, m = 40)
+or PPCAs (m = 5) in the database. Targets (issue 3): conditioning 3 models on the 20 observations of a motion
+>= 3x faster than movement-primitives conditions one; one single-observation update no slower than its
+``condition_position``; ``log_prob`` of 30 observations against 3 models < 0.5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from torchmotion.models import PPCA, MotionDatabase, ProMP
+
+try:
+    from movement_primitives.promp import ProMP as MPProMP
+except ImportError:  # the comparison is optional; torchmotion's own figures still print
+    MPProMP = None
+
+JOINTS = ("hip_flexion_r", "knee_angle_r")
+
+
+def demos(n=80, N=200, seed=0):
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0, 1, N)
+    a = rng.normal(size=(n, 4))
+    hip = 40 * np.sin(np.pi * s) * (1 + 0.1 * a[:, :1]) + 5 * a[:, 1:2] * s
+    knee = 60 * np.sin(np.pi * s) ** 2 * (1 + 0.1 * a[:, 2:3]) + 3 * a[:, 3:4] * np.cos(2 * np.pi * s)
+    return np.stack([hip, knee], -1) + 0.5 * rng.normal(size=(n, N, 2))
+
+
+def timeit(fn, repeat=15, number=None):
+    """Per-call seconds of ``repeat`` batches of ``number`` calls (auto-sized to ~20 ms per batch)."""
+    fn()
+    if number is None:
+        t0 = time.perf_counter()
+        fn()
+        one = max(time.perf_counter() - t0, 1e-7)
+        number = max(1, int(0.02 / one))
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        out.append((time.perf_counter() - t0) / number)
+    return out
+
+
+def fmt(times):
+    q = statistics.quantiles(times, n=4) if len(times) > 1 else [times[0]] * 3
+    med = statistics.median(times)
+    unit, k = ("ms", 1e3) if med >= 1e-4 else ("us", 1e6)
+    return f"{med * k:9.3f} {unit} [{q[0] * k:.3f}-{q[2] * k:.3f}]", med
+
+
+def row(name, ours, peer=None):
+    text, med = fmt(ours)
+    line = f"  {name:<58s} {text}"
+    if peer is not None:
+        ptext, pmed = fmt(peer)
+        line += f" | movement-primitives {ptext} | speed-up x{pmed / med:.1f}"
+    print(line)
+    return med
+
+
+def main(quick: bool = False) -> None:
+    torch.set_num_threads(1)
+    R = 5 if quick else 15
+    Y = demos()
+    Yt = torch.from_numpy(Y)
+    n, N, D = Y.shape
+    dur = torch.full((n,), 2.0, dtype=torch.float64)
+    grid = np.linspace(0, 1, N)
+    print(f"torch {torch.__version__}, 1 thread, float64; data {n} demos x {N} samples x {D} joints; "
+          f"median [p25-p75] of {R} repeats")
+
+    print("fitting (one model)")
+    row("PPCA(m=5) closed form", timeit(lambda: PPCA(5).fit(Yt, dur, JOINTS, 100.0), repeat=R))
+    row("PPCA(m=5) EM (PX-EM, random start, to 1e-10)", timeit(lambda: PPCA(5).fit(Yt, dur, JOINTS, 100.0, method="em"),
+                                                          repeat=max(3, R // 3), number=1))
+    row("ProMP(K=20) ridge + Gaussian", timeit(lambda: ProMP(20).fit(Yt, dur, JOINTS, 100.0), repeat=R))
+    mp_fit = None
+    if MPProMP is not None:
+        def mp_imitate():
+            MPProMP(D, 20).imitate(np.tile(grid, (n, 1)), Y)
+        mp_fit = timeit(mp_imitate, repeat=3, number=1)
+    row("ProMP(K=20) EM (vs movement-primitives imitate, EM)",
+        timeit(lambda: ProMP(20).fit(Yt, dur, JOINTS, 100.0, method="em"), repeat=max(3, R // 3), number=1), mp_fit)
+
+    for kind, options in (("promp", {"n_basis": 20}), ("ppca", {"n_latent": 5})):
+        data = {name: (Yt + 5 * i, dur) for i, name in enumerate(("squat", "stoop", "lift"))}
+        db = MotionDatabase.from_aligned(data, model=kind, joint_names=JOINTS, rate=100.0, **options)
+        st = db.stacked()
+        one = db.models[0]
+        print(f"{kind}: database of 3 models (m={st.n_latent})")
+        mp = None
+        if MPProMP is not None and kind == "promp":
+            mp = MPProMP(D, 20).from_weight_distribution(one.prior_mean.numpy(), one.prior_covariance.numpy())
+        noise = one.observation_noise.numpy()
+        obs_idx = np.linspace(0, N - 1, 20).round().astype(int)
+        s20 = torch.from_numpy(grid[obs_idx])
+        y20 = Yt[3, obs_idx]
+        s1, y1 = s20[5:6], y20[5:6]
+
+        peer1 = peer1x3 = peer20 = peer_pred = None
+        if mp is not None:
+            y_cov = np.diag(noise)
+            peer1 = timeit(lambda: mp.condition_position(Y[3, obs_idx[5]], y_cov=y_cov, t=float(s1), t_max=1.0),
+                           repeat=R)
+
+            def mp_chain():
+                p = mp
+                for t, y in zip(grid[obs_idx], Y[3, obs_idx]):
+                    p = p.condition_position(y, y_cov=y_cov, t=t, t_max=1.0)
+                return p
+            peer20 = timeit(mp_chain, repeat=R)
+            mps = [MPProMP(D, 20).from_weight_distribution(m.prior_mean.numpy(), m.prior_covariance.numpy())
+                   for m in db.models]
+            peer1x3 = timeit(lambda: [p.condition_position(Y[3, obs_idx[5]], y_cov=y_cov, t=float(s1), t_max=1.0)
+                                      for p in mps], repeat=R)
+            cond_mp = mp_chain()
+            peer_pred = timeit(lambda: (cond_mp.mean_trajectory(np.linspace(0, 1, N)),
+                                        cond_mp.var_trajectory(np.linspace(0, 1, N))), repeat=R)
+        s1_3 = s1.expand(3, 1)
+        s20_3 = s20.expand(3, 20)
+        row("1 observation, 1 model: model.condition", timeit(lambda: one.condition(s1, y1), repeat=R), peer1)
+        ours1x3 = timeit(lambda: st.condition(s1_3, y1), repeat=R)
+        row("1 observation, 3 models: stacked.condition (peer: 1 model)", ours1x3, peer1)
+        if peer1x3 is not None:
+            row("1 observation, 3 models: stacked.condition (peer: 3 models)", ours1x3, peer1x3)
+        row("20 observations, 3 models, one update: stacked.condition (peer: 1 model)",
+            timeit(lambda: st.condition(s20_3, y20), repeat=R), peer20)
+
+        def chained():
+            mu, Sigma = st.prior_mean, st.prior_covariance
+            for k in range(20):
+                mu, Sigma, _ = st.condition(s20_3[:, k:k + 1], y20[k:k + 1], 1e-3, mu, Sigma)
+        row("20 observations, 3 models, 20 chained updates (peer: 1 model)", timeit(chained, repeat=R), peer20)
+        cond, _ = one.condition(s20, y20)
+        sq = torch.linspace(0, 1, N, dtype=torch.float64)
+        row(f"predicted mean + per-sample variance, {N} phases (peer: full covariance)",
+            timeit(lambda: cond.predict_mean_var(sq), repeat=R), peer_pred)
+        s30 = torch.linspace(0, 0.6, 30, dtype=torch.float64).expand(3, 30)
+        y30 = Yt[7, :30 * 4:4]
+        row("log_prob, 30 observations x 3 models (stacked)", timeit(lambda: st.log_prob(y30, s30), repeat=R))
+        sB = torch.linspace(0, 0.6, 30, dtype=torch.float64).expand(64, 3, 30)
+        yB = Yt[:64, :120:4]
+        row("log_prob, 64 streams x 30 observations x 3 models", timeit(lambda: st.log_prob(yB, sB), repeat=R))
+        s_now = torch.full((64, 3, 1), 0.4, dtype=torch.float64)
+        row("mean + mean_derivative at 1 phase, 64 streams x 3 models",
+            timeit(lambda: (st.mean(s_now), st.mean_derivative(s_now)), repeat=R))
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats")
+    main(parser.parse_args().quick)
