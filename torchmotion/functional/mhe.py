@@ -59,6 +59,7 @@ def mhe_phase_speed(
     v_max = torch.where(tmax > 0, 1.0 / tmax.clamp_min(torch.finfo(tmax.dtype).tiny), torch.full_like(tmax, 1e6))
     z = observations.unsqueeze(-2)  # (*B, T, 1, D)
     v = prior_speed if init is None else init
+    done = torch.zeros(v.shape, dtype=torch.bool, device=v.device)  # per-problem stop: batch-independent
     for _ in range(max_iter):
         mean, dmean = mean_fn(v.unsqueeze(-2) * ratio)
         jac = dmean * ratio.unsqueeze(-1)
@@ -66,9 +67,10 @@ def mhe_phase_speed(
         grad = ((jac * resid).sum(-1) * maskf).sum(-2) / noise_variance + (prior_speed - v) / prior_variance
         hess = ((jac * jac).sum(-1) * maskf).sum(-2) / noise_variance + 1.0 / prior_variance
         v_next = torch.minimum((v + grad / hess).clamp_min(0.0), v_max)
-        step = float((v_next - v).detach().abs().max())
+        v_next = torch.where(done, v, v_next)
+        done = done | ((v_next - v).detach().abs() < tol)
         v = v_next
-        if step < tol:
+        if bool(done.all()):
             break
     return v
 

@@ -68,6 +68,7 @@ def iekf_phase_update(
     *,
     tol: float = 1e-6,
     max_iter: int = 200,
+    safeguard: bool = True,
 ) -> PhaseFilterResult:
     """One predict + iterated, constrained update of the phase-speed filter of every model.
 
@@ -83,6 +84,11 @@ def iekf_phase_update(
         process_noise: ``Q``, scalar or per model.
         tol: stop when every ``|v_{i+1} - v_i| < tol``.
         max_iter: at most this many iterations.
+        safeguard: halve a per-element damping factor of the steps each time a step's direction flips
+            against the previous one. The plain IEKF (Gauss-Newton on the MAP objective) can enter a growing
+            or chaotic cycle on a model that fits the observation badly, and then stops after ``max_iter`` at
+            an arbitrary point of the cycle; the damping makes such cycles contract onto a stationary point,
+            and convergent cases reach the same fixed point (``safeguard=False`` is the textbook iteration).
 
     Returns:
         :class:`PhaseFilterResult`.
@@ -110,20 +116,39 @@ def iekf_phase_update(
     obs = observation.unsqueeze(-2)  # (*B, 1, D) against (*B, M, D)
 
     v_i = v_prior
+    last_step = torch.zeros_like(v_prior)
+    damping = torch.ones_like(v_prior)
+    # Each filter stops at its own convergence (frozen afterwards), so a batch gives exactly the
+    # per-filter results whatever else it contains.
+    done = torch.zeros(v_prior.shape, dtype=torch.bool, device=v_prior.device)
     iterations = 0
     for iterations in range(1, max_iter + 1):
         mean, dmean = mean_fn(v_i * ratio)
         jac = dmean * ratio.unsqueeze(-1)
         # IEKF innovation linearised at v_i: z - h(v_i) - J (v^- - v_i)
-        innovation = obs - mean - jac * (v_prior - v_i).unsqueeze(-1)
-        jj = (jac * jac).sum(-1)
-        jnu = (jac * innovation).sum(-1)
-        denom = noise_variance + p_prior * jj
-        v_unc = v_prior + p_prior * jnu / denom
-        v_next = torch.minimum(torch.maximum(v_unc, torch.zeros_like(v_unc)), v_max)
-        step = (v_next - v_i).detach().abs().max()
-        v_i = v_next
-        if float(step) < tol:
+        innov_i = obs - mean - jac * (v_prior - v_i).unsqueeze(-1)
+        jj_i = (jac * jac).sum(-1)
+        jnu_i = (jac * innov_i).sum(-1)
+        denom_i = noise_variance + p_prior * jj_i
+        v_unc_i = v_prior + p_prior * jnu_i / denom_i
+        v_next = torch.minimum(torch.maximum(v_unc_i, torch.zeros_like(v_unc_i)), v_max)
+        delta = v_next - v_i
+        if safeguard:
+            flip = (delta.detach() * last_step) < 0
+            damping = torch.where(flip, 0.5 * damping, damping)
+            delta = damping * delta
+        if iterations == 1:
+            innovation, jj, jnu, denom, v_unc = innov_i, jj_i, jnu_i, denom_i, v_unc_i
+        else:
+            keep = done.unsqueeze(-1)
+            innovation = torch.where(keep, innovation, innov_i)
+            jj, jnu = torch.where(done, jj, jj_i), torch.where(done, jnu, jnu_i)
+            denom, v_unc = torch.where(done, denom, denom_i), torch.where(done, v_unc, v_unc_i)
+        delta = torch.where(done, torch.zeros_like(delta), delta)
+        last_step = delta.detach()
+        v_i = v_i + delta
+        done = done | (last_step.abs() < tol)
+        if bool(done.all()):
             break
 
     # Projected gain (Simon & Chia): the minimum-trace gain subject to K nu = v_clip - v^- is
@@ -131,7 +156,7 @@ def iekf_phase_update(
     # one plus (v_clip - v_unc)^2 / (nu^T S^-1 nu). With S = r I + P J J^T everything stays scalar.
     nn_ = (innovation * innovation).sum(-1)
     nu_s_nu = (nn_ - p_prior * jnu**2 / denom) / noise_variance
-    excess = v_i - v_unc
+    excess = torch.minimum(torch.maximum(v_unc, torch.zeros_like(v_unc)), v_max) - v_unc
     clipped = (excess != 0) & (nu_s_nu > tiny)
     correction = torch.where(clipped, excess**2 / torch.where(clipped, nu_s_nu, torch.ones_like(nu_s_nu)),
                              torch.zeros_like(nu_s_nu))

@@ -18,11 +18,14 @@ row update is vectorised over ``j``: with ``A_j = min(D(t-1, j-1) + 2 d_j, D(t-1
 A path's first cell is ``(i1, 1)``; the first column never takes a vertical step (``D(i, 1) = d(i, 1)``),
 as in the windowed DTW.
 
-For thousands of streams the ``X`` rows per model are too much memory traffic; :func:`spring_update` keeps
-SPRING's single row per model with the start of each cell's best path, and :func:`spring_match` keeps a
-match only if that start lies in the window. It differs from the windowed DTW only where the best path
-into a cell starts before the window (the windowed DTW would then report a worse path that starts inside
-it, SPRING reports nothing there); see tests/functional/test_streaming_dtw.py for the counted differences.
+For thousands of streams the ``X`` rows per model are too much memory traffic. :func:`spring_update` keeps
+SPRING's single row per model with the start of each cell's best path. Alone (``spring_match``, a match
+kept only if its start lies in the window) it differs from the windowed DTW where the best path into a
+cell starts before the window: the windowed DTW then reports a worse path that starts inside it, SPRING
+nothing. When the rule is only applied every ``every`` samples and ``every`` divides ``X``, ``X / every``
+SPRING rows restarted in turn (row ``k`` reset before each sample index ``i`` with ``i % X == k every``)
+are exact: at an evaluation after ``c`` samples, the row restarted at ``c - X`` holds exactly the paths that
+start in the window (see ``torchmotion.online.onset``, ``onset_rows="staggered"``).
 """
 
 from __future__ import annotations
@@ -227,11 +230,15 @@ def spring_update(
         ``(row, start)`` after the sample.
 
     Shape:
-        row, start: (*B, M, N) (start long); sample: (*B, D); reference: (M, N, D); index: (*B,) long.
+        row, start: (*B, M, N) or (*B, M, K, N) (``K`` rows restarted at different times; start long);
+        sample: (*B, D); reference: (M, N, D); index: (*B,) long.
     """
-    d = (sample[..., None, :] - reference).pow(2).sum(-1)  # (*B, M, N)
+    d = (sample[..., None, None, :] - reference).pow(2).sum(-1)  # (*B, M, N)
     if reference_mask is not None:
         d = torch.where(reference_mask, d, torch.full_like(d, BIG))
+    extra = row.dim() - d.dim()
+    d = d.view(*d.shape[:-1], *([1] * extra), d.shape[-1])
+    index = index.view(*index.shape, *([1] * (row.dim() - index.dim())))
     c = d.cumsum(-1)
     diag = F.pad(row[..., :-1], (1, 0), value=BIG) + 2 * d
     diag_start = F.pad(start[..., :-1], (1, 0))
@@ -242,12 +249,12 @@ def spring_update(
     first = torch.zeros(row.shape[-1], dtype=torch.bool, device=row.device)
     first[0] = True
     arrive = torch.where(first, d, arrive)  # a new path starts at (t, 1)
-    arrive_start = torch.where(first, index[..., None, None].expand_as(start), arrive_start)
+    arrive_start = torch.where(first, index.expand_as(start), arrive_start)
     best, arg = torch.cummin(arrive - c, dim=-1)
     new_row = (c + best).clamp(max=BIG)
     new_start = torch.gather(arrive_start, -1, arg)
     if valid is not None:
-        keep = valid[..., None, None]
+        keep = valid.view(*valid.shape, *([1] * (row.dim() - valid.dim())))
         new_row, new_start = torch.where(keep, new_row, row), torch.where(keep, new_start, start)
     return new_row, new_start
 

@@ -1,0 +1,85 @@
+"""Streaming onset rows against recomputing the windowed DTW (``functional.dtw``) on paper-like recordings.
+
+At every evaluation (every 10 samples) the paper recomputes a DTW of the last X = 30 samples against each
+model's mean with a free start along the window and a free end along the reference, and applies the
+r1/r2/r3 rule to its last row. Here the same rule runs on the streaming rows:
+
+* ``staggered`` (default) and ``window`` must give *identical* decisions, starts and costs (they hold exactly
+  the windowed DTW's last row; only exact ties between equal-cost paths could pick different starts, and
+  none occur on these float64 data).
+* ``spring`` (one row) differs exactly where the globally best path into the matched cell starts before
+  the window: SPRING then has no in-window path there while the window DTW reports a worse one that
+  starts inside it. The test counts these differences and checks that every one is of that kind.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from tests.online.helpers import motion_recordings, paper_like_database
+from torchmotion.functional.dtw import dtw, local_minima
+from torchmotion.functional.streaming_dtw import BIG
+from torchmotion.online import MotionPredictor, OnlineConfig
+from torchmotion.online.onset import detect_onset, init_rows, update_rows
+
+
+def recompute(tables, window_values, cfg):
+    """The paper's rule on freshly computed windowed DTWs: (found (B,), start offset (B,), cost (B,))."""
+    r3 = cfg.r3(tables.n_joints)
+    best = torch.full((window_values.shape[0],), BIG, dtype=torch.float64)
+    start = torch.zeros(window_values.shape[0], dtype=torch.long)
+    for m in range(tables.n_models):
+        ref = tables.reference[m, tables.reference_mask[m]]
+        res = dtw(window_values, ref.expand(window_values.shape[0], -1, -1), open_begin=True, open_end=True,
+                  along=("query", "reference"))
+        X = window_values.shape[1]
+        j = torch.arange(ref.shape[0])
+        ok = local_minima(res.end_costs) & (j > cfg.r2) & ((X - 1) - res.end_starts > cfg.r1) & (res.end_costs < r3)
+        cost = torch.where(ok, res.end_costs, torch.full_like(res.end_costs, BIG))
+        c, k = cost.min(-1)
+        better = c < best
+        best = torch.where(better, c, best)
+        start = torch.where(better, res.end_starts.gather(-1, k[:, None])[:, 0], start)
+    return best < r3, start, best
+
+
+def test_streaming_onsets_equal_recomputed_window():
+    data, database = paper_like_database("ppca")
+    recs = motion_recordings(data)[::12][:4]
+    T = min(min(r.values.shape[0] for r in recs), 700)
+    Y = torch.stack([r.values[:T] for r in recs]).double()
+    B = Y.shape[0]
+    modes = {name: OnlineConfig(onset_rows=name) for name in ("staggered", "window", "spring")}
+    tables = MotionPredictor(database).tables
+    rows = {name: init_rows(tables, cfg, B) for name, cfg in modes.items()}
+    never = torch.zeros(B, dtype=torch.long)
+    every = modes["window"].every
+    X = modes["window"].window
+    n_eval = n_found = 0
+    spring_diff = spring_explained = 0
+    for t in range(T):
+        index = torch.full((B,), t, dtype=torch.long)
+        upd = torch.ones(B, dtype=torch.bool)
+        for name, cfg in modes.items():
+            rows[name] = update_rows(tables, cfg, *rows[name], Y[:, t], index, upd, None)
+        count = index + 1
+        if t + 1 < X or (t + 1) % every:
+            continue
+        found, offset, cost = recompute(tables, Y[:, t + 1 - X : t + 1], modes["window"])
+        ref_start = offset + (t + 1 - X)
+        dec = {name: detect_onset(tables, cfg, *rows[name], count, never, upd, None) for name, cfg in modes.items()}
+        for name in ("staggered", "window"):
+            assert torch.equal(dec[name].detected, found), (name, t)
+            assert torch.equal(dec[name].start.long()[found], ref_start[found]), (name, t)
+            torch.testing.assert_close(dec[name].cost[found], cost[found])
+        n_eval += B
+        n_found += int(found.sum())
+        differ = (dec["spring"].detected != found) | (found & (dec["spring"].start.long() != ref_start))
+        for b in torch.nonzero(differ).flatten().tolist():
+            spring_diff += 1
+            # SPRING's own row (no window check) holds the best path into every cell: some start before
+            # the window, which is what removes or changes the window DTW's match
+            spring_explained += int(bool((rows['spring'][1][b] <= t - X).any()))
+    assert n_found > 10  # the comparison saw real matches
+    assert spring_diff == spring_explained
+    print(f"evaluations {n_eval}, matches {n_found}, SPRING differences {spring_diff} (all starting before the window)")

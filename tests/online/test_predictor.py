@@ -1,0 +1,238 @@
+"""MotionPredictor: onsets on paper-like data, speed recovery, intent, batching, run == step, bad input, gradients."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from tests.online.helpers import motion_recordings, paper_like_database
+from torchmotion.online import LiveMotionPredictor, MotionPredictor, OnlineConfig, PredictorState
+
+
+@pytest.fixture(scope="module")
+def db():
+    return paper_like_database("ppca")
+
+
+def played(model, speed: float, rest_before: int = 60, rest_after: int = 80, noise: float = 0.3, seed: int = 0):
+    """The model's mean played at ``speed`` times its nominal pace between two rests, plus white noise."""
+    g = torch.Generator().manual_seed(seed)
+    T = float(model.duration)
+    n = int(round(T / speed * model.rate))
+    s = torch.linspace(0, 1, n + 1, dtype=torch.float64)
+    mean = model.mean(s)
+    Y = torch.cat([mean[:1].expand(rest_before, -1), mean, mean[-1:].expand(rest_after, -1)])
+    return Y + noise * torch.randn(Y.shape, generator=g, dtype=torch.float64), rest_before, n
+
+
+def nan_equal(a: torch.Tensor, b: torch.Tensor, **kw) -> None:
+    if a.is_floating_point():
+        torch.testing.assert_close(a, b, equal_nan=True, **kw)
+    else:
+        assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("speed", [0.8, 1.25])
+def test_recovers_speed_and_intent_on_played_mean(db, speed):
+    data, database = db
+    model = database["squat"]
+    Y, start, n = played(model, speed)
+    pred = MotionPredictor(database)
+    with torch.no_grad():
+        out = pred.run(Y[None])
+    det = torch.nonzero(out.detected[0]).flatten()
+    assert len(det) >= 1
+    # the mean starts slowly from rest, so the first ~10 samples of the motion barely differ from the rest
+    assert abs(int(out.onset[0, det[0]]) - start) <= 12
+    k = start + int(0.8 * n)  # 80 % into the motion
+    assert bool(out.active[0, k])
+    assert float(out.speed[0, k, 0]) == pytest.approx(speed, rel=0.1)
+    assert database.names[int(out.selected[0, k])] == "squat"
+    assert float(out.log_posterior[0, k].exp()[0]) > 0.9
+    # the motion ends near its true end and the phase stays in [0, 1] throughout
+    ph = out.phase[0][out.active[0]]
+    assert float(ph.min()) >= 0 and float(ph.max()) <= 1
+    ends = torch.nonzero(out.ended[0]).flatten()
+    assert len(ends) >= 1 and abs(int(ends[0]) - (start + n)) <= 0.15 * n
+
+
+def test_onsets_on_paper_like_recordings(db):
+    """Most true onsets found within 25 samples (0.25 s); as in the paper (Table I), misses concentrate on
+    demonstrations that start while holding the box."""
+    data, database = db
+    recs = motion_recordings(data)[::8][:6]
+    T = max(r.values.shape[0] for r in recs)
+    Y = torch.stack([torch.cat([r.values, r.values[-1:].expand(T - r.values.shape[0], -1)]) for r in recs])
+    pred = MotionPredictor(database)
+    with torch.no_grad():
+        out = pred.run(Y.double())
+    hits = total = false = 0
+    for b, r in enumerate(recs):
+        onsets = [int(out.onset[b, t]) for t in torch.nonzero(out.detected[b]).flatten()]
+        truth = [s.start for s in r.segments]
+        total += len(truth)
+        hits += sum(any(abs(o - t) <= 25 for o in onsets) for t in truth)
+        false += sum(all(abs(o - t) > 40 for t in truth) for o in onsets)
+    assert hits >= 0.6 * total, (hits, total)
+    assert false <= 1
+
+
+def test_never_moving_stream_has_no_onset(db):
+    _, database = db
+    g = torch.Generator().manual_seed(1)
+    rest = database["squat"].mean(torch.zeros(1, dtype=torch.float64))
+    Y = rest + 0.5 * torch.randn(1, 400, 2, generator=g, dtype=torch.float64)
+    with torch.no_grad():
+        out = MotionPredictor(database).run(Y)
+    assert not bool(out.active.any())
+    assert torch.all(out.onset == -1) and torch.all(out.selected == -1)
+    assert bool(torch.isnan(out.mean).all())
+
+
+def test_batched_step_equals_per_stream_and_run_equals_step(db):
+    _, database = db
+    Y1, _, _ = played(database["squat"], 1.0, rest_before=40, rest_after=30, seed=1)
+    Y2, _, _ = played(database["stoop"], 0.9, rest_before=120, rest_after=10, seed=2)
+    T = min(len(Y1), len(Y2))
+    Y3 = Y1[:T].clone()
+    Y3[50:53] = float("nan")  # bad samples inside the motion of one stream only
+    Y3[100, 1] = float("inf")
+    Y = torch.stack([Y1[:T], Y2[:T], Y3])
+    pred = MotionPredictor(database)
+    with torch.no_grad():
+        batched = pred.run(Y)
+        for b in range(3):
+            single = pred.run(Y[b : b + 1])
+            for field, x, y in zip(batched._fields, batched, single):
+                nan_equal(x[b : b + 1], y, msg=lambda m, f=field: f"{f}: {m}")
+        # run == repeated step (with the state carried by hand)
+        state = pred.initial_state(3)
+        for t in range(T):
+            out, state = pred.step(Y[:, t], state)
+            for x, y in zip(out, batched):
+                nan_equal(x, y[:, t])
+    assert bool(batched.active[0].any()) and bool(batched.active[1].any())
+    assert not bool(batched.valid_sample[2, 50]) and not bool(batched.valid_sample[2, 100])
+
+
+def test_bad_samples_leave_state_untouched(db):
+    _, database = db
+    pred = MotionPredictor(database)
+    Y, _, _ = played(database["squat"], 1.0, rest_before=40)
+    with torch.no_grad():
+        _, state = pred.run(Y[None, :150], return_state=True)
+        assert bool(state.active[0])
+        out, new = pred.step(torch.tensor([[float("nan"), 3.0]]), state)
+    assert not bool(out.valid_sample[0]) and bool(out.active[0])
+    for name, a, b in zip(state._fields, state, new):
+        if name == "clock":
+            assert int(b[0]) == int(a[0]) + 1  # only the input clock advances
+        else:
+            nan_equal(a, b, msg=lambda m, n=name: f"{n}: {m}")
+
+
+def test_wrong_joint_count_names_the_joints(db):
+    _, database = db
+    pred = MotionPredictor(database)
+    with pytest.raises(ValueError, match="arm_flex_r"):
+        pred.step(torch.zeros(1, 3), pred.initial_state(1))
+    live = LiveMotionPredictor(pred)
+    with pytest.raises(ValueError, match="hip_flexion_r"):
+        live.push(torch.zeros(5))
+    out = live.push(torch.tensor([8.0, 5.0]))
+    assert not bool(out.active) and int(live.state.clock[0]) == 1
+
+
+def test_database_with_mixed_joints_or_rates_is_rejected(db):
+    import copy
+
+    _, database = db
+    a, b = database["squat"], copy.deepcopy(database["stoop"])
+    b.joint_names = ("arm_flex_r", "knee_angle_r")
+    with pytest.raises(ValueError, match="joint sets"):
+        MotionPredictor([a, b])
+    c = copy.deepcopy(database["stoop"])
+    c.rate = 50.0
+    with pytest.raises(ValueError, match="sampling rates"):
+        MotionPredictor([a, c])
+
+
+def test_stream_stopping_mid_motion_returns_to_idle(db):
+    _, database = db
+    Y, start, n = played(database["squat"], 1.0, rest_before=40, rest_after=0)
+    half = start + n // 2
+    frozen = torch.cat([Y[:half], Y[half - 1 : half].expand(int(1.6 * n), -1)])
+    with torch.no_grad():
+        out = MotionPredictor(database).run(frozen[None])
+    assert bool(out.active[0, half])
+    assert not bool(out.active[0, -1])  # dropped after max_duration_factor * T_nom
+    assert bool(out.ended[0].any())
+
+
+def test_live_wrapper_equals_run(db):
+    _, database = db
+    pred = MotionPredictor(database)
+    Y, _, _ = played(database["stoop"], 1.1, rest_before=40, rest_after=0)
+    Y = Y[:200]
+    with torch.no_grad():
+        ref = pred.run(Y[None])
+    live = LiveMotionPredictor(pred)
+    for t in range(len(Y)):
+        out = live.push(Y[t])
+        nan_equal(out.phase, ref.phase[0, t])
+        nan_equal(out.mean, ref.mean[0, t])
+    assert live.active
+    dist = live.predict(torch.linspace(0, 0.5, 6))
+    assert dist.event_shape == (12,) and bool(torch.isfinite(dist.mean).all())
+
+
+def test_predicted_distribution_of_the_remaining_motion(db):
+    _, database = db
+    pred = MotionPredictor(database)
+    Y, start, n = played(database["squat"], 1.0, rest_before=40, rest_after=0, noise=0.1)
+    with torch.no_grad():
+        _, state = pred.run(Y[None, : start + n // 2], return_state=True)
+        ahead, dist = pred.predict_remaining(state, n_points=20)
+    assert ahead.shape == (1, 20) and dist.event_shape == (40,)
+    truth_idx = (start + n // 2 - 1 + ahead[0] * database.rate).round().long().clamp(max=len(Y) - 1)
+    err = (dist.mean.view(20, 2) - Y[truth_idx]).abs().mean()
+    assert float(err) < 10.0  # degrees, on the model's own mean played at nominal speed
+    assert bool((dist.variance > 0).all())
+
+
+def test_gradients_reach_q_rho_and_gamma(db):
+    _, database = db
+    cfg = OnlineConfig(onset="soft_dtw", gamma=50.0, iekf_max_iter=20)
+    pred = MotionPredictor(database, cfg)
+    Y, start, n = played(database["squat"], 1.0, rest_before=40, rest_after=0, noise=0.5)
+    Y = Y[: start + n // 2]
+    out = pred.run(Y[None])
+    act = out.active[0]
+    assert bool(act.any())
+    h = int(round(cfg.horizon * database.rate))
+    idx = torch.nonzero(act).flatten()
+    idx = idx[idx + h < len(Y)]
+    target = Y[idx + h]
+    loss = ((out.mean[0, idx] - target) ** 2 / out.std[0, idx] ** 2 + 2 * out.std[0, idx].log()).mean()
+    loss.backward()
+    for p in (pred.log_process_noise, pred.log_conditioning_noise, pred.log_gamma):
+        assert p.grad is not None and bool(torch.isfinite(p.grad)) and float(p.grad) != 0.0
+
+
+def test_state_memory_is_constant_on_a_long_stream(db):
+    _, database = db
+    pred = MotionPredictor(database, OnlineConfig(onset_rows="spring"))
+    Y, _, _ = played(database["stoop"], 1.2, rest_before=60, rest_after=60)
+    stream = Y.repeat(int(math.ceil(3000 / len(Y))), 1)[:3000]
+    state = pred.initial_state(1)
+    sizes = [t.numel() for t in state]
+    n_motions = 0
+    with torch.no_grad():
+        for t in range(len(stream)):
+            out, state = pred.step(stream[t : t + 1], state)
+            n_motions += int(out.detected[0])
+            assert [x.numel() for x in state] == sizes
+    assert n_motions >= 3
+    assert isinstance(state, PredictorState)

@@ -1,0 +1,124 @@
+"""Every knob of the online predictor in one dataclass (filled by the CLI and the YAML configs)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from torchmotion.functional.phase_filter import DEFAULT_P0, DEFAULT_V0
+
+__all__ = ["OnlineConfig", "ONSET_METHODS", "PHASE_METHODS", "ONSET_ROWS"]
+
+ONSET_METHODS = ("dtw", "soft_dtw")
+PHASE_METHODS = ("iekf", "mhe")
+ONSET_ROWS = ("staggered", "window", "spring")
+
+
+@dataclass
+class OnlineConfig:
+    """Configuration of :class:`~torchmotion.online.MotionPredictor` (paper defaults).
+
+    Attributes:
+        window: ``X``, observations in the onset query (30).
+        every: run the onset test every this many valid samples while idle (10).
+        q_deg: ``q``, tolerated mean deviation per joint in degrees; ``r3 = X ||q||^2`` (8).
+        r1_fraction, r2_fraction: ``r1 = r1_fraction X`` (2/3), ``r2 = r2_fraction X`` (24/30).
+        onset: ``"dtw"`` (the paper's hard rule) or ``"soft_dtw"`` (differentiable expected onset).
+        gamma: soft-DTW temperature (squared degrees), trainable.
+        onset_rows: how the windowed DTW is kept up to date, one update per sample:
+            ``"staggered"`` (default, hard DTW): ``X / every`` SPRING rows restarted in turn, exactly the
+            windowed DTW at every evaluation (needs ``every`` to divide ``X``);
+            ``"window"``: one DP row per start of the window, exact at every sample (needed by soft-DTW);
+            ``"spring"``: SPRING's single row with a window check on the start (cheapest; misses matches
+            whose best path starts before the window, see tests/online/test_onset.py).
+        phase: ``"iekf"`` or ``"mhe"`` (moving horizon of ``mhe_horizon`` observations).
+        process_noise: IEKF ``Q`` per step, trainable.
+        initial_speed, initial_variance: ``v0`` (1) and ``P0`` (0.0038691).
+        noise_scale: multiplier of ``R = sigma_avg^2 I``, trainable.
+        iekf_tol, iekf_max_iter: stopping rule of the IEKF (1e-6, 200).
+        phase_uses_conditioned_mean: ``h`` of the selected model uses its conditioned ``mu_x`` (DESIGN.md 4
+            says so). Off by default: the conditioned mean is fitted to the very samples the filter then
+            reads the phase from, and on the model's own mean played at 0.8x the phase stalls at 0.97
+            instead of reaching 1 (with the prior mean it ends within 1 % at 0.8x, 1x and 1.25x).
+        mhe_horizon: observations in the MHE horizon (10).
+        conditioning_noise: ``rho_cond^2`` (0.001), trainable.
+        conditioning_every: condition whenever the phase crosses a multiple of this (0.05).
+        max_intent_obs: at most this many observations, spread evenly, for the intent (30).
+        horizon: seconds ahead of the predicted mean and std in every step's output (0.25).
+        end_phase: the motion ends when the selected model's phase reaches this (1.0, within 1e-6).
+        max_duration_factor: a motion still running after this many times the selected model's ``T_nom``
+            ends (a stream that stops mid-motion, or a phase estimate that stalls short of 1 because the
+            motion ends in a posture the model's mean does not reach, returns to idle). 1.5 covers phase
+            speeds down to 0.67.
+        grid_size: phase-grid points of the interpolation tables (hot path, linear interpolation).
+    """
+
+    window: int = 30
+    every: int = 10
+    q_deg: float = 8.0
+    r1_fraction: float = 2.0 / 3.0
+    r2_fraction: float = 24.0 / 30.0
+    onset: str = "dtw"
+    gamma: float = 10.0
+    onset_rows: str = "staggered"
+    phase: str = "iekf"
+    process_noise: float = 1e-4
+    initial_speed: float = DEFAULT_V0
+    initial_variance: float = DEFAULT_P0
+    noise_scale: float = 1.0
+    iekf_tol: float = 1e-6
+    iekf_max_iter: int = 200
+    phase_uses_conditioned_mean: bool = False
+    mhe_horizon: int = 10
+    conditioning_noise: float = 0.001
+    conditioning_every: float = 0.05
+    max_intent_obs: int = 30
+    horizon: float = 0.25
+    end_phase: float = 1.0
+    max_duration_factor: float = 1.5
+    grid_size: int = 1001
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("onset", ONSET_METHODS), ("phase", PHASE_METHODS), ("onset_rows", ONSET_ROWS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"OnlineConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.onset == "soft_dtw" and self.onset_rows != "window":
+            if self.onset_rows == "staggered":  # the default for hard DTW: switch silently to the soft-capable rows
+                self.onset_rows = "window"
+            else:
+                raise ValueError("OnlineConfig: onset='soft_dtw' needs onset_rows='window' (SPRING is hard DTW only)")
+        if self.onset_rows == "staggered" and self.window % self.every != 0:
+            raise ValueError(f"OnlineConfig: onset_rows='staggered' needs every ({self.every}) to divide window "
+                             f"({self.window}); use onset_rows='window'")
+        for name in ("window", "every", "iekf_max_iter", "mhe_horizon", "max_intent_obs", "grid_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"OnlineConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
+        for name in ("gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise",
+                     "conditioning_every", "max_duration_factor"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"OnlineConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.grid_size < 2:
+            raise ValueError("OnlineConfig.grid_size must be at least 2")
+
+    @property
+    def r1(self) -> float:
+        return self.r1_fraction * self.window
+
+    @property
+    def r2(self) -> float:
+        return self.r2_fraction * self.window
+
+    def r3(self, n_joints: int) -> float:
+        """``r3 = X ||q||^2`` with ``q`` = ``q_deg`` for each of ``n_joints`` joints."""
+        return self.window * n_joints * self.q_deg**2
+
+    @property
+    def n_conditioning(self) -> int:
+        """How many conditioning observations a motion gets (20 at 5 %)."""
+        return int(round(1.0 / self.conditioning_every))
+
+    def replace(self, **changes) -> "OnlineConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)

@@ -1,0 +1,348 @@
+"""MotionPredictor: onset, phase speed, intent, conditioning and prediction over batches of streams.
+
+Per valid sample of each stream (DESIGN.md sections 4-5)::
+
+    idle:    advance the onset DP rows; every `every` samples apply the onset rule
+             -> on a match: active, onset = match start, v = v0, P = P0, (mu, Sigma) = prior
+    active:  t = time since onset
+             (v, P)_a  <- IEKF (or MHE) update of every model a against y
+             log p(a|y) <- intent from <= 30 buffered samples at each model's phases; selected = argmax
+             if the selected model changed: (mu, Sigma) <- its prior conditioned on the stored observations
+             while s_sel crossed another multiple of 0.05: condition on the sample at that phase (rho_cond^2, NIS)
+             predict mean/std `horizon` seconds ahead; the motion ends when s_sel reaches 1
+
+``step`` is pure: it returns a new state and never modifies its input. Samples with NaN/inf are skipped
+(flagged ``valid_sample=False``; only the input clock advances). Noise parameters are log-parametrised
+``nn.Parameter`` so the training engineer can backpropagate a prediction loss through ``run``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from torchmotion.online.config import OnlineConfig
+from torchmotion.online.onset import detect_onset, init_rows, reset_rows, update_rows
+from torchmotion.online.state import PredictorState, StepOutput, stack_outputs
+from torchmotion.online.steps import (
+    condition_on,
+    estimate_intent,
+    estimate_phase,
+    mean_function,
+    predict_at,
+    read_buffer,
+)
+from torchmotion.online.tables import ModelTables
+
+__all__ = ["MotionPredictor"]
+
+
+def _log_param(value: float, dtype: torch.dtype) -> nn.Parameter:
+    return nn.Parameter(torch.tensor(math.log(value), dtype=dtype))
+
+
+class MotionPredictor(nn.Module):
+    """Online recognition and prediction for ``B`` independent streams at the database's rate.
+
+    Args:
+        database: a ``MotionDatabase`` (or a sequence of fitted ``TrajectoryModel``) with one joint set
+            and one sampling rate.
+        config: the :class:`OnlineConfig` (paper defaults when omitted).
+        dtype: computation dtype (default: the models').
+
+    Shape:
+        step: y (B, D) -> StepOutput of (B, ...) fields; run: Y (B, T, D) -> StepOutput of (B, T, ...).
+
+    >>> # predictor = MotionPredictor(database); out = predictor.run(Y)  # doctest: +SKIP
+    """
+
+    def __init__(self, database, config: OnlineConfig | None = None, dtype: torch.dtype | None = None) -> None:
+        super().__init__()
+        self.config = config or OnlineConfig()
+        self.tables = ModelTables(database, self.config.grid_size, dtype)
+        dtype = self.tables.prior_mean.dtype
+        cfg = self.config
+        self.log_process_noise = _log_param(cfg.process_noise, dtype)
+        self.log_noise_scale = _log_param(cfg.noise_scale, dtype)
+        self.log_conditioning_noise = _log_param(cfg.conditioning_noise, dtype)
+        self.log_gamma = _log_param(cfg.gamma, dtype)
+        self.log_initial_variance = _log_param(cfg.initial_variance, dtype)
+        T = self.tables.duration
+        self.capacity = int(math.ceil(cfg.max_duration_factor * float(T.max()) * self.rate)) + cfg.window + 2
+
+    # ----- parameters (positive through exp) -------------------------------------------------------------
+    @property
+    def process_noise(self) -> Tensor:
+        return self.log_process_noise.exp()
+
+    @property
+    def noise_scale(self) -> Tensor:
+        return self.log_noise_scale.exp()
+
+    @property
+    def conditioning_noise(self) -> Tensor:
+        """``rho_cond^2``."""
+        return self.log_conditioning_noise.exp()
+
+    @property
+    def gamma(self) -> Tensor:
+        return self.log_gamma.exp()
+
+    @property
+    def initial_variance(self) -> Tensor:
+        return self.log_initial_variance.exp()
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.tables.joint_names
+
+    @property
+    def names(self) -> list[str]:
+        return self.tables.names
+
+    @property
+    def rate(self) -> float:
+        return self.tables.rate
+
+    # ----- state ---------------------------------------------------------------------------------------------
+    def initial_state(self, batch_size: int) -> PredictorState:
+        """The idle state of ``batch_size`` streams."""
+        tb, cfg = self.tables, self.config
+        B, M, D, m, C, K = batch_size, tb.n_models, tb.n_joints, tb.n_latent, self.capacity, cfg.n_conditioning
+        f = dict(dtype=tb.prior_mean.dtype, device=tb.prior_mean.device)
+        i = dict(dtype=torch.long, device=tb.prior_mean.device)
+        rows, row_start = init_rows(tb, cfg, B)
+        return PredictorState(
+            clock=torch.zeros(B, **i), count=torch.zeros(B, **i),
+            buffer=torch.zeros(B, C, D, **f), buffer_clock=torch.zeros(B, C, **i),
+            rows=rows, row_start=row_start, min_start=torch.zeros(B, **i),
+            active=torch.zeros(B, dtype=torch.bool, device=f["device"]),
+            onset=torch.zeros(B, **f), onset_clock=torch.zeros(B, **f),
+            speed=torch.full((B, M), cfg.initial_speed, **f), variance=torch.full((B, M), cfg.initial_variance, **f),
+            log_posterior=tb.log_prior.expand(B, M).clone(), selected=torch.zeros(B, **i),
+            mu=tb.prior_mean[0].expand(B, m).clone(), Sigma=tb.prior_covariance[0].expand(B, m, m).clone(),
+            n_cond=torch.zeros(B, **i), cond_y=torch.zeros(B, K, D, **f), cond_elapsed=torch.zeros(B, K, **f),
+            nis=torch.full((B,), float("nan"), **f),
+        )
+
+    def _check_input(self, y: Tensor) -> Tensor:
+        if y.dim() != 2 or y.shape[-1] != self.tables.n_joints:
+            raise ValueError(
+                f"MotionPredictor.step expects samples of shape (B, {self.tables.n_joints}) with joints "
+                f"{list(self.joint_names)}, got shape {tuple(y.shape)}"
+            )
+        return y.to(self.tables.prior_mean.dtype)
+
+    # ----- the step ------------------------------------------------------------------------------------------
+    def step(self, y: Tensor, state: PredictorState) -> tuple[StepOutput, PredictorState]:
+        """Consume one sample of every stream.
+
+        Args:
+            y: the new sample of each stream (NaN/inf rows are skipped and flagged).
+            state: from :meth:`initial_state` or the previous step (not modified).
+
+        Returns:
+            ``(output, new_state)``.
+
+        Shape:
+            y: (B, D) -> output fields (B,), (B, M) or (B, D).
+        """
+        y = self._check_input(y)
+        if y.shape[0] != state.clock.shape[0]:
+            raise ValueError(f"batch of {y.shape[0]} samples for a state of {state.clock.shape[0]} streams")
+        tb, cfg = self.tables, self.config
+        B, C = y.shape[0], self.capacity
+        valid = torch.isfinite(y).all(-1)
+        y = torch.where(valid[:, None], y, torch.zeros_like(y))
+        index = state.count  # count index of this sample (when valid)
+        slot = torch.arange(C, device=y.device) == torch.remainder(index, C)[:, None]
+        write = slot & valid[:, None]
+        buffer = torch.where(write[..., None], y[:, None, :], state.buffer)
+        buffer_clock = torch.where(write, state.clock[:, None], state.buffer_clock)
+        count = state.count + valid.long()
+        clock = state.clock + 1
+        gamma = self.gamma if cfg.onset == "soft_dtw" else None
+
+        # --- onset (idle streams only; rows of active streams are not needed: see min_start) ---
+        rows, row_start = state.rows, state.row_start
+        idle = valid & ~state.active
+        active, onset, onset_clock = state.active, state.onset, state.onset_clock
+        speed, variance, log_post, selected = state.speed, state.variance, state.log_posterior, state.selected
+        mu, Sigma, n_cond, nis = state.mu, state.Sigma, state.n_cond, state.nis
+        cond_y, cond_t = state.cond_y, state.cond_elapsed
+        detected = torch.zeros_like(valid)
+        if bool(idle.any()):
+            rows, row_start = update_rows(tb, cfg, rows, row_start, y, index, idle, gamma)
+            check = idle & (torch.remainder(count, cfg.every) == 0)
+            if bool(check.any()):
+                dec = detect_onset(tb, cfg, rows, row_start, count, state.min_start, check, gamma)
+                detected = dec.detected
+                if bool(detected.any()):
+                    d1 = detected[:, None]
+                    new_onset_clock = state.clock.to(y.dtype) - (index.to(y.dtype) - dec.start)
+                    if cfg.onset != "soft_dtw":  # exact input index of the start sample (gaps of NaN samples)
+                        _, clk = read_buffer(buffer, buffer_clock, dec.start.long()[:, None])
+                        new_onset_clock = clk[:, 0].to(y.dtype)
+                    active = active | detected
+                    onset = torch.where(detected, dec.start, onset)
+                    onset_clock = torch.where(detected, new_onset_clock, onset_clock)
+                    speed = torch.where(d1, torch.full_like(speed, cfg.initial_speed), speed)
+                    variance = torch.where(d1, self.initial_variance.expand_as(variance), variance)
+                    log_post = torch.where(d1, tb.log_prior.expand_as(log_post), log_post)
+                    selected = torch.where(detected, dec.model, selected)
+                    mu = torch.where(d1, tb.prior_mean[selected], mu)
+                    Sigma = torch.where(d1[..., None], tb.prior_covariance[selected], Sigma)
+                    n_cond = torch.where(detected, torch.zeros_like(n_cond), n_cond)
+                    nis = torch.where(detected, torch.full_like(nis, float("nan")), nis)
+
+        # --- inside a motion ---
+        run = active & valid
+        ended = torch.zeros_like(valid)
+        elapsed = ((state.clock.to(y.dtype) - onset_clock) / tb.rate).clamp_min(0.0)
+        if bool(run.any()):
+            noise_var = tb.sigma_avg**2 * self.noise_scale
+            fn = mean_function(tb, selected, mu) if cfg.phase_uses_conditioned_mean else mean_function(tb)
+            v_new, p_new = estimate_phase(tb, cfg, speed, variance, elapsed, y, fn, self.process_noise, noise_var,
+                                          buffer, buffer_clock, count, onset, onset_clock)
+            r1 = run[:, None]
+            speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
+            lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock)
+            log_post = torch.where(r1, lp, log_post)
+            new_sel = torch.where(run, log_post.argmax(-1), selected)
+            mu, Sigma, n_cond, nis, cond_y, cond_t = self._conditioning(
+                run, new_sel, selected, speed, mu, Sigma, n_cond, nis, cond_y, cond_t, elapsed, buffer,
+                buffer_clock, count, onset, onset_clock)
+            selected = new_sel
+            phase_sel = self._phase(speed, elapsed).gather(-1, selected[:, None])[:, 0]
+            timeout = elapsed > cfg.max_duration_factor * tb.duration[selected]
+            ended = run & ((phase_sel >= cfg.end_phase - 1e-6) | timeout)
+        out = self._output(valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu,
+                           Sigma, nis)
+        min_start = torch.where(ended, count, state.min_start)
+        if bool(ended.any()):  # later matches must start after this motion
+            rows, row_start = reset_rows(cfg, rows, row_start, ended)
+        new_state = PredictorState(clock, count, buffer, buffer_clock, rows, row_start, min_start, active & ~ended,
+                                   onset, onset_clock, speed, variance, log_post, selected, mu, Sigma, n_cond,
+                                   cond_y, cond_t, nis)
+        return out, new_state
+
+    def _phase(self, speed: Tensor, elapsed: Tensor) -> Tensor:
+        return (speed * elapsed[:, None] / self.tables.duration).clamp(0.0, 1.0)
+
+    def _conditioning(self, run, new_sel, old_sel, speed, mu, Sigma, n_cond, nis, cond_y, cond_t, elapsed, buffer,
+                      buffer_clock, count, onset, onset_clock):
+        """Re-derive on a model change, then condition on every newly crossed multiple of 5 % progress."""
+        tb, cfg = self.tables, self.config
+        rho_sq = self.conditioning_noise
+        v_sel = speed.gather(-1, new_sel[:, None])[:, 0]
+        T_sel = tb.duration[new_sel]
+        changed = run & (new_sel != old_sel)
+        if bool(changed.any()):
+            mu = torch.where(changed[:, None], tb.prior_mean[new_sel], mu)
+            Sigma = torch.where(changed[:, None, None], tb.prior_covariance[new_sel], Sigma)
+            for j in range(int(n_cond[changed].max())):
+                take = changed & (j < n_cond)
+                s_j = (v_sel * cond_t[:, j] / T_sel).clamp(0.0, 1.0)
+                mu, Sigma, nis_j = condition_on(tb, mu, Sigma, new_sel, s_j, cond_y[:, j], rho_sq, take)
+                nis = torch.where(take, nis_j, nis)
+        phase_sel = (v_sel * elapsed / T_sel).clamp(0.0, 1.0)
+        k_target = torch.floor(phase_sel.detach() / cfg.conditioning_every + 1e-9).long().clamp(max=cfg.n_conditioning)
+        need = run & (n_cond < k_target)
+        last = (count - 1).to(speed.dtype)
+        first = torch.maximum(torch.ceil(onset), last - self.capacity + 1)
+        slots = torch.arange(cfg.n_conditioning, device=speed.device)
+        while bool(need.any()):
+            # the sample where the phase crossed (k * 5 %) under the current speed estimate
+            t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T_sel / v_sel.detach().clamp_min(1e-6)
+            at = torch.minimum(torch.maximum(onset.detach() + (t_k * tb.rate).clamp(max=1e9), first), last)
+            y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long()[:, None])
+            t_obs = ((clk[:, 0].to(speed.dtype) - onset_clock) / tb.rate).clamp_min(0.0)
+            s_k = (v_sel * t_obs / T_sel).clamp(0.0, 1.0)
+            mu, Sigma, nis_k = condition_on(tb, mu, Sigma, new_sel, s_k, y_k[:, 0], rho_sq, need)
+            nis = torch.where(need, nis_k, nis)
+            put = need[:, None] & (slots == n_cond[:, None])
+            cond_y = torch.where(put[..., None], y_k, cond_y)
+            cond_t = torch.where(put, t_obs[:, None], cond_t)
+            n_cond = n_cond + need.long()
+            need = run & (n_cond < k_target)
+        return mu, Sigma, n_cond, nis, cond_y, cond_t
+
+    def _output(self, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu, Sigma,
+                nis) -> StepOutput:
+        tb = self.tables
+        nan = float("nan")
+        a1 = active[:, None]
+        phase = self._phase(speed, elapsed)
+        v_sel = speed.gather(-1, selected[:, None])[:, 0]
+        s_f = (v_sel * (elapsed + self.config.horizon) / tb.duration[selected]).clamp(0.0, 1.0)
+        mean, var = predict_at(tb, mu, Sigma, selected, s_f[:, None])
+        return StepOutput(
+            active=active,
+            detected=detected,
+            ended=ended,
+            onset=torch.where(active, torch.round(onset_clock).long(), torch.full_like(selected, -1)),
+            onset_time=torch.where(active, onset_clock, torch.full_like(onset_clock, nan)),
+            phase=torch.where(a1, phase, torch.full_like(phase, nan)),
+            speed=torch.where(a1, speed, torch.full_like(speed, nan)),
+            log_posterior=torch.where(a1, log_post, torch.full_like(log_post, nan)),
+            selected=torch.where(active, selected, torch.full_like(selected, -1)),
+            mean=torch.where(a1, mean[:, 0], torch.full_like(mean[:, 0], nan)),
+            std=torch.where(a1, var[:, 0].clamp_min(0).sqrt(), torch.full_like(mean[:, 0], nan)),
+            nis=torch.where(active, nis, torch.full_like(nis, nan)),
+            valid_sample=valid,
+        )
+
+    # ----- whole recordings and predictions --------------------------------------------------------------------
+    def run(self, Y: Tensor, state: PredictorState | None = None, return_state: bool = False):
+        """Run :meth:`step` over whole recordings and stack the outputs over time.
+
+        Shape:
+            Y: (B, T, D) -> StepOutput with fields (B, T, ...).
+        """
+        if Y.dim() != 3:
+            raise ValueError(f"MotionPredictor.run expects (B, T, D) recordings, got shape {tuple(Y.shape)}")
+        state = self.initial_state(Y.shape[0]) if state is None else state
+        outputs = []
+        for t in range(Y.shape[1]):
+            out, state = self.step(Y[:, t], state)
+            outputs.append(out)
+        stacked = stack_outputs(outputs, 1)
+        return (stacked, state) if return_state else stacked
+
+    def forward(self, Y: Tensor) -> StepOutput:
+        return self.run(Y)
+
+    def predict(self, state: PredictorState, ahead: Tensor):
+        """Distribution of the selected conditioned model at ``ahead`` seconds after the last sample.
+
+        Returns:
+            A ``torch.distributions`` object over the flattened (time-major) ``(T*D,)`` trajectory
+            (low rank: ``H L`` factor plus the diagonal noise), batch ``(B,)``.
+
+        Shape:
+            ahead: (T,) or (B, T) seconds -> event (T*D,).
+        """
+        from torchmotion.functional.gaussian import marginal
+
+        tb = self.tables
+        B = state.clock.shape[0]
+        ahead = torch.as_tensor(ahead, dtype=state.speed.dtype).expand(B, -1) if torch.as_tensor(ahead).dim() <= 1 \
+            else torch.as_tensor(ahead, dtype=state.speed.dtype)
+        sel = state.selected
+        now = ((state.clock - 1).to(ahead.dtype) - state.onset_clock) / tb.rate
+        v_sel = state.speed.gather(-1, sel[:, None])
+        s = (v_sel * (now[:, None] + ahead) / tb.duration[sel][:, None]).clamp(0.0, 1.0)
+        H, b = tb.interp_basis(s, sel[:, None])
+        return marginal(H, b, state.mu, state.Sigma, tb.noise[sel])
+
+    def predict_remaining(self, state: PredictorState, n_points: int = 50):
+        """``(ahead (B, n_points) seconds, distribution)`` of the rest of the motion (up to phase 1)."""
+        tb = self.tables
+        sel = state.selected
+        now = ((state.clock - 1).to(state.speed.dtype) - state.onset_clock) / tb.rate
+        v_sel = state.speed.gather(-1, sel[:, None])[:, 0].clamp_min(1e-6)
+        remaining = (tb.duration[sel] / v_sel - now).clamp_min(0.0)
+        ahead = remaining[:, None] * torch.linspace(0, 1, n_points, dtype=now.dtype, device=now.device)
+        return ahead, self.predict(state, ahead)

@@ -1,0 +1,102 @@
+"""The predictor's state (fixed-size tensors: constant memory on endless streams) and its per-step output."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = ["PredictorState", "StepOutput", "stack_outputs"]
+
+
+class PredictorState(NamedTuple):
+    """State of ``B`` independent streams; every field has a fixed shape (ring buffers).
+
+    Attributes:
+        clock: input samples seen (valid or not) (B,) long; the next sample has this index.
+        count: valid samples seen (B,) long; index of the ring buffers.
+        buffer: the last ``C`` valid samples, slot ``count % C`` (B, C, D).
+        buffer_clock: input index of each buffered sample (B, C) long.
+        rows: onset DP rows, (B, M, X, N) (window) or (B, M, N) (SPRING).
+        row_start: SPRING's start per cell (B, M, N) long; (B, 0) for window rows.
+        min_start: earliest admissible onset (count units): the end of the last motion (B,) long.
+        active: inside a motion (B,) bool.
+        onset: onset in count units (fractional for soft-DTW) (B,).
+        onset_clock: onset in input-sample units (fractional for soft-DTW) (B,).
+        speed, variance: phase-speed posterior per model (B, M).
+        log_posterior: intent (B, M). selected: the selected model (B,) long.
+        mu, Sigma: latent posterior of the selected model, conditioned (B, m), (B, m, m).
+        n_cond: conditioning observations used so far (B,) long.
+        cond_y, cond_elapsed: those observations and their times since onset (B, K, D), (B, K).
+        nis: NIS of the last conditioning update (B,).
+    """
+
+    clock: Tensor
+    count: Tensor
+    buffer: Tensor
+    buffer_clock: Tensor
+    rows: Tensor
+    row_start: Tensor
+    min_start: Tensor
+    active: Tensor
+    onset: Tensor
+    onset_clock: Tensor
+    speed: Tensor
+    variance: Tensor
+    log_posterior: Tensor
+    selected: Tensor
+    mu: Tensor
+    Sigma: Tensor
+    n_cond: Tensor
+    cond_y: Tensor
+    cond_elapsed: Tensor
+    nis: Tensor
+
+    def select(self, index: Tensor | slice | int) -> "PredictorState":
+        """The state of a subset of the streams."""
+        if isinstance(index, int):
+            index = slice(index, index + 1)
+        return PredictorState(*(t[index] for t in self))
+
+    @staticmethod
+    def cat(states: list["PredictorState"]) -> "PredictorState":
+        return PredictorState(*(torch.cat(ts, 0) for ts in zip(*states)))
+
+
+class StepOutput(NamedTuple):
+    """What one step says about each stream (fields batch-first; stacked over time by ``run``).
+
+    Attributes:
+        active: the sample belongs to a motion (B,) bool.
+        detected: an onset was detected at this sample (B,) bool.
+        ended: the motion ended at this sample (phase 1 or timeout) (B,) bool.
+        onset: input index of the current motion's onset, -1 when idle (B,) long.
+        onset_time: the same as a float (fractional and differentiable for soft-DTW), NaN when idle (B,).
+        phase, speed: per-model phase ``s`` and phase speed ``v`` (B, M), NaN when idle.
+        log_posterior: intent ``log p(a | y)`` (B, M), NaN when idle.
+        selected: the selected model (B,) long, -1 when idle.
+        mean, std: predicted mean and std of the selected conditioned model ``horizon`` seconds ahead
+            (B, D), NaN when idle.
+        nis: NIS of the last conditioning update (B,), NaN when none.
+        valid_sample: False where the input sample had NaN/inf and was skipped (B,) bool.
+    """
+
+    active: Tensor
+    detected: Tensor
+    ended: Tensor
+    onset: Tensor
+    onset_time: Tensor
+    phase: Tensor
+    speed: Tensor
+    log_posterior: Tensor
+    selected: Tensor
+    mean: Tensor
+    std: Tensor
+    nis: Tensor
+    valid_sample: Tensor
+
+
+def stack_outputs(outputs: list[StepOutput], dim: int = 1) -> StepOutput:
+    """Stack per-step outputs along a new time axis (``(B, ...)`` -> ``(B, T, ...)``)."""
+    return StepOutput(*(torch.stack(ts, dim) for ts in zip(*outputs)))

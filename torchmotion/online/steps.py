@@ -1,0 +1,123 @@
+"""The per-sample stages after the onset: phase speed, intent, conditioning schedule, prediction.
+
+Each is a pure function of explicit tensors (the predictor's tables, parameters and state fields) over a
+batch of streams; masks say which streams take part, and nothing is updated in place.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchmotion.functional.conditioning import condition
+from torchmotion.functional.intent import evenly_spread, intent_log_posterior, masked_linear_gaussian_log_prob
+from torchmotion.functional.mhe import mhe_phase_speed
+from torchmotion.functional.phase_filter import iekf_phase_update
+from torchmotion.online.config import OnlineConfig
+from torchmotion.online.tables import ModelTables
+
+__all__ = ["mean_function", "estimate_phase", "estimate_intent", "read_buffer", "condition_on", "predict_at"]
+
+
+def mean_function(tables: ModelTables, selected: Tensor | None = None, mu: Tensor | None = None):
+    """``s (*B, M) -> (m(s), m'(s))`` of every model; the selected model uses its conditioned ``mu``.
+
+    ``m_sel(s) = m_prior(s) + H(s) (mu - mu_prior)`` (exact for a linear-Gaussian model).
+    """
+    D = tables.n_joints
+    if selected is None:
+        def fn(s: Tensor):
+            md = tables.interp_mean(s)
+            return md[..., :D], md[..., D:]
+        return fn
+    delta = (mu - tables.prior_mean[selected]).unsqueeze(-1)  # (B, m, 1)
+    onehot = torch.nn.functional.one_hot(selected, tables.n_models).to(mu.dtype).unsqueeze(-1)  # (B, M, 1)
+
+    def fn(s: Tensor):
+        md = tables.interp_mean(s)
+        lead = s.shape[:-2]  # extra leading axes (MHE horizon) before (B, M)
+        s_sel = s.gather(-1, selected.expand(*lead, -1).unsqueeze(-1))[..., 0]
+        H, _, dH, _ = tables.interp_basis(s_sel, selected, derivative=True)
+        corr = torch.cat([(H @ delta)[..., 0], (dH @ delta)[..., 0]], -1)  # (..., B, 2D)
+        md = md + onehot * corr.unsqueeze(-2)
+        return md[..., :D], md[..., D:]
+    return fn
+
+
+def read_buffer(buffer: Tensor, buffer_clock: Tensor, index: Tensor) -> tuple[Tensor, Tensor]:
+    """Samples and their input indices at count indices ``index`` (B, L) -> (B, L, D), (B, L)."""
+    C = buffer.shape[1]
+    slot = torch.remainder(index, C)
+    y = buffer.gather(1, slot.unsqueeze(-1).expand(*slot.shape, buffer.shape[-1]))
+    return y, buffer_clock.gather(1, slot)
+
+
+def estimate_phase(
+    tables: ModelTables, config: OnlineConfig, speed: Tensor, variance: Tensor, elapsed: Tensor, y: Tensor,
+    mean_fn, process_noise: Tensor, noise_var: Tensor, buffer: Tensor, buffer_clock: Tensor, count: Tensor,
+    onset: Tensor, onset_clock: Tensor,
+) -> tuple[Tensor, Tensor]:
+    """New ``(speed, variance)`` per model: one IEKF update, or the MHE over the last ``mhe_horizon`` samples."""
+    if config.phase == "iekf":
+        out = iekf_phase_update(speed, variance, elapsed, y, mean_fn, tables.duration, noise_var, process_noise,
+                                tol=config.iekf_tol, max_iter=config.iekf_max_iter)
+        return out.speed, out.variance
+    L = config.mhe_horizon
+    index = (count - 1).unsqueeze(-1) - torch.arange(L - 1, -1, -1, device=count.device)
+    mask = index >= torch.ceil(onset).long().unsqueeze(-1)
+    obs, clk = read_buffer(buffer, buffer_clock, index.clamp_min(0))
+    t = ((clk.to(y.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)
+    # MHE wants (L, B, M) phases: move the horizon to the front as an extra batch axis.
+    def fn(s: Tensor):  # s (B, L, M)
+        m, dm = mean_fn(s.transpose(0, 1))
+        return m.transpose(0, 1), dm.transpose(0, 1)
+    prior_var = variance + process_noise
+    v = mhe_phase_speed(t, obs, mask, fn, tables.duration, noise_var, speed, prior_var)
+    return v, prior_var
+
+
+def estimate_intent(
+    tables: ModelTables, config: OnlineConfig, speed: Tensor, buffer: Tensor, buffer_clock: Tensor,
+    count: Tensor, onset: Tensor, onset_clock: Tensor,
+) -> Tensor:
+    """``log p(a | y_obs)`` from at most ``max_intent_obs`` samples spread evenly since the onset."""
+    C = buffer.shape[1]
+    last = count - 1
+    first = torch.maximum(torch.ceil(onset).long(), last - C + 1).clamp_max(last)
+    index, mask = evenly_spread(first, last, config.max_intent_obs)
+    obs, clk = read_buffer(buffer, buffer_clock, index)
+    t = ((clk.to(speed.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)  # (B, L)
+    s = (speed.unsqueeze(-1) * t.unsqueeze(-2) / tables.duration[:, None]).clamp(0.0, 1.0)  # (B, M, L)
+    models = torch.arange(tables.n_models, device=s.device)[:, None]
+    H, b = tables.interp_basis(s, models)
+    ll = masked_linear_gaussian_log_prob(obs.unsqueeze(1), mask.unsqueeze(1), H, b, tables.prior_mean,
+                                         tables.prior_scale_tril, tables.noise)
+    return intent_log_posterior(ll, tables.log_prior)
+
+
+def condition_on(
+    tables: ModelTables, mu: Tensor, Sigma: Tensor, selected: Tensor, phase: Tensor, y: Tensor,
+    rho_sq: Tensor, mask: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """One Kalman conditioning (process noise ``rho^2 I``, Joseph form, NIS) of the streams in ``mask``."""
+    H, b = tables.interp_basis(phase, selected)
+    mu_n, Sigma_n, nis = condition(mu, Sigma, H.unsqueeze(-3), b.unsqueeze(-2), tables.noise[selected],
+                                   y.unsqueeze(-2), rho_sq)
+    return (torch.where(mask[:, None], mu_n, mu), torch.where(mask[:, None, None], Sigma_n, Sigma),
+            torch.where(mask, nis, torch.full_like(nis, float("nan"))))
+
+
+def predict_at(tables: ModelTables, mu: Tensor, Sigma: Tensor, selected: Tensor, phase: Tensor):
+    """Mean and variance per joint of the conditioned selected model at phases ``phase`` (B, *S).
+
+    Returns:
+        ``(mean, var)`` (B, *S, D).
+    """
+    sel = selected.view(-1, *([1] * (phase.dim() - 1)))
+    H, b = tables.interp_basis(phase, sel)
+    extra = phase.dim() - 1
+    mu_ = mu.view(mu.shape[0], *([1] * extra), -1, 1)
+    S_ = Sigma.view(Sigma.shape[0], *([1] * extra), *Sigma.shape[-2:])
+    mean = (H @ mu_)[..., 0] + b
+    var = ((H @ S_) * H).sum(-1) + tables.noise[selected].view(-1, *([1] * extra), tables.n_joints)
+    return mean, var

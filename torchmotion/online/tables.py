@@ -1,0 +1,161 @@
+"""Phase-grid tables of a motion database for the predictor's hot path.
+
+Evaluating ``H(s)`` and ``b(s)`` through the models (splines, Gaussian bases) costs tens of small ops per
+call; the predictor evaluates them several times per sample. The tables hold ``H, b`` and the exact phase
+derivatives ``H', b'`` of every model on a fine grid (``grid_size`` points, default 1001) and interpolate
+linearly: one gather and one fused multiply-add. The interpolation error is ``O(h^2 f'')`` with
+``h = 1/(G-1)``, checked against exact evaluation in tests/online/test_tables.py.
+
+All models are padded to a common latent size ``m`` (zero columns of ``H``, unit prior variance on the
+padding: it never couples to an observation).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from torchmotion.functional.gaussian import psd_safe_cholesky
+
+__all__ = ["ModelTables", "database_models"]
+
+
+def database_models(database) -> tuple[list, list[str], Tensor]:
+    """``(models, names, log_prior)`` of a ``MotionDatabase`` or a plain sequence of models."""
+    if hasattr(database, "models"):
+        models = list(database.models)
+        names = list(getattr(database, "names", [f"model{i}" for i in range(len(models))]))
+        log_prior = getattr(database, "log_prior", None)
+    else:
+        models = list(database)
+        names = [getattr(m, "label", None) or f"model{i}" for i, m in enumerate(models)]
+        log_prior = None
+    if not models:
+        raise ValueError("the motion database holds no models")
+    if log_prior is None:
+        log_prior = torch.full((len(models),), -torch.log(torch.tensor(float(len(models)))).item())
+    return models, names, torch.as_tensor(log_prior).detach()
+
+
+def _check_compatible(models: Sequence, names: Sequence[str]) -> tuple[tuple[str, ...], float]:
+    joints = tuple(models[0].joint_names)
+    rate = float(models[0].rate)
+    for name, model in zip(names, models):
+        if tuple(model.joint_names) != joints:
+            raise ValueError(
+                f"database models have different joint sets: {names[0]!r} has {list(joints)}, "
+                f"{name!r} has {list(model.joint_names)}"
+            )
+        if abs(float(model.rate) - rate) > 1e-9 * max(1.0, rate):
+            raise ValueError(
+                f"database models have different sampling rates: {names[0]!r} {rate} Hz, {name!r} {model.rate} Hz"
+            )
+        if not bool(torch.isfinite(torch.as_tensor(model.duration))) or float(model.duration) <= 0:
+            raise ValueError(f"model {name!r} has no valid nominal duration (got {float(model.duration)})")
+    return joints, rate
+
+
+class ModelTables(nn.Module):
+    """Tables of ``M`` models on a phase grid, and their interpolation.
+
+    Buffers:
+        hb: ``[H | b | H' | b']`` flattened per grid point, with the forward difference to the next point
+            appended (so one gather gives both interpolation ends) ``(M*G, 2F)``.
+        mean: prior mean trajectory and its derivative ``[m | m']`` likewise ``(M*G, 4D)``.
+        prior_mean ``(M, m)``, prior_covariance ``(M, m, m)``, prior_scale_tril ``(M, m, m)``,
+        noise ``(M, D)`` (``Sigma_y``), duration ``(M,)``, sigma_avg ``(M,)``, log_prior ``(M,)``,
+        reference ``(M, N, D)`` (means at the stream rate over ``T_nom``), reference_mask ``(M, N)``.
+    """
+
+    def __init__(self, database, grid_size: int = 1001, dtype: torch.dtype | None = None) -> None:
+        super().__init__()
+        models, names, log_prior = database_models(database)
+        self.names = names
+        self.joint_names, self.rate = _check_compatible(models, names)
+        dtype = dtype or models[0].prior_mean.dtype
+        M, G, D = len(models), int(grid_size), len(self.joint_names)
+        self.n_models, self.grid_size, self.n_joints = M, G, D
+        m = max(int(model.prior_mean.shape[-1]) for model in models)
+        self.n_latent = m
+        grid = torch.linspace(0.0, 1.0, G, dtype=models[0].prior_mean.dtype)
+        H = torch.zeros(M, G, D, m, dtype=dtype)
+        dH = torch.zeros_like(H)
+        b = torch.zeros(M, G, D, dtype=dtype)
+        db = torch.zeros_like(b)
+        mu = torch.zeros(M, m, dtype=dtype)
+        cov = torch.eye(m, dtype=dtype).repeat(M, 1, 1)
+        with torch.no_grad():
+            for i, model in enumerate(models):
+                k = int(model.prior_mean.shape[-1])
+                Hi, bi = model.basis(grid)
+                dHi, dbi = model.basis_derivative(grid)
+                H[i, :, :, :k], b[i], dH[i, :, :, :k], db[i] = Hi, bi, dHi, dbi
+                mu[i, :k] = model.prior_mean
+                cov[i, :k, :k] = model.prior_covariance
+            noise = torch.stack([torch.as_tensor(model.observation_noise).to(dtype) for model in models])
+            duration = torch.stack([torch.as_tensor(model.duration).to(dtype) for model in models])
+            sigma_avg = torch.stack([torch.as_tensor(model.sigma_avg()).to(dtype) for model in models])
+        F = D * m
+        values = torch.cat([H.reshape(M, G, F), b, dH.reshape(M, G, F), db], -1)
+        mean = torch.cat([(H @ mu[:, None, :, None])[..., 0] + b, (dH @ mu[:, None, :, None])[..., 0] + db], -1)
+        self.register_buffer("hb", self._with_slopes(values))
+        self.register_buffer("mean", self._with_slopes(mean))
+        self.register_buffer("prior_mean", mu)
+        self.register_buffer("prior_covariance", cov)
+        self.register_buffer("prior_scale_tril", psd_safe_cholesky(cov))
+        self.register_buffer("noise", noise)
+        self.register_buffer("duration", duration)
+        self.register_buffer("sigma_avg", sigma_avg)
+        self.register_buffer("log_prior", log_prior.to(dtype))
+        # DTW references: each model's prior mean sampled at the stream rate over its nominal duration.
+        lengths = [int(round(float(T) * self.rate)) + 1 for T in duration]
+        N = max(lengths)
+        ref = torch.zeros(M, N, D, dtype=dtype)
+        ref_mask = torch.zeros(M, N, dtype=torch.bool)
+        with torch.no_grad():
+            for i, n in enumerate(lengths):
+                s = torch.linspace(0.0, 1.0, n, dtype=dtype)
+                ref[i, :n] = self.interp_mean(s[:, None].expand(n, M))[:, i, :D]
+                ref_mask[i, :n] = True
+        self.register_buffer("reference", ref)
+        self.register_buffer("reference_mask", ref_mask)
+
+    @staticmethod
+    def _with_slopes(values: Tensor) -> Tensor:
+        M, G, Fv = values.shape
+        slope = torch.cat([values[:, 1:] - values[:, :-1], torch.zeros_like(values[:, :1])], 1)
+        return torch.cat([values, slope], -1).reshape(M * G, 2 * Fv)
+
+    def _interp(self, table: Tensor, s: Tensor, model: Tensor) -> Tensor:
+        G = self.grid_size
+        x = s.clamp(0.0, 1.0) * (G - 1)
+        i0 = x.detach().floor().clamp(max=G - 2)
+        w = (x - i0).unsqueeze(-1)
+        rows = table[model * G + i0.long()]
+        half = rows.shape[-1] // 2
+        return rows[..., :half] + w * rows[..., half:]
+
+    def interp_mean(self, s: Tensor) -> Tensor:
+        """Prior mean ``m(s)`` and ``m'(s)`` of every model at its own phase.
+
+        Shape:
+            s: (*B, M) -> (*B, M, 2D) as ``[m | m']``.
+        """
+        model = torch.arange(self.n_models, device=s.device)
+        return self._interp(self.mean, s, model)
+
+    def interp_basis(self, s: Tensor, model: Tensor, derivative: bool = False):
+        """``H(s), b(s)`` (and ``H'(s), b'(s)``) of model ``model`` (broadcast with ``s``).
+
+        Shape:
+            s: (*S); model: broadcastable to (*S), long -> H (*S, D, m), b (*S, D) [, dH, db].
+        """
+        D, m = self.n_joints, self.n_latent
+        F = D * m
+        out = self._interp(self.hb, s, model)
+        H, b = out[..., :F].unflatten(-1, (D, m)), out[..., F : F + D]
+        if not derivative:
+            return H, b
+        return H, b, out[..., F + D : 2 * F + D].unflatten(-1, (D, m)), out[..., 2 * F + D :]
