@@ -1,0 +1,59 @@
+"""``torchmotion predict`` end to end on a paper-like recording, and its errors."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+
+from tests.online.helpers import motion_recordings, paper_like_database
+from torchmotion.cli import main
+from torchmotion.data import write_mot
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # many tiny ops: spinning threads only cost time on a shared machine
+    yield
+    torch.set_num_threads(before)
+
+
+def _files(tmp_path):
+    data, database = paper_like_database("ppca")
+    db_path = database.save(tmp_path / "db.pt")
+    rec = motion_recordings(data)[0]
+    rec_path = tmp_path / "trial.mot"
+    write_mot(rec_path, rec)
+    return rec, db_path, rec_path
+
+
+def test_predict_writes_one_row_per_sample_and_a_plot(tmp_path, capsys):
+    rec, db_path, rec_path = _files(tmp_path)
+    out, png = tmp_path / "pred.csv", tmp_path / "pred.png"
+    code = main(["predict", "--checkpoint", str(db_path), "--input", str(rec_path), "--out", str(out),
+                 "--plot", str(png), "--horizon", "0.2"])
+    assert code == 0
+    assert "onset" in capsys.readouterr().out
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == rec.values.shape[0]
+    assert {"phase_squat", "posterior_stoop", "mean_arm_flex_r", "std_hip_flexion_r", "onset"} <= set(rows[0])
+    active = [r for r in rows if r["active"] == "1"]
+    assert active and all(r["mean_arm_flex_r"] != "" and float(r["std_arm_flex_r"]) > 0 for r in active)
+    assert all(r["phase_squat"] == "" for r in rows if r["active"] == "0")
+    onsets = {int(r["onset"]) for r in rows if r["detected"] == "1"}
+    assert any(abs(o - s.start) <= 25 for o in onsets for s in rec.segments)
+    assert png.stat().st_size > 1000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_predict_reports_missing_columns(tmp_path, capsys):
+    _, db_path, rec_path = _files(tmp_path)
+    code = main(["predict", "--checkpoint", str(db_path), "--input", str(rec_path), "--out", str(tmp_path / "x.csv"),
+                 "--columns", "arm_flex_r,knee_angle_r"])
+    err = capsys.readouterr().err
+    assert code == 2 and "knee_angle_r" in err and "hip_flexion_r" in err
+    assert not (tmp_path / "x.csv").exists()
+    code = main(["predict", "--checkpoint", str(tmp_path / "nope.pt"), "--input", str(rec_path), "--out",
+                 str(tmp_path / "x.csv")])
+    assert code == 2 and "nope.pt" in capsys.readouterr().err
