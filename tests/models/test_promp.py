@@ -55,7 +55,7 @@ def test_ridge_weights_and_gaussian_fit_match_numpy():
 def test_em_monotone_and_improves_the_marginal_likelihood():
     Y, dur = synthetic_demos(n=12, N=30)
     cf = ProMP(n_basis=8).fit(Y, dur, JOINTS2, 100.0)
-    em = ProMP(n_basis=8).fit(Y, dur, JOINTS2, 100.0, method="em")
+    em = ProMP(n_basis=8, em_iterations=60).fit(Y, dur, JOINTS2, 100.0, method="em")
     h = np.array(em.log_likelihood_history_)
     assert len(h) > 2 and np.all(np.diff(h) >= -1e-9 * abs(h[-1]))
     grid = torch.linspace(0, 1, 30, dtype=torch.float64)
@@ -66,10 +66,10 @@ def test_em_with_missing_samples():
     Y, dur = synthetic_demos(n=12, N=30)
     mask = torch.rand(Y.shape, generator=torch.Generator().manual_seed(4)) > 0.2
     holey = torch.where(mask, Y, torch.tensor(float("nan"), dtype=Y.dtype))
-    em = ProMP(n_basis=8).fit(holey, dur, JOINTS2, 100.0, method="em", mask=mask)
+    em = ProMP(n_basis=8, em_iterations=60).fit(holey, dur, JOINTS2, 100.0, method="em", mask=mask)
     h = np.array(em.log_likelihood_history_)
     assert np.all(np.diff(h) >= -1e-9 * abs(h[-1]))
-    full = ProMP(n_basis=8).fit(Y, dur, JOINTS2, 100.0, method="em")
+    full = ProMP(n_basis=8, em_iterations=60).fit(Y, dur, JOINTS2, 100.0, method="em")
     grid = torch.linspace(0, 1, 30, dtype=torch.float64)
     assert float((em.mean(grid) - full.mean(grid)).abs().max()) < 0.5
     with pytest.raises(ValueError, match="closed form cannot handle missing"):

@@ -173,7 +173,7 @@ class ProMP(TrajectoryModel):
         Sigma = S + eps * torch.eye(D * K, dtype=torch.float64)
         self.log_likelihood_history_ = []
         if method == "em":
-            mu, Sigma, noise = self._em(Y, O, _block(Phi, D), mu, Sigma, noise, eps)
+            mu, Sigma, noise = self._em(Y, O, Phi, mu, Sigma, noise, eps)
         self.weights_ = weights.to(dtype)
         self.centers = centers.to(dtype)
         self.prior_mean = mu.to(dtype)
@@ -185,25 +185,33 @@ class ProMP(TrajectoryModel):
         self._fit_options = {"method": method}
         return self
 
-    def _em(self, Y, O, Hg, mu, Sigma, noise, eps):
-        """EM over (mu_w, Sigma_w, per-joint noise), weights latent. Hg (N, D, m) on the grid, O (n, N, D)."""
-        n = Y.shape[0]
-        m = Hg.shape[-1]
+    def _em(self, Y, O, Phi, mu, Sigma, noise, eps):
+        """EM over (mu_w, Sigma_w, per-joint noise), weights latent. Phi (N, K) on the grid, O (n, N, D).
+
+        Uses the block structure of H (joint d only sees weights d K .. d K + K - 1): every product with H is a
+        product with Phi per joint, never with the dense (N D x D K) matrix.
+        """
+        n, N, D = Y.shape
+        K = Phi.shape[-1]
+        m = D * K
         eye = torch.eye(m, dtype=Y.dtype)
         complete = bool((O == 1).all())
         n_o = O.sum((1, 2))
         history = self.log_likelihood_history_
+        PhiT = Phi.mT
         for it in range(self.em_iterations + 1):
             L = psd_safe_cholesky(Sigma)
             Oi = O / noise  # R^-1 on observed entries, zero where missing
-            # G_i = H_o^T R^-1 H_o: one shared matrix when nothing is missing.
-            G = torch.einsum("td,tda,tdb->ab", Oi[0], Hg, Hg) if complete else torch.einsum(
-                "ntd,tda,tdb->nab", Oi, Hg, Hg)
+            # G_i = H_o^T R^-1 H_o, block diagonal over joints; one shared matrix when nothing is missing.
+            G = torch.zeros((1 if complete else n), m, m, dtype=Y.dtype)
+            for d in range(D):
+                w_d = Oi[:1, :, d] if complete else Oi[:, :, d]
+                G[:, d * K:(d + 1) * K, d * K:(d + 1) * K] = (PhiT * w_d.unsqueeze(-2)) @ Phi
             C = eye + L.mT @ G @ L
             Lc = torch.linalg.cholesky(C)
-            r = O * (Y - torch.einsum("tdm,m->td", Hg, mu))
-            u = torch.einsum("ntd,tdm->nm", r * Oi, Hg)  # H^T R^-1 r
-            Lu = (L.mT @ u.unsqueeze(-1))
+            r = O * (Y - (Phi @ mu.reshape(D, K).mT))  # (n, N, D)
+            u = ((r * Oi).mT @ Phi).reshape(n, m)  # H^T R^-1 r, joint-major
+            Lu = L.mT @ u.unsqueeze(-1)
             z = torch.linalg.solve_triangular(Lc, Lu, upper=False)  # C^-1/2 L^T u
             V = L @ torch.cholesky_inverse(Lc) @ L.mT  # posterior covariance (shared or per demo)
             Ew = mu + (V @ u.unsqueeze(-1)).squeeze(-1)
@@ -218,11 +226,13 @@ class ProMP(TrajectoryModel):
                 break
             mu = Ew.mean(0)
             dev = Ew - mu
-            Vbar = V if complete else V.mean(0)
+            Vbar = V[0] if complete else V.mean(0)
             Sigma = Vbar + dev.mT @ dev / n + eps * eye
             Sigma = 0.5 * (Sigma + Sigma.mT)
-            fit = torch.einsum("tdm,nm->ntd", Hg, Ew)
-            hvh = torch.einsum("tda,...ab,tdb->...td", Hg, V, Hg)
+            fit = Phi @ Ew.reshape(n, D, K).mT  # (n, N, D)
+            # diag(H V H^T) at (t, d) = Phi_t V_dd Phi_t^T with V_dd the K x K block of joint d
+            hvh = torch.stack([((Phi @ V[:, d * K:(d + 1) * K, d * K:(d + 1) * K]) * Phi).sum(-1)
+                               for d in range(D)], -1)  # (1 or n, N, D)
             sq = O * ((Y - fit) ** 2 + hvh)
             noise = (sq.sum((0, 1)) / O.sum((0, 1))).clamp_min(self.min_noise)
         return mu, Sigma, noise
