@@ -163,7 +163,7 @@ def linear_gaussian_log_prob(
     noise: torch.Tensor,
     scale_tril: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Log-density of observed trajectories under eq. 4, by the Woodbury identity (no ``T*D`` factorisation).
+    """Log-density of observed trajectories under eq. 4, by the Woodbury identity when ``m < T*D``.
 
     .. math::
 
@@ -175,6 +175,9 @@ def linear_gaussian_log_prob(
         Sigma: latent covariance (ignored when ``scale_tril`` is given).
         noise: observation-noise variances per joint.
         scale_tril: a cached Cholesky factor of ``Sigma`` (faster on hot paths).
+
+    With ``m >= T*D`` (e.g. a ProMP against a few observations) the ``T*D x T*D`` covariance is smaller than
+    the capacitance matrix, and it is factored directly instead.
 
     Returns:
         Log-density of each observation set.
@@ -192,6 +195,12 @@ def linear_gaussian_log_prob(
     yb = y - b
     r = yb.reshape(*yb.shape[:-2], T * D, 1) - Hf @ mu.unsqueeze(-1)  # (*B, TD, 1)
     W = Hf @ L  # (*B, TD, m)
+    if m >= T * D:  # fewer observations than latents: factor the (TD x TD) covariance W W^T + R directly
+        R = noise.repeat(*([1] * (noise.dim() - 1)), T)
+        Lk = psd_safe_cholesky(W @ W.mT + torch.diag_embed(R))
+        z = torch.linalg.solve_triangular(Lk, r, upper=False)
+        logdet = 2.0 * Lk.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+        return -0.5 * ((z * z).sum((-2, -1)) + logdet + T * D * math.log(2.0 * math.pi))
     rinv = noise.reciprocal().repeat(*([1] * (noise.dim() - 1)), T).unsqueeze(-1)  # R^-1, time-major (*B, TD, 1)
     Wr = W * rinv
     C = Wr.mT @ W + torch.eye(m, dtype=H.dtype, device=H.device)
