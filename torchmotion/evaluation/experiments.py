@@ -31,7 +31,7 @@ __all__ = ["learn_database", "online_config", "run_streams", "run_experiments", 
 
 
 def learn_database(train: dict[str, list[torch.Tensor]], kind: str, cfg: dict, rate: float, joint_names,
-                   align_methods: dict[str, str] | None = None):
+                   align_methods: dict[str, str] | None = None, align_cache: dict | None = None, fold: str = ""):
     """Align each motion's demonstrations and learn one model per motion.
 
     Args:
@@ -39,6 +39,9 @@ def learn_database(train: dict[str, list[torch.Tensor]], kind: str, cfg: dict, r
         kind: ``"ppca"`` or ``"promp"``.
         cfg: the evaluation config (``align`` and ``models`` blocks are used).
         align_methods: per-label override of ``align.method`` (lifting is resampled linearly, as in the study).
+        align_cache: ``{(fold, label, method): (values, durations)}`` reused across model types of a fold
+            (alignment does not depend on the model; it is the expensive part of learning).
+        fold: the fold's name, the cache key.
 
     Returns:
         A :class:`torchmotion.models.MotionDatabase` with the labels in the order of ``train``.
@@ -50,8 +53,14 @@ def learn_database(train: dict[str, list[torch.Tensor]], kind: str, cfg: dict, r
     aligned = {}
     for label, demos in train.items():
         method = (align_methods or {}).get(label, cfg["align"]["method"])
-        a = align_demos([d.to(torch.float64) for d in demos], rate, method=method, n_samples=n)
-        aligned[label] = (a.values, a.durations)
+        key = (fold, label, method)
+        if align_cache is None or key not in align_cache:
+            a = align_demos([d.to(torch.float64) for d in demos], rate, method=method, n_samples=n)
+            if align_cache is None:
+                aligned[label] = (a.values, a.durations)
+                continue
+            align_cache[key] = (a.values, a.durations)
+        aligned[label] = align_cache[key]
     return MotionDatabase.from_aligned(aligned, model=kind, joint_names=tuple(joint_names), rate=rate,
                                        **dict(cfg["models"][kind] or {}))
 
@@ -108,8 +117,12 @@ def run_streams(db, streams, ocfg, levels) -> tuple[list[dict], float]:
             phase_sel = torch.nan_to_num(out.phase.gather(-1, sel[:, None])[:, 0], nan=-1.0)
             hit = out.active[:, None] & (phase_sel[:, None] >= lv[None, :] - 1e-9) & ~done
             for b, j in torch.nonzero(hit).tolist():
+                # the latent posterior is kept per model (B, M, m) (or for the selected one only, (B, m))
+                mu, Sigma = state.mu[b], state.Sigma[b]
+                if mu.dim() == 2:
+                    mu, Sigma = mu[sel[b]], Sigma[sel[b]]
                 snapshots[b][(int(out.onset[b]), float(lv[j]))] = {
-                    "t": t, "selected": int(sel[b]), "mu": state.mu[b].clone(), "Sigma": state.Sigma[b].clone(),
+                    "t": t, "selected": int(sel[b]), "mu": mu.clone(), "Sigma": Sigma.clone(),
                     "speed": float(out.speed[b, sel[b]]), "onset_time": float(out.onset_time[b]),
                     "nis": float(out.nis[b]), "log_posterior": out.log_posterior[b].clone()}
             done = done | hit
@@ -172,7 +185,8 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
     ocfg = online_config(cfg)
     kinds = list(cfg["models"])
     ev = cfg["evaluation"]
-    cache: dict = {}
+    cache: dict = {}  # learned databases per (fold, model type, labels)
+    aligned: dict = {}  # aligned demonstrations per (fold, label, method), shared by the model types
     bar = Progress(len(folds) * len(kinds), f"evaluate {cfg['name']}", enabled=progress)
     for fold in folds:
         for kind in kinds:
@@ -180,7 +194,8 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
             key = (fold.name, kind, tuple(sorted(fold.train)))
             if key not in cache:
                 t0 = time.perf_counter()
-                cache[key] = learn_database(fold.train, kind, cfg, info["rate"], info["joints"])
+                cache[key] = learn_database(fold.train, kind, cfg, info["rate"], info["joints"],
+                                            align_cache=aligned, fold=fold.name)
                 state.time(kind, "learn_database", time.perf_counter() - t0)
             db = cache[key]
             if fold.streams:
@@ -195,7 +210,7 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
                 bar.draw(f"fold {fold.name} {kind}: lifting")
                 key3 = (fold.name, kind, "lifting")
                 if key3 not in cache:
-                    cache[key3] = _lifting_database(fold, kind, cfg, info)
+                    cache[key3] = _lifting_database(fold, kind, cfg, info, aligned)
                 evaluate_lifting(state, kind, fold, cache[key3], ocfg)
             bar.update(f"fold {fold.name} {kind}")
     bar.close()
@@ -203,14 +218,15 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
     return state
 
 
-def _lifting_database(fold: FoldData, kind: str, cfg: dict, info: dict):
+def _lifting_database(fold: FoldData, kind: str, cfg: dict, info: dict, align_cache: dict):
     """Squat and stoop as formatted for the main experiments, plus one lift model from all lifting heights.
 
     The study segmented lifts by box velocity and resampled them to equal length: linear alignment here.
     """
     train = dict(fold.train)
     train["lift"] = fold.lift_train
-    return learn_database(train, kind, cfg, info["rate"], info["joints"], align_methods={"lift": "linear"})
+    return learn_database(train, kind, cfg, info["rate"], info["joints"], align_methods={"lift": "linear"},
+                          align_cache=align_cache, fold=fold.name)
 
 
 def versions() -> dict:

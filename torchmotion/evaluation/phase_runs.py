@@ -107,15 +107,14 @@ def _predictor_runs(fold, db, ocfg, runs, by_label) -> None:
         return
     names = list(db.names)
     predictor = MotionPredictor(db, ocfg)
-    tb = predictor.tables
-    dtype = tb.prior_mean.dtype
+    dtype = predictor.tables.prior_mean.dtype
     L = max(e - s for _, _, s, e in items)
     Y = torch.stack([torch.cat([st.values[s:e], st.values[e - 1 : e].expand(L - (e - s), -1)])
                      for _, st, s, e in items]).to(dtype)
     true = torch.tensor([names.index(label) for label, *_ in items])
     state = predictor.initial_state(len(items))
-    state = state._replace(active=torch.ones(len(items), dtype=torch.bool), selected=true,
-                           mu=tb.prior_mean[true].clone(), Sigma=tb.prior_covariance[true].clone())
+    # "inside a motion since sample 0", the true model selected; the latent posteriors stay at their priors
+    state = state._replace(active=torch.ones(len(items), dtype=torch.bool), selected=true)
     with torch.no_grad():
         out = predictor.run(Y, state)
     phase = out.phase.gather(-1, true[:, None, None].expand(-1, L, 1))[..., 0]
@@ -127,7 +126,7 @@ def _predictor_runs(fold, db, ocfg, runs, by_label) -> None:
 
 
 def _mhe_curves(state, kind, Y, elapsed, mask, mean_fn, duration, fs, horizon: int = 10):
-    from torchmotion.functional.mhe import full_horizon_mhe, mhe_phase_speed
+    from torchmotion.functional.mhe import mhe_phase_speed
 
     Bn, L, _ = Y.shape
     v = torch.full((Bn, 1), fs["v0"], dtype=Y.dtype)
@@ -140,7 +139,17 @@ def _mhe_curves(state, kind, Y, elapsed, mask, mean_fn, duration, fs, horizon: i
                             fs["P0"])
         out.append(v[:, 0])
     state.time(kind, "mhe10_estimate", time.perf_counter() - t0, L)
+    # The benchmark: at every n the MHE over all observations 0..n with the arrival cost (v0, P0) at the onset.
+    # Solved sample by sample, each problem started from the previous solution (the objective and its bounded
+    # minimiser are those of functional.mhe.full_horizon_mhe; warm starts only cut the Gauss-Newton iterations,
+    # which makes the T problems ~40x cheaper than solving them all from v0 at once).
     t0 = time.perf_counter()
-    full = full_horizon_mhe(elapsed, Y, mean_fn, duration, fs["R"], v0=fs["v0"], P0=fs["P0"], mask=mask)[..., 0]
+    v = torch.full((Bn, 1), fs["v0"], dtype=Y.dtype)
+    prior = torch.full((Bn, 1), fs["v0"], dtype=Y.dtype)
+    full = []
+    for n in range(L):
+        v = mhe_phase_speed(elapsed[:, : n + 1], Y[:, : n + 1], mask[:, : n + 1], mean_fn, duration, fs["R"], prior,
+                            fs["P0"], init=v)
+        full.append(v[:, 0])
     state.time(kind, "full_mhe_curve", time.perf_counter() - t0, 1)
-    return torch.stack(out, 1), full
+    return torch.stack(out, 1), torch.stack(full, 1)
