@@ -64,3 +64,14 @@ def test_conditioning_indices_every_five_percent():
     assert B.conditioning_indices(phases, level=0.2) == [2, 4, 6]
     assert B.conditioning_indices(phases, level=0.05) == [2]
     assert B.conditioning_indices(torch.tensor([0.0, 0.01]), level=0.2) == []
+
+
+def test_open_end_dtw_agrees_with_functional_dtw():
+    from torchmotion.functional.dtw import dtw
+
+    g = torch.Generator().manual_seed(5)
+    q = torch.randn(12, 2, generator=g, dtype=torch.float64).cumsum(0)
+    refs = torch.randn(3, 30, 2, generator=g, dtype=torch.float64).cumsum(1)
+    ours = B.open_end_dtw_cost(q, list(refs))
+    theirs = dtw(q.expand(3, -1, -1), refs, step_pattern="asymmetric", open_end=True, along="reference").cost
+    assert torch.allclose(ours, theirs)
