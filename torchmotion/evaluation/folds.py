@@ -159,6 +159,10 @@ def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
     key = (lambda r: r.subject) if cfg["cv"] == "subject" else (lambda r: f"{r.subject}/{r.trial}")
     groups = list(dict.fromkeys(key(r) for r in recordings if any(s.label in labels for s in r.segments)))
     if ev.get("folds"):
+        if cfg["cv"] == "trial":  # a trial holds one motion: take the first folds of each motion in turn
+            first = {key(r): next(s.label for s in r.segments if s.label in labels) for r in recordings
+                     if any(s.label in labels for s in r.segments)}
+            groups = _interleave(groups, first.get)
         groups = groups[: int(ev["folds"])]
     folds = []
     for g in groups:
