@@ -7,10 +7,12 @@ The soft minimum :math:`\\mathrm{min}_\\gamma(a_1, \\dots) = -\\gamma \\log \\su
 :math:`-\\gamma \\log \\sum_{\\text{paths}} e^{-\\text{cost}/\\gamma}` over all admissible paths, and tends to
 the hard DTW cost as :math:`\\gamma \\to 0`.
 
-Rows are solved at once: the horizontal step unrolls to a ``logcumsumexp``. The backward pass is the
-expected-alignment recursion (Cuturi & Blondel 2017) in a :class:`torch.autograd.Function`, solved row by row
-from the last row with a reversed ``logcumsumexp``: ``E(i, j) = dcost/dR(i, j)`` is the probability that the
-Gibbs distribution over paths visits cell ``(i, j)``. On the start cells it is the distribution of the
+The backward pass is the expected-alignment recursion (Cuturi & Blondel 2017) in a
+:class:`torch.autograd.Function`, solved backwards one anti-diagonal at a time like its forward:
+``E(i, j) = dcost/dR(i, j)`` is the probability that the Gibbs distribution over paths visits cell
+``(i, j)``. A row-by-row twin (each row at once: the horizontal step unrolls to a ``logcumsumexp``,
+reversed in the backward) in plain differentiable torch ops serves a learnable (tensor) gamma and the
+differentiable onset. On the start cells it is the distribution of the
 start index, which is the expected onset of :func:`soft_dtw_onset`.
 """
 
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 import torch
 
 from ._dtw_common import SYMMETRIC_PATTERNS, check_pair, local_cost_matrix, parse_boundary
+from ._soft_dtw_diagonals import padded_cost, soft_backward_diagonals, soft_forward_diagonals
 
 __all__ = ["soft_dtw", "soft_dtw_onset", "SoftOnset"]
 
@@ -100,25 +103,46 @@ def _backward_rows(d, R, tau, gamma, sym2: bool, begin: str | None):
 
 
 class _SoftDTW(torch.autograd.Function):
-    """Soft-DTW cost of ``d (rows, cols, B)`` with the E-matrix backward (gamma a Python float)."""
+    """Soft-DTW cost of flat pairs ``(B, Tq, D) x (B, Tr, D)`` with the E-matrix backward (gamma a float).
+
+    Solved along anti-diagonals (:mod:`._soft_dtw_diagonals`), which avoids the slow ``logcumsumexp``
+    of the row form; the row form (:func:`_forward_rows`, :func:`_backward_rows`) is the autograd-safe
+    twin used for a tensor gamma and for :func:`soft_dtw_onset`.
+
+    The local cost is formed inside too, and its gradient taken in closed form,
+    ``dq_i = 2 sum_j G_ij (q_i - r_j)`` with ``G = dcost/dd``: two batched matrix products instead of
+    autograd through a ``(B, Tq, Tr, D)`` broadcast.
+    """
 
     @staticmethod
-    def forward(ctx, d, gamma, sym2, begin, end):
-        R = _forward_rows(d, gamma, sym2, begin)
-        cost, tau = _terminal(R, gamma, end)
-        ctx.save_for_backward(d, R, tau)
-        ctx.options = (gamma, sym2, begin)
+    def forward(ctx, query, reference, gamma, sym2, begin, end, transpose):
+        with torch.no_grad():
+            d = local_cost_matrix(query, reference)  # (B, Tq, Tr)
+            dp = padded_cost(d.permute(2, 1, 0) if transpose else d.permute(1, 2, 0))
+            P = soft_forward_diagonals(dp, gamma, sym2, begin)
+            R = P[1:, 1:]
+            if end is None:
+                cost, line = R[-1, -1], R[-1, -1:]
+            else:
+                line = R[:, -1] if end == "rows" else R[-1]
+                cost = -gamma * torch.logsumexp(-line / gamma, 0)
+                line = torch.softmax(-line / gamma, 0)
+        ctx.save_for_backward(query, reference, dp, P, line)
+        ctx.options = (gamma, sym2, begin, end, transpose)
         return cost
 
     @staticmethod
     def backward(ctx, grad_cost):
-        d, R, tau = ctx.saved_tensors
-        gamma, sym2, begin = ctx.options
-        _, grad_d = _backward_rows(d, R, tau, gamma, sym2, begin)
-        return grad_d * grad_cost, None, None, None, None
+        query, reference, dp, P, line = ctx.saved_tensors
+        gamma, sym2, begin, end, transpose = ctx.options
+        gL = soft_backward_diagonals(dp, P, gamma, sym2, begin, end, line) * grad_cost
+        G = gL.permute(2, 1, 0) if transpose else gL.permute(2, 0, 1)  # (B, Tq, Tr)
+        grad_q = 2.0 * (query * G.sum(-1, keepdim=True) - torch.bmm(G, reference))
+        grad_r = 2.0 * (reference * G.sum(-2).unsqueeze(-1) - torch.bmm(G.transpose(1, 2), query))
+        return grad_q, grad_r, None, None, None, None, None
 
 
-def _prepare(query, reference, gamma, step_pattern, open_begin, open_end, along):
+def _prepare(query, reference, gamma, step_pattern, open_begin, open_end, along, local_cost=True):
     if step_pattern not in SYMMETRIC_PATTERNS:
         raise ValueError(f"soft-DTW supports step_pattern in {SYMMETRIC_PATTERNS}; got {step_pattern!r}")
     if isinstance(gamma, torch.Tensor):
@@ -128,12 +152,16 @@ def _prepare(query, reference, gamma, step_pattern, open_begin, open_end, along)
         raise ValueError(f"gamma must be positive; got {gamma}")
     boundary = parse_boundary(open_begin, open_end, along)
     query, reference, batch_shape = check_pair(query, reference)
-    d = local_cost_matrix(query, reference).reshape(-1, query.shape[-2], reference.shape[-2])
     transpose = query.shape[-2] > reference.shape[-2]  # loop over the shorter sequence
     axis = {"query": "cols" if transpose else "rows", "reference": "rows" if transpose else "cols"}
-    dL = (d.permute(2, 1, 0) if transpose else d.permute(1, 2, 0)).contiguous()
     begin = None if boundary.begin is None else axis[boundary.begin]
     end = None if boundary.end is None else axis[boundary.end]
+    q = query.reshape(-1, *query.shape[-2:])
+    r = reference.reshape(-1, *reference.shape[-2:])
+    if not local_cost:
+        return q, r, begin, end, batch_shape, transpose
+    d = local_cost_matrix(q, r)
+    dL = (d.permute(2, 1, 0) if transpose else d.permute(1, 2, 0)).contiguous()
     return dL, begin, end, batch_shape, transpose
 
 
@@ -170,13 +198,15 @@ def soft_dtw(
     >>> round(float(soft_dtw(q, r, gamma=0.5)), 6) == round(6 - 0.5 * math.log(25), 6)
     True
     """
-    dL, begin, end, batch_shape, _ = _prepare(query, reference, gamma, step_pattern, open_begin, open_end, along)
     sym2 = step_pattern == "symmetric2"
     if isinstance(gamma, torch.Tensor):
+        dL, begin, end, batch_shape, _ = _prepare(query, reference, gamma, step_pattern, open_begin, open_end, along)
         gamma = gamma.to(dL.dtype).reshape(())
         cost, _ = _terminal(_forward_rows(dL, gamma, sym2, begin), gamma, end)
     else:
-        cost = _SoftDTW.apply(dL, float(gamma), sym2, begin, end)
+        q, r, begin, end, batch_shape, transpose = _prepare(query, reference, gamma, step_pattern, open_begin,
+                                                            open_end, along, local_cost=False)
+        cost = _SoftDTW.apply(q, r, float(gamma), sym2, begin, end, transpose)
     return cost.reshape(batch_shape)
 
 
