@@ -50,7 +50,9 @@ def promp_basis(
     diff = s.unsqueeze(-1) - centers
     a = diff * diff * (-0.5 / width)
     # exp(a - max) / sum by hand: torch.softmax is ~10x slower on small float64 tensors, and this runs at 100 Hz.
-    e = (a - a.amax(-1, keepdim=True)).exp()
+    # Clamped at -200 (exp(-200) ~ 1e-87, nothing next to the largest term, which is 1): far-away bases otherwise
+    # hit libm's slow path for huge negative arguments.
+    e = (a - a.amax(-1, keepdim=True)).clamp_min(-200.0).exp()
     phi = e / e.sum(-1, keepdim=True)
     if not derivative:
         return phi, None
@@ -59,18 +61,13 @@ def promp_basis(
     return phi, dphi
 
 
-_MASKS: dict = {}
-
-
 def _block(phi: torch.Tensor, D: int) -> torch.Tensor:
-    """(*S, K) -> block-diagonal H (*S, D, D*K): ``H[..., d, d K + k] = phi_k``."""
+    """(*S, K) -> block-diagonal H (*S, D, D*K): ``H[..., d, d K + k] = phi_k`` (slice copies, differentiable)."""
     K = phi.shape[-1]
-    key = (D, K, phi.dtype, phi.device)
-    mask = _MASKS.get(key)
-    if mask is None:
-        mask = _MASKS[key] = torch.kron(torch.eye(D, dtype=phi.dtype, device=phi.device),
-                                        torch.ones(1, K, dtype=phi.dtype, device=phi.device))
-    return phi.repeat(*([1] * (phi.dim() - 1)), D).unsqueeze(-2) * mask
+    H = phi.new_zeros(*phi.shape[:-1], D, D * K)
+    for d in range(D):
+        H[..., d, d * K:(d + 1) * K] = phi
+    return H
 
 
 class ProMP(TrajectoryModel):
