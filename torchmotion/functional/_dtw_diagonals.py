@@ -17,7 +17,7 @@ import torch
 
 
 def hard_diagonals(query: torch.Tensor, reference: torch.Tensor, step_pattern: str, begin: str | None,
-                   track_starts: bool, keep_accumulated: bool = True):
+                   track_starts: bool, keep_accumulated: bool = True, lines: tuple[bool, bool] = (True, True)):
     """Accumulated cost along the end lines (and everywhere if asked), with the starts of the best paths.
 
     Args:
@@ -26,6 +26,8 @@ def hard_diagonals(query: torch.Tensor, reference: torch.Tensor, step_pattern: s
         begin: ``None``, ``"query"`` (start cells ``(i, 0)``) or ``"reference"`` (start cells ``(0, j)``).
         track_starts: also propagate the start index (along the begin axis) of the best path.
         keep_accumulated: materialise the whole ``(Tq, Tr, B)`` matrix (else only the end lines).
+        lines: which end lines to record, ``(last_col, last_row)``; the corner cell always is (it ends
+            the last row, whose other cells are left unset when ``last_row`` is not asked for).
 
     Returns:
         ``(acc (Tq, Tr, B) or None, last_col (Tq, B), last_row (Tr, B), starts_last_col (Tq, B) or None,
@@ -35,9 +37,10 @@ def hard_diagonals(query: torch.Tensor, reference: torch.Tensor, step_pattern: s
     dev, dt = query.device, query.dtype
     n_buf = 4 if step_pattern == "asymmetric" else 3
     # buf[k % n_buf][i + 1] holds D(i, k - i); index 0 is the i = -1 padding (always +inf)
-    buf = torch.full((n_buf, Tq + 1, B), float("inf"), dtype=dt, device=dev)
+    buf = list(torch.full((n_buf, Tq + 1, B), float("inf"), dtype=dt, device=dev).unbind(0))
     track = track_starts and begin is not None
-    sbuf = torch.zeros((n_buf, Tq + 1, B), dtype=torch.long, device=dev) if track else None
+    sbuf = list(torch.zeros((n_buf, Tq + 1, B), dtype=torch.long, device=dev).unbind(0)) if track else None
+    want_col, want_row = lines
     acc = torch.empty((Tq, Tr, B), dtype=dt, device=dev) if keep_accumulated else None
     last_col = torch.empty((Tq, B), dtype=dt, device=dev)
     last_row = torch.empty((Tr, B), dtype=dt, device=dev)
@@ -93,11 +96,11 @@ def hard_diagonals(query: torch.Tensor, reference: torch.Tensor, step_pattern: s
                 scur[0] = k
         if keep_accumulated:  # cells (i, k - i): stride (Tr - 1) * B through the (Tq, Tr, B) matrix
             acc.as_strided((L, B), ((Tr - 1) * B, 1), acc.storage_offset() + (lo * Tr + k - lo) * B).copy_(out)
-        if k >= Tr - 1:  # first cell is (lo, Tr - 1): last column
+        if want_col and k >= Tr - 1:  # first cell is (lo, Tr - 1): last column
             last_col[lo] = out[0]
             if track:
                 st_col[lo] = scur[0]
-        if hi == Tq - 1:  # last cell is (Tq - 1, k - Tq + 1): last row
+        if hi == Tq - 1 and (want_row or k == Tq + Tr - 2):  # last cell is (Tq - 1, k - Tq + 1): last row
             last_row[k - Tq + 1] = out[-1]
             if track:
                 st_row[k - Tq + 1] = scur[-1]

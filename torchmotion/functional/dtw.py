@@ -174,7 +174,8 @@ def _solve(query, reference, step_pattern, boundary, return_accumulated, method=
         method = "diagonals" if B >= _DIAGONAL_MIN_BATCH else "rows"
     zeros = lambda n: torch.zeros(B, n, dtype=torch.long, device=qL.device)  # noqa: E731
     if method == "diagonals":
-        acc, lc, lr, sc, sr = hard_diagonals(qL, rL, step_pattern, boundary.begin, True, return_accumulated)
+        lines = (boundary.end == "query", boundary.end == "reference")
+        acc, lc, lr, sc, sr = hard_diagonals(qL, rL, step_pattern, boundary.begin, True, return_accumulated, lines)
         acc = None if acc is None else acc.permute(2, 0, 1)
         sc = zeros(Tq) if sc is None else sc.t()
         sr = zeros(Tr) if sr is None else sr.t()
