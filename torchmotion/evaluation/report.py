@@ -178,7 +178,7 @@ def render_markdown(s: dict) -> str:
                           "framework NLPD", "framework 95 % coverage", "oracle 95 % coverage", "elements"], rows))
         md.append("Framework, unconditioned mean and hold-last are scored on the same registered instances, from the sample "
                   "after the last conditioning to the end of the shorter of prediction and truth; the oracle on every "
-                  "demonstration (it needs no onset or phase estimate; its "true phase" is the data set's own where known "
+                  "demonstration (it needs no onset or phase estimate; its 'true phase' is the data set's own where known "
                   "(synthetic data), else linear in time over the labelled segment, so on real data it is an "
                   "approximation of an oracle). NLPD: mean negative log predictive density per "
                   "element (nats); coverage: share of true samples inside the predicted 95 % band (the study did not "
