@@ -72,7 +72,8 @@ def condition(
     else:
         P = Sigma
     Hf = H.reshape(*H.shape[:-3], T * D, m)
-    R = noise if T == 1 else noise.unsqueeze(-2).expand(*noise.shape[:-1], T, noise.shape[-1]).reshape(*noise.shape[:-1], -1)  # time-major (*B, T*D)
+    # time-major (*B, T*D) noise variances
+    R = noise if T == 1 else noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], T * D)
     yb = y - b
     nu = yb.reshape(*yb.shape[:-2], T * D, 1) - Hf @ mu.unsqueeze(-1)  # innovation (*B, TD, 1)
     HP = Hf @ P  # (*B, TD, m)

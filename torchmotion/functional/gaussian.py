@@ -196,12 +196,13 @@ def linear_gaussian_log_prob(
     r = yb.reshape(*yb.shape[:-2], T * D, 1) - Hf @ mu.unsqueeze(-1)  # (*B, TD, 1)
     W = Hf @ L  # (*B, TD, m)
     if m >= T * D:  # fewer observations than latents: factor the (TD x TD) covariance W W^T + R directly
-        R = noise.unsqueeze(-2).expand(*noise.shape[:-1], T, noise.shape[-1]).reshape(*noise.shape[:-1], -1)
+        R = noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], T * D)
         Lk = psd_safe_cholesky(W @ W.mT + torch.diag_embed(R))
         z = torch.linalg.solve_triangular(Lk, r, upper=False)
         logdet = 2.0 * Lk.diagonal(dim1=-2, dim2=-1).log().sum(-1)
         return -0.5 * ((z * z).sum((-2, -1)) + logdet + T * D * math.log(2.0 * math.pi))
-    rinv = noise.reciprocal().unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], T * D, 1)  # R^-1, time-major (*B, TD, 1)
+    # R^-1, time-major (*B, TD, 1)
+    rinv = noise.reciprocal().unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], T * D, 1)
     Wr = W * rinv
     C = Wr.mT @ W + torch.eye(m, dtype=H.dtype, device=H.device)
     u = Wr.mT @ r  # (*B, m, 1)

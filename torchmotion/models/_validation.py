@@ -53,10 +53,14 @@ def validate_training_data(
     if mask is not None:
         mask = torch.as_tensor(mask, dtype=torch.bool)
         if mask.shape != demos.shape:
-            raise ValueError(f"{model_name}.fit: mask {tuple(mask.shape)} must have the demos' shape {tuple(demos.shape)}")
+            raise ValueError(
+                f"{model_name}.fit: mask {tuple(mask.shape)} must have the demos' shape {tuple(demos.shape)}"
+            )
         bad = torch.isnan(demos) & mask
         if bad.any():
-            raise ValueError(f"{model_name}.fit: NaN in samples marked observed (demos {_which(bad)}); set mask False there")
+            raise ValueError(
+                f"{model_name}.fit: NaN in samples marked observed (demos {_which(bad)}); set mask False there"
+            )
         if not mask.any(0).all():
             raise ValueError(f"{model_name}.fit: some (phase, joint) entries are missing in every demonstration")
         demos = torch.where(mask, demos, torch.zeros((), dtype=demos.dtype))

@@ -270,4 +270,5 @@ class TrajectoryModel(nn.Module):
     def extra_repr(self) -> str:
         if not self.is_fitted:
             return "not fitted"
-        return f"joints={list(self.joint_names)}, m={self.n_latent}, T_nom={float(self.duration):.3g}s, rate={self.rate}"
+        return (f"joints={list(self.joint_names)}, m={self.n_latent}, T_nom={float(self.duration):.3g}s, "
+                f"rate={self.rate}")

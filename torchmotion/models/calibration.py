@@ -8,7 +8,8 @@ future from its past, with that demonstration left out of the fit:
 .. math::
 
     \\hat\\alpha = \\arg\\max_\\alpha \\sum_i \\sum_{t \\in \\text{future}} \\log \\mathcal N\\big(y_{i,t};\\,
-    \\mu_{t \\mid \\text{past}_i}^{(-i)}(\\alpha),\\, \\operatorname{diag} \\Sigma_{t \\mid \\text{past}_i}^{(-i)}(\\alpha)\\big)
+    \\mu_{t \\mid \\text{past}_i}^{(-i)}(\\alpha),\\,
+    \\operatorname{diag} \\Sigma_{t \\mid \\text{past}_i}^{(-i)}(\\alpha)\\big)
 
 (the per-sample marginal density, the quantity the 95 % bands summarise), over a log-spaced grid of scales.
 The past is ``n_past`` grid samples evenly in ``[0, split]`` (the paper conditions every 5 % of progress),

@@ -48,8 +48,8 @@ class MotionDatabase(nn.Module):
 
     >>> from torchmotion.models import PPCA
     >>> demos = torch.randn(8, 20, 2, dtype=torch.float64).cumsum(1)
-    >>> db = MotionDatabase.from_aligned({"squat": (demos, torch.full((8,), 2.0)), "stoop": (demos + 1, torch.full((8,), 1.5))},
-    ...                                  model="ppca", joint_names=("hip", "knee"), rate=100.0, n_latent=2)
+    >>> data = {"squat": (demos, torch.full((8,), 2.0)), "stoop": (demos + 1, torch.full((8,), 1.5))}
+    >>> db = MotionDatabase.from_aligned(data, model="ppca", joint_names=("hip", "knee"), rate=100.0, n_latent=2)
     >>> db.names, tuple(db.stacked().mean(torch.rand(3, 2, 5, dtype=torch.float64)).shape)
     (['squat', 'stoop'], (3, 2, 5, 2))
     """
@@ -136,7 +136,9 @@ class MotionDatabase(nn.Module):
             try:
                 one = MODELS[model](**options)
             except TypeError as error:
-                raise ValueError(f"MotionDatabase.from_aligned: bad {model} options {sorted(options)}: {error}") from None
+                raise ValueError(
+                    f"MotionDatabase.from_aligned: bad {model} options {sorted(options)}: {error}"
+                ) from None
             try:
                 one.fit(demos, durations, joint_names, rate, mask=mask, **fit_kw)
             except ValueError as error:
@@ -219,7 +221,9 @@ class MotionDatabase(nn.Module):
         except DatabaseFormatError:
             raise
         except (KeyError, TypeError, ValueError) as error:
-            raise DatabaseFormatError(f"{source}: malformed motion database ({type(error).__name__}: {error})") from None
+            raise DatabaseFormatError(
+                f"{source}: malformed motion database ({type(error).__name__}: {error})"
+            ) from None
         return cls(models, log_prior)
 
     def extra_repr(self) -> str:

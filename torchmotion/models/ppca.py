@@ -4,7 +4,8 @@ On the ``N``-sample phase grid ``s_k = k / (N - 1)`` a demonstration, flattened 
 
 .. math::
 
-    y = W x + \\bar b + \\varepsilon,\\qquad x \\sim \\mathcal N(0, I_m),\\; \\varepsilon \\sim \\mathcal N(0, \\sigma^2 I).
+    y = W x + \\bar b + \\varepsilon,\\qquad x \\sim \\mathcal N(0, I_m),\\;
+    \\varepsilon \\sim \\mathcal N(0, \\sigma^2 I).
 
 Closed form (complete data): with the eigenvalues ``lambda_j`` of the ML sample covariance (from an SVD of the
 centred ``n x ND`` data, since ``n << ND``), ``sigma^2 = (tr C - sum_{j<=m} lambda_j) / (ND - m)`` (mean of the
