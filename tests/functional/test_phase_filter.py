@@ -40,16 +40,22 @@ def reference_iekf(v, P, t, z, T, r, Q, tol=1e-6, max_iter=200):
         S = J @ J.T * p_prior + R
         K = np.linalg.solve(S, J * p_prior).T  # (1, D) = P J^T S^-1
         nu = (z - m - J[:, 0] * (v_prior - vi)).reshape(D, 1)
-        v_unc = v_prior + (K @ nu).item()
-        v_new = min(max(v_unc, 0.0), T / t)
-        if v_new != v_unc:  # project the gain onto the active constraint, minimum trace
-            delta = v_new - v_prior
-            w = np.linalg.solve(S, nu).T  # nu^T S^-1
-            K = K - ((K @ nu).item() - delta) * w / (w @ nu).item()
+        v_new = min(max(v_prior + (K @ nu).item(), 0.0), T / t)
         step = abs(v_new - vi)
         vi = v_new
         if step < tol:
             break
+    # gain and Joseph-form covariance with the Jacobian at the final estimate
+    m, dm = toy_mean_np(vi * t / T, MODEL)
+    J = (dm * t / T).reshape(D, 1)
+    S = J @ J.T * p_prior + R
+    K = np.linalg.solve(S, J * p_prior).T
+    nu = (z - m - J[:, 0] * (v_prior - vi)).reshape(D, 1)
+    v_unc = v_prior + (K @ nu).item()
+    v_clip = min(max(v_unc, 0.0), T / t)
+    if v_clip != v_unc:  # project the gain onto the active constraint, minimum trace (Simon & Chia)
+        w = np.linalg.solve(S, nu).T  # nu^T S^-1
+        K = K - ((K @ nu).item() - (v_clip - v_prior)) * w / (w @ nu).item()
     IKH = 1.0 - (K @ J).item()
     P_post = IKH * p_prior * IKH + (K @ R @ K.T).item()
     return vi, P_post
@@ -81,7 +87,7 @@ def test_matches_matrix_form_reference(dtype):
     # tight tolerance: the batch iterates until its slowest member converges, the reference per model
     tight = 1e-12 if dtype == torch.float64 else 1e-6
     out = iekf_phase_update(V, P, t, Z, toy_mean, torch.tensor(T, dtype=dtype), torch.tensor(r, dtype=dtype), Q,
-                            tol=tight)
+                            tol=tight, safeguard=False)
     tol = 1e-4 if dtype == torch.float32 else 1e-8
     n_clipped = 0
     for i, (v, p, ti, z) in enumerate(cases):
@@ -136,3 +142,33 @@ def test_gradients_reach_q_and_r():
     (out.speed.sum() + out.variance.sum()).backward()
     assert Q.grad is not None and torch.isfinite(Q.grad) and Q.grad != 0
     assert torch.all(torch.isfinite(r.grad)) and torch.all(r.grad != 0)
+
+
+def wavy(s):
+    return (30 * torch.sin(6 * math.pi * s))[..., None], (180 * math.pi * torch.cos(6 * math.pi * s))[..., None]
+
+
+def test_safeguard_converges_where_the_plain_iteration_cycles():
+    """On a wavy mean and observations it fits badly, plain Gauss-Newton cycles for 200 iterations in many
+    cases; with the damping every case converges, to a stationary point of the MAP objective."""
+    g = torch.Generator().manual_seed(0)
+    n = 300
+    v = 0.5 + torch.rand(n, 1, generator=g, dtype=torch.float64)
+    P = 0.5 * torch.rand(n, 1, generator=g, dtype=torch.float64)
+    t = 0.2 + 1.3 * torch.rand(n, generator=g, dtype=torch.float64)
+    z = (torch.rand(n, 1, generator=g, dtype=torch.float64) - 0.5) * 80
+    T, r, Q = torch.tensor([2.0], dtype=torch.float64), torch.tensor([0.5], dtype=torch.float64), 1e-4
+    cycling = 0
+    for i in range(0, n, 10):
+        one = (v[i : i + 1], P[i : i + 1], t[i : i + 1], z[i : i + 1], wavy, T, r, Q)
+        cycling += iekf_phase_update(*one, safeguard=False).iterations == 200
+    assert cycling >= 2
+    out = iekf_phase_update(v, P, t, z, wavy, T, r, Q, tol=1e-10)
+    assert out.iterations < 200
+    ratio = (t / T)[:, None]
+    m, dm = wavy(out.speed * ratio)
+    grad = (out.speed - v) / (P + Q) - (dm[..., 0] * ratio) * (z - m[..., 0]) / r
+    inside = (out.speed > 1e-9) & (out.speed * ratio < 1 - 1e-9)
+    assert inside.sum() > n / 2
+    curvature = 1 / (P + Q) + (dm[..., 0] * ratio) ** 2 / r  # Gauss-Newton curvature: grad / curvature is in v units
+    assert float((grad / curvature)[inside].abs().max()) < 1e-5

@@ -85,7 +85,8 @@ def iekf_phase_update(
         tol: stop when every ``|v_{i+1} - v_i| < tol``.
         max_iter: at most this many iterations.
         safeguard: halve a per-element damping factor of the steps each time a step's direction flips
-            against the previous one. The plain IEKF (Gauss-Newton on the MAP objective) can enter a growing
+            against the previous one. The damping only shrinks, so a filter may stop (step < ``tol``)
+            slightly short of the stationary point after many flips (within 1e-5 in ``v`` in the tests). The plain IEKF (Gauss-Newton on the MAP objective) can enter a growing
             or chaotic cycle on a model that fits the observation badly, and then stops after ``max_iter`` at
             an arbitrary point of the cycle; the damping makes such cycles contract onto a stationary point,
             and convergent cases reach the same fixed point (``safeguard=False`` is the textbook iteration).
@@ -114,6 +115,7 @@ def iekf_phase_update(
     v_prior = speed
     p_prior = variance + process_noise
     obs = observation.unsqueeze(-2)  # (*B, 1, D) against (*B, M, D)
+    ratio_u = ratio.unsqueeze(-1)
 
     v_i = v_prior
     last_step = torch.zeros_like(v_prior)
@@ -121,36 +123,34 @@ def iekf_phase_update(
     # Each filter stops at its own convergence (frozen afterwards), so a batch gives exactly the
     # per-filter results whatever else it contains.
     done = torch.zeros(v_prior.shape, dtype=torch.bool, device=v_prior.device)
+    dv = (v_prior - v_i).unsqueeze(-1)
     iterations = 0
     for iterations in range(1, max_iter + 1):
         mean, dmean = mean_fn(v_i * ratio)
-        jac = dmean * ratio.unsqueeze(-1)
-        # IEKF innovation linearised at v_i: z - h(v_i) - J (v^- - v_i)
-        innov_i = obs - mean - jac * (v_prior - v_i).unsqueeze(-1)
-        jj_i = (jac * jac).sum(-1)
-        jnu_i = (jac * innov_i).sum(-1)
-        denom_i = noise_variance + p_prior * jj_i
-        v_unc_i = v_prior + p_prior * jnu_i / denom_i
-        v_next = torch.minimum(torch.maximum(v_unc_i, torch.zeros_like(v_unc_i)), v_max)
-        delta = v_next - v_i
+        jac = dmean * ratio_u
+        # IEKF update linearised at v_i: v^- + K (z - h(v_i) - J (v^- - v_i))
+        jnu = (jac * (obs - mean - jac * dv)).sum(-1)
+        v_unc = v_prior + p_prior * jnu / (noise_variance + p_prior * (jac * jac).sum(-1))
+        delta = torch.minimum(v_unc.clamp_min(0.0), v_max) - v_i
         if safeguard:
-            flip = (delta.detach() * last_step) < 0
-            damping = torch.where(flip, 0.5 * damping, damping)
+            damping = torch.where(delta.detach() * last_step < 0, 0.5 * damping, damping)
             delta = damping * delta
-        if iterations == 1:
-            innovation, jj, jnu, denom, v_unc = innov_i, jj_i, jnu_i, denom_i, v_unc_i
-        else:
-            keep = done.unsqueeze(-1)
-            innovation = torch.where(keep, innovation, innov_i)
-            jj, jnu = torch.where(done, jj, jj_i), torch.where(done, jnu, jnu_i)
-            denom, v_unc = torch.where(done, denom, denom_i), torch.where(done, v_unc, v_unc_i)
         delta = torch.where(done, torch.zeros_like(delta), delta)
         last_step = delta.detach()
         v_i = v_i + delta
+        dv = (v_prior - v_i).unsqueeze(-1)
         done = done | (last_step.abs() < tol)
         if bool(done.all()):
             break
 
+    # Covariance with the Jacobian at the final estimate.
+    mean, dmean = mean_fn(v_i * ratio)
+    jac = dmean * ratio_u
+    innovation = obs - mean - jac * dv
+    jj = (jac * jac).sum(-1)
+    jnu = (jac * innovation).sum(-1)
+    denom = noise_variance + p_prior * jj
+    v_unc = v_prior + p_prior * jnu / denom
     # Projected gain (Simon & Chia): the minimum-trace gain subject to K nu = v_clip - v^- is
     # K_p = K - (K nu - delta) nu^T S^-1 / (nu^T S^-1 nu); its Joseph-form covariance is the optimal
     # one plus (v_clip - v_unc)^2 / (nu^T S^-1 nu). With S = r I + P J J^T everything stays scalar.

@@ -7,9 +7,15 @@ Per valid sample of each stream (DESIGN.md sections 4-5)::
     active:  t = time since onset
              (v, P)_a  <- IEKF (or MHE) update of every model a against y
              log p(a|y) <- intent from <= 30 buffered samples at each model's phases; selected = argmax
-             if the selected model changed: (mu, Sigma) <- its prior conditioned on the stored observations
-             while s_sel crossed another multiple of 0.05: condition on the sample at that phase (rho_cond^2, NIS)
-             predict mean/std `horizon` seconds ahead; the motion ends when s_sel reaches 1
+             for every model a, while s_a crossed another multiple of 0.05: condition (mu, Sigma)_a on the
+                 buffered sample at that phase (process noise rho_cond^2 I, NIS)
+             predict mean/std `horizon` seconds ahead from the selected model; the motion ends when s_sel
+             reaches 1 (or after max_duration_factor T_nom)
+
+Every model is conditioned at its own progress, all at once (one batched Kalman update over B x M costs
+the same number of ops as one over B): when the intent switches models, the newly selected model is
+already conditioned on its observations, which is what re-deriving it from the stored observations
+at that moment would give (with each observation at the phase estimated when it was taken).
 
 ``step`` is pure: it returns a new state and never modifies its input. Samples with NaN/inf are skipped
 (flagged ``valid_sample=False``; only the input clock advances). Noise parameters are log-parametrised
@@ -110,7 +116,7 @@ class MotionPredictor(nn.Module):
     def initial_state(self, batch_size: int) -> PredictorState:
         """The idle state of ``batch_size`` streams."""
         tb, cfg = self.tables, self.config
-        B, M, D, m, C, K = batch_size, tb.n_models, tb.n_joints, tb.n_latent, self.capacity, cfg.n_conditioning
+        B, M, D, m, C = batch_size, tb.n_models, tb.n_joints, tb.n_latent, self.capacity
         f = dict(dtype=tb.prior_mean.dtype, device=tb.prior_mean.device)
         i = dict(dtype=torch.long, device=tb.prior_mean.device)
         rows, row_start = init_rows(tb, cfg, B)
@@ -122,9 +128,8 @@ class MotionPredictor(nn.Module):
             onset=torch.zeros(B, **f), onset_clock=torch.zeros(B, **f),
             speed=torch.full((B, M), cfg.initial_speed, **f), variance=torch.full((B, M), cfg.initial_variance, **f),
             log_posterior=tb.log_prior.expand(B, M).clone(), selected=torch.zeros(B, **i),
-            mu=tb.prior_mean[0].expand(B, m).clone(), Sigma=tb.prior_covariance[0].expand(B, m, m).clone(),
-            n_cond=torch.zeros(B, **i), cond_y=torch.zeros(B, K, D, **f), cond_elapsed=torch.zeros(B, K, **f),
-            nis=torch.full((B,), float("nan"), **f),
+            mu=tb.prior_mean.expand(B, M, m).clone(), Sigma=tb.prior_covariance.expand(B, M, m, m).clone(),
+            n_cond=torch.zeros(B, M, **i), nis=torch.full((B, M), float("nan"), **f),
         )
 
     def _check_input(self, y: Tensor) -> Tensor:
@@ -171,7 +176,6 @@ class MotionPredictor(nn.Module):
         active, onset, onset_clock = state.active, state.onset, state.onset_clock
         speed, variance, log_post, selected = state.speed, state.variance, state.log_posterior, state.selected
         mu, Sigma, n_cond, nis = state.mu, state.Sigma, state.n_cond, state.nis
-        cond_y, cond_t = state.cond_y, state.cond_elapsed
         detected = torch.zeros_like(valid)
         if bool(idle.any()):
             rows, row_start = update_rows(tb, cfg, rows, row_start, y, index, idle, gamma)
@@ -192,10 +196,10 @@ class MotionPredictor(nn.Module):
                     variance = torch.where(d1, self.initial_variance.expand_as(variance), variance)
                     log_post = torch.where(d1, tb.log_prior.expand_as(log_post), log_post)
                     selected = torch.where(detected, dec.model, selected)
-                    mu = torch.where(d1, tb.prior_mean[selected], mu)
-                    Sigma = torch.where(d1[..., None], tb.prior_covariance[selected], Sigma)
-                    n_cond = torch.where(detected, torch.zeros_like(n_cond), n_cond)
-                    nis = torch.where(detected, torch.full_like(nis, float("nan")), nis)
+                    mu = torch.where(d1[..., None], tb.prior_mean, mu)
+                    Sigma = torch.where(d1[..., None, None], tb.prior_covariance, Sigma)
+                    n_cond = torch.where(d1, torch.zeros_like(n_cond), n_cond)
+                    nis = torch.where(d1, torch.full_like(nis, float("nan")), nis)
 
         # --- inside a motion ---
         run = active & valid
@@ -203,18 +207,17 @@ class MotionPredictor(nn.Module):
         elapsed = ((state.clock.to(y.dtype) - onset_clock) / tb.rate).clamp_min(0.0)
         if bool(run.any()):
             noise_var = tb.sigma_avg**2 * self.noise_scale
-            fn = mean_function(tb, selected, mu) if cfg.phase_uses_conditioned_mean else mean_function(tb)
+            fn = mean_function(tb, selected, self._selected(mu, Sigma, selected)[0]) \
+                if cfg.phase_uses_conditioned_mean else mean_function(tb)
             v_new, p_new = estimate_phase(tb, cfg, speed, variance, elapsed, y, fn, self.process_noise, noise_var,
                                           buffer, buffer_clock, count, onset, onset_clock)
             r1 = run[:, None]
             speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
             lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock)
             log_post = torch.where(r1, lp, log_post)
-            new_sel = torch.where(run, log_post.argmax(-1), selected)
-            mu, Sigma, n_cond, nis, cond_y, cond_t = self._conditioning(
-                run, new_sel, selected, speed, mu, Sigma, n_cond, nis, cond_y, cond_t, elapsed, buffer,
-                buffer_clock, count, onset, onset_clock)
-            selected = new_sel
+            selected = torch.where(run, log_post.argmax(-1), selected)
+            mu, Sigma, n_cond, nis = self._conditioning(run, speed, mu, Sigma, n_cond, nis, elapsed, buffer,
+                                                        buffer_clock, count, onset, onset_clock)
             phase_sel = self._phase(speed, elapsed).gather(-1, selected[:, None])[:, 0]
             timeout = elapsed > cfg.max_duration_factor * tb.duration[selected]
             ended = run & ((phase_sel >= cfg.end_phase - 1e-6) | timeout)
@@ -225,49 +228,35 @@ class MotionPredictor(nn.Module):
             rows, row_start = reset_rows(cfg, rows, row_start, ended)
         new_state = PredictorState(clock, count, buffer, buffer_clock, rows, row_start, min_start, active & ~ended,
                                    onset, onset_clock, speed, variance, log_post, selected, mu, Sigma, n_cond,
-                                   cond_y, cond_t, nis)
+                                   nis)
         return out, new_state
 
     def _phase(self, speed: Tensor, elapsed: Tensor) -> Tensor:
         return (speed * elapsed[:, None] / self.tables.duration).clamp(0.0, 1.0)
 
-    def _conditioning(self, run, new_sel, old_sel, speed, mu, Sigma, n_cond, nis, cond_y, cond_t, elapsed, buffer,
-                      buffer_clock, count, onset, onset_clock):
-        """Re-derive on a model change, then condition on every newly crossed multiple of 5 % progress."""
+    def _conditioning(self, run, speed, mu, Sigma, n_cond, nis, elapsed, buffer, buffer_clock, count, onset,
+                      onset_clock):
+        """Condition every model on each multiple of 5 % of its own progress crossed since the last step."""
         tb, cfg = self.tables, self.config
         rho_sq = self.conditioning_noise
-        v_sel = speed.gather(-1, new_sel[:, None])[:, 0]
-        T_sel = tb.duration[new_sel]
-        changed = run & (new_sel != old_sel)
-        if bool(changed.any()):
-            mu = torch.where(changed[:, None], tb.prior_mean[new_sel], mu)
-            Sigma = torch.where(changed[:, None, None], tb.prior_covariance[new_sel], Sigma)
-            for j in range(int(n_cond[changed].max())):
-                take = changed & (j < n_cond)
-                s_j = (v_sel * cond_t[:, j] / T_sel).clamp(0.0, 1.0)
-                mu, Sigma, nis_j = condition_on(tb, mu, Sigma, new_sel, s_j, cond_y[:, j], rho_sq, take)
-                nis = torch.where(take, nis_j, nis)
-        phase_sel = (v_sel * elapsed / T_sel).clamp(0.0, 1.0)
-        k_target = torch.floor(phase_sel.detach() / cfg.conditioning_every + 1e-9).long().clamp(max=cfg.n_conditioning)
-        need = run & (n_cond < k_target)
-        last = (count - 1).to(speed.dtype)
-        first = torch.maximum(torch.ceil(onset), last - self.capacity + 1)
-        slots = torch.arange(cfg.n_conditioning, device=speed.device)
+        T = tb.duration
+        phase = (speed * elapsed[:, None] / T).clamp(0.0, 1.0)  # (B, M)
+        k_target = torch.floor(phase.detach() / cfg.conditioning_every + 1e-9).long().clamp(max=cfg.n_conditioning)
+        need = run[:, None] & (n_cond < k_target)
+        last = (count - 1).to(speed.dtype)[:, None]
+        first = torch.maximum(torch.ceil(onset)[:, None], last - self.capacity + 1)
         while bool(need.any()):
-            # the sample where the phase crossed (k * 5 %) under the current speed estimate
-            t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T_sel / v_sel.detach().clamp_min(1e-6)
-            at = torch.minimum(torch.maximum(onset.detach() + (t_k * tb.rate).clamp(max=1e9), first), last)
-            y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long()[:, None])
-            t_obs = ((clk[:, 0].to(speed.dtype) - onset_clock) / tb.rate).clamp_min(0.0)
-            s_k = (v_sel * t_obs / T_sel).clamp(0.0, 1.0)
-            mu, Sigma, nis_k = condition_on(tb, mu, Sigma, new_sel, s_k, y_k[:, 0], rho_sq, need)
+            # the sample where model a's phase crossed (k * 5 %) under its current speed estimate
+            t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / speed.detach().clamp_min(1e-6)
+            at = torch.minimum(torch.maximum(onset.detach()[:, None] + (t_k * tb.rate).clamp(max=1e9), first), last)
+            y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long())  # (B, M, D), (B, M)
+            t_obs = ((clk.to(speed.dtype) - onset_clock[:, None]) / tb.rate).clamp_min(0.0)
+            s_k = (speed * t_obs / T).clamp(0.0, 1.0)
+            mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
             nis = torch.where(need, nis_k, nis)
-            put = need[:, None] & (slots == n_cond[:, None])
-            cond_y = torch.where(put[..., None], y_k, cond_y)
-            cond_t = torch.where(put, t_obs[:, None], cond_t)
             n_cond = n_cond + need.long()
-            need = run & (n_cond < k_target)
-        return mu, Sigma, n_cond, nis, cond_y, cond_t
+            need = run[:, None] & (n_cond < k_target)
+        return mu, Sigma, n_cond, nis
 
     def _output(self, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu, Sigma,
                 nis) -> StepOutput:
@@ -277,7 +266,9 @@ class MotionPredictor(nn.Module):
         phase = self._phase(speed, elapsed)
         v_sel = speed.gather(-1, selected[:, None])[:, 0]
         s_f = (v_sel * (elapsed + self.config.horizon) / tb.duration[selected]).clamp(0.0, 1.0)
-        mean, var = predict_at(tb, mu, Sigma, selected, s_f[:, None])
+        mu_sel, Sigma_sel = self._selected(mu, Sigma, selected)
+        mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f[:, None])
+        nis = nis.gather(-1, selected[:, None])[:, 0]
         return StepOutput(
             active=active,
             detected=detected,
@@ -293,6 +284,13 @@ class MotionPredictor(nn.Module):
             nis=torch.where(active, nis, torch.full_like(nis, nan)),
             valid_sample=valid,
         )
+
+    @staticmethod
+    def _selected(mu: Tensor, Sigma: Tensor, selected: Tensor) -> tuple[Tensor, Tensor]:
+        idx = selected.view(-1, 1, 1)
+        mu_sel = mu.gather(1, idx.expand(-1, 1, mu.shape[-1]))[:, 0]
+        Sigma_sel = Sigma.gather(1, idx.unsqueeze(-1).expand(-1, 1, *Sigma.shape[-2:]))[:, 0]
+        return mu_sel, Sigma_sel
 
     # ----- whole recordings and predictions --------------------------------------------------------------------
     def run(self, Y: Tensor, state: PredictorState | None = None, return_state: bool = False):
@@ -335,7 +333,8 @@ class MotionPredictor(nn.Module):
         v_sel = state.speed.gather(-1, sel[:, None])
         s = (v_sel * (now[:, None] + ahead) / tb.duration[sel][:, None]).clamp(0.0, 1.0)
         H, b = tb.interp_basis(s, sel[:, None])
-        return marginal(H, b, state.mu, state.Sigma, tb.noise[sel])
+        mu_sel, Sigma_sel = self._selected(state.mu, state.Sigma, sel)
+        return marginal(H, b, mu_sel, Sigma_sel, tb.noise[sel])
 
     def predict_remaining(self, state: PredictorState, n_points: int = 50):
         """``(ahead (B, n_points) seconds, distribution)`` of the rest of the motion (up to phase 1)."""

@@ -26,10 +26,9 @@ class PredictorState(NamedTuple):
         onset_clock: onset in input-sample units (fractional for soft-DTW) (B,).
         speed, variance: phase-speed posterior per model (B, M).
         log_posterior: intent (B, M). selected: the selected model (B,) long.
-        mu, Sigma: latent posterior of the selected model, conditioned (B, m), (B, m, m).
-        n_cond: conditioning observations used so far (B,) long.
-        cond_y, cond_elapsed: those observations and their times since onset (B, K, D), (B, K).
-        nis: NIS of the last conditioning update (B,).
+        mu, Sigma: latent posterior of every model, each conditioned at its own progress (B, M, m), (B, M, m, m).
+        n_cond: conditioning observations used so far per model (B, M) long.
+        nis: NIS of each model's last conditioning update (B, M).
     """
 
     clock: Tensor
@@ -49,8 +48,6 @@ class PredictorState(NamedTuple):
     mu: Tensor
     Sigma: Tensor
     n_cond: Tensor
-    cond_y: Tensor
-    cond_elapsed: Tensor
     nis: Tensor
 
     def select(self, index: Tensor | slice | int) -> "PredictorState":
@@ -78,7 +75,7 @@ class StepOutput(NamedTuple):
         selected: the selected model (B,) long, -1 when idle.
         mean, std: predicted mean and std of the selected conditioned model ``horizon`` seconds ahead
             (B, D), NaN when idle.
-        nis: NIS of the last conditioning update (B,), NaN when none.
+        nis: NIS of the selected model's last conditioning update (B,), NaN when none.
         valid_sample: False where the input sample had NaN/inf and was skipped (B,) bool.
     """
 

@@ -96,14 +96,20 @@ def estimate_intent(
 
 
 def condition_on(
-    tables: ModelTables, mu: Tensor, Sigma: Tensor, selected: Tensor, phase: Tensor, y: Tensor,
-    rho_sq: Tensor, mask: Tensor,
+    tables: ModelTables, mu: Tensor, Sigma: Tensor, phase: Tensor, y: Tensor, rho_sq: Tensor, mask: Tensor,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """One Kalman conditioning (process noise ``rho^2 I``, Joseph form, NIS) of the streams in ``mask``."""
-    H, b = tables.interp_basis(phase, selected)
-    mu_n, Sigma_n, nis = condition(mu, Sigma, H.unsqueeze(-3), b.unsqueeze(-2), tables.noise[selected],
-                                   y.unsqueeze(-2), rho_sq)
-    return (torch.where(mask[:, None], mu_n, mu), torch.where(mask[:, None, None], Sigma_n, Sigma),
+    """One Kalman conditioning of every model (process noise ``rho^2 I``, Joseph form, NIS) where ``mask``.
+
+    Shape:
+        mu: (B, M, m); Sigma: (B, M, m, m); phase: (B, M); y: (B, M, D) (or (B, D)); mask: (B, M).
+    """
+    models = torch.arange(tables.n_models, device=phase.device)
+    H, b = tables.interp_basis(phase, models)  # (B, M, D, m), (B, M, D)
+    if y.dim() == 2:
+        y = y.unsqueeze(1).expand(-1, tables.n_models, -1)
+    mu_n, Sigma_n, nis = condition(mu, Sigma, H.unsqueeze(-3), b.unsqueeze(-2), tables.noise, y.unsqueeze(-2),
+                                   rho_sq)
+    return (torch.where(mask[..., None], mu_n, mu), torch.where(mask[..., None, None], Sigma_n, Sigma),
             torch.where(mask, nis, torch.full_like(nis, float("nan"))))
 
 

@@ -1,0 +1,165 @@
+"""Speed of the online predictor's stages on one core (issue 5; paper IV-A..IV-D timings for orientation).
+
+Database of 3 PPCA models (paper-like squat, stoop, lift_knee; D = 2 joints). Prints median and 99th percentile
+per call of: one onset-row update + onset evaluation, one IEKF update (3 models), one intent evaluation, one
+conditioning, one full ``step`` inside a motion (eager, and ``torch.compile`` with its compile time), and one
+``step`` for 1,000 streams. Study (i7-8650U, per call): onset 90 ms, IEKF 3.4 ms, intent 3.9 ms, conditioning
+0.06 ms. Targets: full step < 1 ms median and < 2 ms p99, onset work < 0.2 ms per sample, 1,000-stream step
+< 10 ms.
+
+    .venv/bin/python benchmarks/bench_online.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.online.helpers import aligned  # noqa: E402
+from torchmotion.datasets import paper_like  # noqa: E402
+from torchmotion.models import MotionDatabase  # noqa: E402
+from torchmotion.online import MotionPredictor, OnlineConfig  # noqa: E402
+from torchmotion.online.onset import detect_onset, update_rows  # noqa: E402
+from torchmotion.online.steps import condition_on, estimate_intent, mean_function  # noqa: E402
+from torchmotion.functional.phase_filter import iekf_phase_update  # noqa: E402
+
+
+def stats(times: list[float]) -> str:
+    ms = sorted(t * 1e3 for t in times)
+    p99 = ms[min(len(ms) - 1, int(0.99 * len(ms)))]
+    return f"median {statistics.median(ms):8.3f} ms   p99 {p99:8.3f} ms   (n={len(ms)})"
+
+
+def timed(fn, n: int) -> list[float]:
+    fn()
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def database(dtype: torch.dtype) -> MotionDatabase:
+    data = paper_like(seed=0)
+    pairs = {label: aligned(data.demonstrations(label=label)) for label in ("squat", "stoop", "lift_knee")}
+    db = MotionDatabase.from_aligned(pairs, model="ppca", joint_names=data.joint_names, rate=data.rate, n_latent=5)
+    return db.to(dtype)
+
+
+def played(model, speed=1.0, rest=60):
+    T = float(model.duration)
+    n = int(round(T / speed * model.rate))
+    mean = model.mean(torch.linspace(0, 1, n + 1, dtype=model.prior_mean.dtype))
+    Y = torch.cat([mean[:1].expand(rest, -1), mean, mean[-1:].expand(rest, -1)])
+    return Y + 0.3 * torch.randn_like(Y)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    dtype = getattr(torch, args.dtype)
+    n = 100 if args.quick else 400
+    db = database(dtype)
+    cfg = OnlineConfig()
+    pred = MotionPredictor(db, cfg)
+    tb = pred.tables
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread, {args.dtype}; models {db.names}, "
+          f"D={tb.n_joints}, m={tb.n_latent}, reference lengths {tb.reference_mask.sum(-1).tolist()}, "
+          f"onset rows '{cfg.onset_rows}', phase grid {cfg.grid_size}")
+
+    Y = played(db["squat"], 1.1)
+    with torch.no_grad():
+        _, state = pred.run(Y[None, :200], return_state=True)  # inside the squat
+    assert bool(state.active[0]), "benchmark stream is not inside a motion"
+    y = Y[200:201]
+    idle_state = pred.initial_state(1)
+    with torch.no_grad():
+        _, idle_state = pred.run(Y[None, :55], return_state=True)
+
+    def onset_sample():
+        rows = update_rows(tb, cfg, idle_state.rows, idle_state.row_start, y, idle_state.count,
+                           torch.ones(1, dtype=torch.bool), None)
+        detect_onset(tb, cfg, *rows, idle_state.count + 1, idle_state.min_start, torch.ones(1, dtype=torch.bool), None)
+
+    def rows_only():
+        update_rows(tb, cfg, idle_state.rows, idle_state.row_start, y, idle_state.count,
+                    torch.ones(1, dtype=torch.bool), None)
+
+    elapsed = ((state.clock - 1).to(dtype) - state.onset_clock) / tb.rate
+    fn = mean_function(tb)
+    noise_var = tb.sigma_avg**2
+
+    def iekf():
+        iekf_phase_update(state.speed, state.variance, elapsed, y, fn, tb.duration, noise_var, pred.process_noise)
+
+    def intent():
+        estimate_intent(tb, cfg, state.speed, state.buffer, state.buffer_clock, state.count, state.onset,
+                        state.onset_clock)
+
+    phase = torch.full((1, tb.n_models), 0.4, dtype=dtype)
+
+    def conditioning():  # all 3 models at once (the predictor conditions each at its own progress)
+        condition_on(tb, state.mu, state.Sigma, phase, y, pred.conditioning_noise,
+                     torch.ones(1, tb.n_models, dtype=torch.bool))
+
+    with torch.no_grad():
+        print(f"onset rows update + rule (1 sample): {stats(timed(onset_sample, n))}")
+        print(f"onset rows update only  (1 sample): {stats(timed(rows_only, n))}")
+        print(f"IEKF update (3 models):             {stats(timed(iekf, n))}")
+        print(f"intent (<= 30 obs, 3 models):       {stats(timed(intent, n))}")
+        print(f"conditioning (1 obs, 3 models):     {stats(timed(conditioning, n))}")
+
+        def along_motions(step_fn, repeats):
+            times = []
+            for r in range(repeats):
+                Ys = played(db[db.names[r % 3]], (0.9, 1.0, 1.2)[r % 3])
+                st = pred.initial_state(1)
+                for t in range(len(Ys)):
+                    t0 = time.perf_counter()
+                    out, st = step_fn(Ys[t : t + 1], st)
+                    dt = time.perf_counter() - t0
+                    if bool(out.active[0]):
+                        times.append(dt)
+            return times
+
+        eager = along_motions(pred.step, 2 if args.quick else 6)
+        print(f"full step inside a motion, eager:   {stats(eager)}")
+        idle = timed(lambda: pred.step(y, pred.initial_state(1)), n)
+        print(f"full step idle (no onset check):    {stats(idle)}")
+
+        t0 = time.perf_counter()
+        compiled = torch.compile(pred.step, dynamic=False)
+        first = along_motions(compiled, 1)
+        compile_s = time.perf_counter() - t0
+        comp = along_motions(compiled, 2 if args.quick else 6)
+        print(f"full step inside a motion, compiled:{stats(comp)}   (compile + first motion {compile_s:.1f} s)")
+
+        B = 1000
+        streams = torch.stack([played(db[db.names[b % 3]], 0.8 + 0.45 * (b % 7) / 6, rest=20 + (b * 37) % 200)[:350]
+                               for b in range(B)])
+        st = pred.initial_state(B)
+        times, n_active = [], []
+        for t in range(streams.shape[1]):
+            t0 = time.perf_counter()
+            out, st = pred.step(streams[:, t], st)
+            times.append(time.perf_counter() - t0)
+            n_active.append(int(out.active.sum()))
+        busy = [x for x, a in zip(times, n_active) if a > 0.3 * B]
+        print(f"step for {B} streams (all samples): {stats(times)}")
+        print(f"step for {B} streams (>30% active): {stats(busy)}   mean active {statistics.mean(n_active):.0f}")
+
+
+if __name__ == "__main__":
+    main()
