@@ -92,6 +92,16 @@ def test_gamma_tensor_gradient_and_onset_gradcheck():
     assert torch.autograd.gradcheck(lambda a, b, c: soft_dtw_onset(a, b, c).expected, (q, r, g))
 
 
+def test_second_derivatives():
+    q = torch.randn(4, 2, dtype=torch.float64, requires_grad=True)
+    r = torch.randn(5, 2, dtype=torch.float64, requires_grad=True)
+    g = torch.tensor(0.5, dtype=torch.float64)
+    assert torch.autograd.gradgradcheck(lambda a, b: soft_dtw(a, b, g, open_begin=True, open_end=True), (q, r))
+    (grad,) = torch.autograd.grad(soft_dtw(q, r, 0.5), q, create_graph=True)
+    with pytest.raises(RuntimeError):  # the hand-written backward refuses, rather than being silently wrong
+        grad.sum().backward()
+
+
 def test_small_gamma_equals_hard_dtw():
     q = torch.randn(3, 12, 2, dtype=torch.float64)
     r = torch.randn(3, 20, 2, dtype=torch.float64)

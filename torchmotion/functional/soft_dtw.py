@@ -132,6 +132,7 @@ class _SoftDTW(torch.autograd.Function):
         return cost
 
     @staticmethod
+    @torch.autograd.function.once_differentiable  # second derivatives: use a tensor gamma (autograd path)
     def backward(ctx, grad_cost):
         query, reference, dp, P, line = ctx.saved_tensors
         gamma, sym2, begin, end, transpose = ctx.options
@@ -180,8 +181,8 @@ def soft_dtw(
 
     Args:
         query, reference: as for :func:`torchmotion.functional.dtw.dtw`.
-        gamma: temperature (> 0); a float uses the hand-written backward, a tensor autograd (so that
-            gamma itself can be learned).
+        gamma: temperature (> 0); a float uses the hand-written backward (first derivatives only),
+            a tensor autograd of the row recursion (gamma can be learned, and double backward works).
         step_pattern: ``"symmetric2"`` or ``"symmetric1"``.
         open_begin, open_end, along: free start/end, as for :func:`~torchmotion.functional.dtw.dtw`.
 
