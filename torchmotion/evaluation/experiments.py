@@ -87,7 +87,7 @@ def run_streams(db, streams, ocfg, levels) -> tuple[list[dict], float]:
     what the running predictor would output.
 
     Returns:
-        Per stream a dict of tensors ``active (T,)``, ``onset (T,)``, ``phase (T, M)``, ``speed (T, M)``,
+        Per stream a dict of tensors ``active (T,)``, ``detected (T,)``, ``onset (T,)``, ``phase (T, M)``, ``speed (T, M)``,
         ``log_posterior (T, M)``, ``selected (T,)`` and ``snapshots`` {(onset, level): {...}}; and the wall
         time of one batched step divided by the number of streams, in seconds.
     """
@@ -101,7 +101,7 @@ def run_streams(db, streams, ocfg, levels) -> tuple[list[dict], float]:
     lv = torch.tensor([float(x) for x in levels], dtype=dtype)
     done = torch.zeros(B, len(lv), dtype=torch.bool)
     snapshots: list[dict] = [{} for _ in streams]
-    keep = ("active", "onset", "phase", "speed", "log_posterior", "selected")
+    keep = ("active", "detected", "onset", "phase", "speed", "log_posterior", "selected")
     trace = {name: [] for name in keep}
     step_time = 0.0
     with torch.no_grad():
@@ -148,6 +148,7 @@ class RunState:
     timing: dict = field(default_factory=dict)  # kind -> name -> list of seconds
     examples: dict = field(default_factory=dict)  # kind -> Fig. 4 data of one demonstration
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
 
     def time(self, kind: str, name: str, seconds: float, count: int = 1) -> None:
         entry = self.timing.setdefault(kind, {}).setdefault(name, [0.0, 0])
@@ -179,7 +180,7 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
     from torchmotion.evaluation.phase_runs import evaluate_phase_runs
 
     torch.manual_seed(int(cfg.get("seed", 0)))
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     folds, info = make_folds(cfg, data)
     state = RunState(cfg, info)
     ocfg = online_config(cfg)
@@ -215,6 +216,7 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
             bar.update(f"fold {fold.name} {kind}")
     bar.close()
     state.seconds = time.perf_counter() - start
+    state.cpu_seconds = time.process_time() - cpu_start  # wall time on a shared machine overstates the cost
     return state
 
 

@@ -47,7 +47,9 @@ def evaluate_streams(state, kind: str, fold, db, outputs: list[dict], ocfg) -> N
     records = state.instances.setdefault(kind, [])
     for stream, out in zip(fold.streams, outputs):
         Y = stream.values.to(torch.float64)
-        detections = M.detected_onsets(out["active"], out["onset"])
+        # the onset reported at each detection (a motion may start right where the previous one ended, so
+        # rising edges of "active" alone could miss it)
+        detections = [int(out["onset"][t]) for t in torch.nonzero(out["detected"]).reshape(-1).tolist()]
         segs = [(s, e) for s, e, _ in stream.segments]
         onsets.append(M.onset_counts(detections, segs, tol))
         matched = M.match_onsets(detections, segs, tol)

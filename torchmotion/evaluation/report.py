@@ -102,7 +102,7 @@ def render_markdown(s: dict) -> str:
         f"{data['rate']:g} Hz; {len(data['folds'])} folds ({cfg['cv']} held out: {', '.join(map(str, data['folds']))}), "
         f"{data['streams']} held-out streams with {data['test_demonstrations']} labelled demonstrations. "
         f"Config `{os.path.relpath(cfg['_path']) if cfg.get('_path') else 'defaults'}`"
-        f"{' (' + cfg['_mode'] + ')' if cfg.get('_mode') else ''}; run time {s['seconds']:.0f} s; "
+        f"{' (' + cfg['_mode'] + ')' if cfg.get('_mode') else ''}; run time {s['seconds']:.0f} s wall, {s.get('cpu_seconds', 0):.0f} s CPU; "
         f"torch {s['versions']['torch']}, torchmotion {s['versions']['torchmotion']}, python {s['versions']['python']}.\n"
     )
     if data.get("dropped_labels"):
