@@ -12,13 +12,17 @@ or PPCAs (m = 5) in the database. Targets (issue 3): conditioning 3 models on th
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
-import numpy as np
-import torch
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one thread for NumPy too: fair
+    os.environ.setdefault(_var, "1")
 
-from torchmotion.models import PPCA, MotionDatabase, ProMP
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from torchmotion.models import PPCA, MotionDatabase, ProMP  # noqa: E402
 
 try:
     from movement_primitives.promp import ProMP as MPProMP
@@ -54,6 +58,24 @@ def timeit(fn, repeat=15, number=None):
     return out
 
 
+def timepair(fa, fb, repeat=15):
+    """Like :func:`timeit` for two functions, alternating their batches so both see the same machine load."""
+    sizes = []
+    for f in (fa, fb):
+        f()
+        t0 = time.perf_counter()
+        f()
+        sizes.append(max(1, int(0.02 / max(time.perf_counter() - t0, 1e-7))))
+    out = ([], [])
+    for _ in range(repeat):
+        for k, f in enumerate((fa, fb)):
+            t0 = time.perf_counter()
+            for _ in range(sizes[k]):
+                f()
+            out[k].append((time.perf_counter() - t0) / sizes[k])
+    return out
+
+
 def fmt(times):
     q = statistics.quantiles(times, n=4) if len(times) > 1 else [times[0]] * 3
     med = statistics.median(times)
@@ -61,7 +83,7 @@ def fmt(times):
     return f"{med * k:9.3f} {unit} [{q[0] * k:.3f}-{q[2] * k:.3f}]", med
 
 
-def row(name, ours, peer=None):
+def row(name, ours, peer=None):  # noqa: D103
     text, med = fmt(ours)
     line = f"  {name:<58s} {text}"
     if peer is not None:
@@ -79,7 +101,8 @@ def main(quick: bool = False) -> None:
     n, N, D = Y.shape
     dur = torch.full((n,), 2.0, dtype=torch.float64)
     grid = np.linspace(0, 1, N)
-    print(f"torch {torch.__version__}, 1 thread, float64; data {n} demos x {N} samples x {D} joints; "
+    print(f"torch {torch.__version__}, 1 thread (NumPy too), float64, load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores; data {n} demos x {N} samples x {D} joints; "
           f"median [p25-p75] of {R} repeats")
 
     print("fitting (one model)")
@@ -87,13 +110,12 @@ def main(quick: bool = False) -> None:
     row("PPCA(m=5) EM (PX-EM, random start, to 1e-10)", timeit(lambda: PPCA(5).fit(Yt, dur, JOINTS, 100.0, method="em"),
                                                           repeat=max(3, R // 3), number=1))
     row("ProMP(K=20) ridge + Gaussian", timeit(lambda: ProMP(20).fit(Yt, dur, JOINTS, 100.0), repeat=R))
-    mp_fit = None
+    ours_em = lambda: ProMP(20).fit(Yt, dur, JOINTS, 100.0, method="em")  # noqa: E731
     if MPProMP is not None:
-        def mp_imitate():
-            MPProMP(D, 20).imitate(np.tile(grid, (n, 1)), Y)
-        mp_fit = timeit(mp_imitate, repeat=3, number=1)
-    row("ProMP(K=20) EM (vs movement-primitives imitate, EM)",
-        timeit(lambda: ProMP(20).fit(Yt, dur, JOINTS, 100.0, method="em"), repeat=max(3, R // 3), number=1), mp_fit)
+        pair = timepair(ours_em, lambda: MPProMP(D, 20).imitate(np.tile(grid, (n, 1)), Y), repeat=3)
+    else:
+        pair = (timeit(ours_em, repeat=3, number=1), None)
+    row("ProMP(K=20) EM (peer: movement-primitives imitate, EM)", *pair)
 
     for kind, options in (("promp", {"n_basis": 20}), ("ppca", {"n_latent": 5})):
         data = {name: (Yt + 5 * i, dur) for i, name in enumerate(("squat", "stoop", "lift"))}
@@ -102,7 +124,7 @@ def main(quick: bool = False) -> None:
         one = db.models[0]
         print(f"{kind}: database of 3 models (m={st.n_latent})")
         mp = None
-        if MPProMP is not None and kind == "promp":
+        if MPProMP is not None and kind == "promp":  # movement-primitives has no PPCA
             mp = MPProMP(D, 20).from_weight_distribution(one.prior_mean.numpy(), one.prior_covariance.numpy())
         noise = one.observation_noise.numpy()
         obs_idx = np.linspace(0, N - 1, 20).round().astype(int)
@@ -110,44 +132,53 @@ def main(quick: bool = False) -> None:
         y20 = Yt[3, obs_idx]
         s1, y1 = s20[5:6], y20[5:6]
 
-        peer1 = peer1x3 = peer20 = peer_pred = None
+        s1_3 = s1.expand(3, 1)
+        s20_3 = s20.expand(3, 20)
+        cond, _ = one.condition(s20, y20)
+        sq = torch.linspace(0, 1, N, dtype=torch.float64)
+
+        def chained():
+            mu, Sigma = st.prior_mean, st.prior_covariance
+            for k in range(20):
+                mu, Sigma, _ = st.condition(s20_3[:, k:k + 1], y20[k:k + 1], 1e-3, mu, Sigma)
+
+        ours = {
+            "1": lambda: one.condition(s1, y1),
+            "1x3": lambda: st.condition(s1_3, y1),
+            "20x3": lambda: st.condition(s20_3, y20),
+            "chain": chained,
+            "pred": lambda: cond.predict_mean_var(sq),
+        }
         if mp is not None:
             y_cov = np.diag(noise)
-            peer1 = timeit(lambda: mp.condition_position(Y[3, obs_idx[5]], y_cov=y_cov, t=float(s1), t_max=1.0),
-                           repeat=R)
+            mps = [MPProMP(D, 20).from_weight_distribution(m.prior_mean.numpy(), m.prior_covariance.numpy())
+                   for m in db.models]
 
             def mp_chain():
                 p = mp
                 for t, y in zip(grid[obs_idx], Y[3, obs_idx]):
                     p = p.condition_position(y, y_cov=y_cov, t=t, t_max=1.0)
                 return p
-            peer20 = timeit(mp_chain, repeat=R)
-            mps = [MPProMP(D, 20).from_weight_distribution(m.prior_mean.numpy(), m.prior_covariance.numpy())
-                   for m in db.models]
-            peer1x3 = timeit(lambda: [p.condition_position(Y[3, obs_idx[5]], y_cov=y_cov, t=float(s1), t_max=1.0)
-                                      for p in mps], repeat=R)
             cond_mp = mp_chain()
-            peer_pred = timeit(lambda: (cond_mp.mean_trajectory(np.linspace(0, 1, N)),
-                                        cond_mp.var_trajectory(np.linspace(0, 1, N))), repeat=R)
-        s1_3 = s1.expand(3, 1)
-        s20_3 = s20.expand(3, 20)
-        row("1 observation, 1 model: model.condition", timeit(lambda: one.condition(s1, y1), repeat=R), peer1)
-        ours1x3 = timeit(lambda: st.condition(s1_3, y1), repeat=R)
-        row("1 observation, 3 models: stacked.condition (peer: 1 model)", ours1x3, peer1)
-        if peer1x3 is not None:
-            row("1 observation, 3 models: stacked.condition (peer: 3 models)", ours1x3, peer1x3)
-        row("20 observations, 3 models, one update: stacked.condition (peer: 1 model)",
-            timeit(lambda: st.condition(s20_3, y20), repeat=R), peer20)
-
-        def chained():
-            mu, Sigma = st.prior_mean, st.prior_covariance
-            for k in range(20):
-                mu, Sigma, _ = st.condition(s20_3[:, k:k + 1], y20[k:k + 1], 1e-3, mu, Sigma)
-        row("20 observations, 3 models, 20 chained updates (peer: 1 model)", timeit(chained, repeat=R), peer20)
-        cond, _ = one.condition(s20, y20)
-        sq = torch.linspace(0, 1, N, dtype=torch.float64)
-        row(f"predicted mean + per-sample variance, {N} phases (peer: full covariance)",
-            timeit(lambda: cond.predict_mean_var(sq), repeat=R), peer_pred)
+            peers = {
+                "1": lambda: mp.condition_position(Y[3, obs_idx[5]], y_cov=y_cov, t=float(s1), t_max=1.0),
+                "1x3": lambda: [p.condition_position(Y[3, obs_idx[5]], y_cov=y_cov, t=float(s1), t_max=1.0)
+                                for p in mps],
+                "20x3": mp_chain, "chain": mp_chain,
+                "pred": lambda: (cond_mp.mean_trajectory(np.linspace(0, 1, N)),
+                                 cond_mp.var_trajectory(np.linspace(0, 1, N))),
+            }
+            times = {k: timepair(ours[k], peers[k], repeat=R) for k in ours}
+            times["1x3 vs 1"] = timepair(ours["1x3"], peers["1"], repeat=R)
+        else:
+            times = {k: (timeit(f, repeat=R), None) for k, f in ours.items()}
+            times["1x3 vs 1"] = times["1x3"]
+        row("1 observation, 1 model: model.condition", *times["1"])
+        row("1 observation, 3 models: stacked.condition (peer: 1 model)", *times["1x3 vs 1"])
+        row("1 observation, 3 models: stacked.condition (peer: 3 models)", *times["1x3"])
+        row("20 observations, 3 models, one update: stacked.condition (peer: 1 model, 20 chained)", *times["20x3"])
+        row("20 observations, 3 models, 20 chained updates (peer: 1 model, 20 chained)", *times["chain"])
+        row(f"predicted mean + per-sample variance, {N} phases (peer: via full covariance)", *times["pred"])
         s30 = torch.linspace(0, 0.6, 30, dtype=torch.float64).expand(3, 30)
         y30 = Yt[7, :30 * 4:4]
         row("log_prob, 30 observations x 3 models (stacked)", timeit(lambda: st.log_prob(y30, s30), repeat=R))
