@@ -123,7 +123,8 @@ def _oracle(db, names, label, Yseg, true_phase, level, rho2, every):
 
 
 def _maybe_example(state, kind, fold, stream, k, out, db, names, det, rate) -> None:
-    """Keep Fig. 4 data for the first demonstration of the first label registered at every level."""
+    """Keep Fig. 4 data: the first demonstration of the first label that is registered at every level with the
+    right model selected each time (as the study's figure); failing that, the first one registered at all."""
     if kind in state.examples or det is None:
         return
     start, end, label = stream.segments[k]
@@ -142,5 +143,9 @@ def _maybe_example(state, kind, fold, stream, k, out, db, names, det, rate) -> N
         panels.append({"level": level, "t": snap["t"], "selected": names[snap["selected"]], "mean": mean,
                        "std": std, "posterior": {n: float(p) for n, p in zip(names, post)},
                        "nis": snap["nis"] if snap["nis"] == snap["nis"] else None})
-    state.examples[kind] = {"fold": fold.name, "trial": stream.trial, "label": label, "start": start, "end": end,
+    example = {"fold": fold.name, "trial": stream.trial, "label": label, "start": start, "end": end,
                             "onset": det, "values": Y, "rate": rate, "joints": state.info["joints"], "panels": panels}
+    if all(p["selected"] == label for p in panels):
+        state.examples[kind] = example
+    else:
+        state.examples.setdefault(f"_fallback_{kind}", example)

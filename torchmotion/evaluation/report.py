@@ -241,7 +241,10 @@ def write_figures(state, out: Path) -> list[str]:
         _savefig(fig, out / name)
         plt.close(fig)
         names.append(name)
-    if state.examples:
+    for kind in list(state.cfg["models"]):
+        if kind not in state.examples and f"_fallback_{kind}" in state.examples:
+            state.examples[kind] = state.examples[f"_fallback_{kind}"]  # no fully correct example in this run
+    if any(k in state.examples for k in state.cfg["models"]):
         names.append(_fig4(state, out, plt))
     return names
 
