@@ -12,7 +12,7 @@ Cases (D = 2 joints, float64):
 Peers: dtaidistance (C; symmetric1 weights, returns sqrt of the cost), dtw-python (symmetric2 here,
 ``distance_only``), tslearn (``be="numpy"``; symmetric1, sqrt), tslearn ``SoftDTWLossPyTorch`` and pysdtw
 (CPU; both symmetric1 soft-DTW, float32 arithmetic inside whatever the input dtype). Every engine is
-timed once per round, rounds interleave the engines (the machine is shared and noisy); printed: median,
+timed once per round, rounds interleave the engines in rotating order (the machine is shared and noisy); printed: median,
 spread (25th-75th percentile) and the ratio to torchmotion's median. Costs are cross-checked first.
 """
 
@@ -48,9 +48,10 @@ def run_cases(cases: dict, rounds: int, baseline: str) -> None:
     for fn in cases.values():  # warm-up (numba compilation, allocator)
         fn()
     times = {name: [] for name in cases}
-    for _ in range(rounds):
-        for name, fn in cases.items():
-            times[name].append(timed(fn))
+    names = list(cases)
+    for r in range(rounds):  # rotate the order: no engine always runs first (or right after another)
+        for name in names[r % len(names):] + names[: r % len(names)]:
+            times[name].append(timed(cases[name]))
     base = statistics.median(times[baseline])
     for name, ts in times.items():
         q = np.percentile(ts, [25, 50, 75]) * 1e3
