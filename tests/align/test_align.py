@@ -114,6 +114,7 @@ def test_float32_demos_and_demonstration_objects():
         ([torch.randn(30, 2), torch.randn(1, 2)], {}, "at least 2"),
         ([torch.randn(30, 2), torch.full((30, 2), float("nan"))], {}, "NaN"),
         ([torch.randn(30, 2)], {"method": "spline"}, "method"),
+        ([torch.randn(30, 2), torch.ones(25, 2)], {}, "constant"),
         ([torch.randn(30, 2)], {"rate": 0.0}, "rate"),
         ([torch.randn(30, 2)], {"n_samples": 1}, "at least 2"),
     ],

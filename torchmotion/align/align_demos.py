@@ -69,6 +69,10 @@ def align_demos(demos, rate: float, method: str = "ltw_nlaaf", n_samples: int = 
     Returns:
         :class:`AlignedDemos`.
 
+    Raises:
+        ValueError: no demos, fewer than 2 samples, different joint counts, NaN/inf, a constant demo
+            (for the warping methods), unknown method, non-positive rate.
+
     Shape:
         demos ``n x (T_i, D)`` -> values ``(n, N, D)``, durations ``(n,)``, warps ``(n, N)``.
     """
@@ -76,9 +80,13 @@ def align_demos(demos, rate: float, method: str = "ltw_nlaaf", n_samples: int = 
         raise ValueError(f"method must be one of {sorted(METHODS)}; got {method!r}")
     if not rate > 0:
         raise ValueError(f"rate must be positive (Hz); got {rate}")
-    values, lengths = pad_demos(demos)  # validates
+    values, lengths = pad_demos(demos)  # validates shapes, lengths, finiteness
     phase_grid(n_samples)  # validates n_samples
     demos = [values[i, : lengths[i]] for i in range(values.shape[0])]
+    if method != "linear":
+        for k, x in enumerate(demos):
+            if bool((x.amax(0) - x.amin(0) <= 1e-9 * (1 + x.abs().amax())).all()):
+                raise ValueError(f"demonstration {k} is constant over time: there is no timing to align")
     out, warps, template = METHODS[method](demos, n_samples, **options)
     durations = (lengths - 1).to(values.dtype) / rate
     return AlignedDemos(values=out, durations=durations, warps=warps, template=template, method=method)
