@@ -84,12 +84,12 @@ def iekf_phase_update(
         process_noise: ``Q``, scalar or per model.
         tol: stop when every ``|v_{i+1} - v_i| < tol``.
         max_iter: at most this many iterations.
-        safeguard: halve a per-element damping factor of the steps each time a step's direction flips
-            against the previous one. The damping only shrinks, so a filter may stop (step < ``tol``)
-            slightly short of the stationary point after many flips (within 1e-5 in ``v`` in the tests). The plain IEKF (Gauss-Newton on the MAP objective) can enter a growing
-            or chaotic cycle on a model that fits the observation badly, and then stops after ``max_iter`` at
-            an arbitrary point of the cycle; the damping makes such cycles contract onto a stationary point,
-            and convergent cases reach the same fixed point (``safeguard=False`` is the textbook iteration).
+        safeguard: keep a bracket of the fixed point of the Gauss-Newton map ``g`` (``f(v) = g(v) - v``
+            is >= 0 at ``v = 0`` and <= 0 at ``v = T/t``); when the step flips sign (oscillation) take the
+            regula-falsi root between the last two iterates, and bisect when an iterate leaves the bracket. The plain
+            IEKF can cycle for ``max_iter`` iterations on a model that fits the observation badly and then
+            stops at an arbitrary point of the cycle; with the bracket it converges onto a stationary point,
+            and in convergent cases it takes the same steps (``safeguard=False`` is the textbook iteration).
 
     Returns:
         :class:`PhaseFilterResult`.
@@ -118,8 +118,8 @@ def iekf_phase_update(
     ratio_u = ratio.unsqueeze(-1)
 
     v_i = v_prior
-    last_step = torch.zeros_like(v_prior)
-    damping = torch.ones_like(v_prior)
+    lo, hi = torch.zeros_like(v_prior), v_max.detach().expand_as(v_prior).clone()
+    f_last, v_last = torch.zeros_like(v_prior), v_prior.detach()
     # Each filter stops at its own convergence (frozen afterwards), so a batch gives exactly the
     # per-filter results whatever else it contains.
     done = torch.zeros(v_prior.shape, dtype=torch.bool, device=v_prior.device)
@@ -131,15 +131,23 @@ def iekf_phase_update(
         # IEKF update linearised at v_i: v^- + K (z - h(v_i) - J (v^- - v_i))
         jnu = (jac * (obs - mean - jac * dv)).sum(-1)
         v_unc = v_prior + p_prior * jnu / (noise_variance + p_prior * (jac * jac).sum(-1))
-        delta = torch.minimum(v_unc.clamp_min(0.0), v_max) - v_i
+        candidate = torch.minimum(v_unc.clamp_min(0.0), v_max)  # the Gauss-Newton iterate g(v_i)
         if safeguard:
-            damping = torch.where(delta.detach() * last_step < 0, 0.5 * damping, damping)
-            delta = damping * delta
-        delta = torch.where(done, torch.zeros_like(delta), delta)
-        last_step = delta.detach()
+            # f(v) = g(v) - v has f(0) >= 0 >= f(v_max): keep the bracket [lo, hi] of its root up to date
+            # and bisect whenever the Gauss-Newton iterate leaves it (cycles cannot persist).
+            f = (candidate - v_i).detach()
+            lo = torch.where(f > 0, torch.maximum(lo, v_i.detach()), lo)
+            hi = torch.where(f < 0, torch.minimum(hi, v_i.detach()), hi)
+            inside = (candidate > lo) & (candidate < hi) & (f * f_last >= 0)  # no sign flip: not oscillating
+            # on a flip, the regula-falsi root of f between the last two iterates (inside the bracket)
+            secant = v_i.detach() - f * (v_i.detach() - v_last) / torch.where(f != f_last, f - f_last, torch.ones_like(f))
+            secant = torch.where((secant > lo) & (secant < hi), secant, 0.5 * (lo + hi))
+            candidate = torch.where(inside | (f == 0), candidate, v_i + (secant - v_i.detach()))
+            f_last, v_last = f, v_i.detach()
+        delta = torch.where(done, torch.zeros_like(v_i), candidate - v_i)
         v_i = v_i + delta
         dv = (v_prior - v_i).unsqueeze(-1)
-        done = done | (last_step.abs() < tol)
+        done = done | (delta.detach().abs() < tol)
         if bool(done.all()):
             break
 
