@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.models._data import one_thread  # noqa: F401  (autouse: single-threaded LAPACK)
 from torchmotion.functional import condition
 
 BATCH_SHAPES = [(), (4,), (3, 2)]
@@ -102,6 +103,8 @@ def test_condition_gradcheck():
         return condition(mu, A @ A.mT, H, b, noise, y, process_noise=0.01)
 
     assert torch.autograd.gradcheck(f, inputs)
+    assert torch.autograd.gradgradcheck(lambda noise, y: f(inputs[0], inputs[1], inputs[2], noise, y)[0],
+                                        (inputs[3], inputs[4]))
 
 
 def test_condition_shape_errors():

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.models._data import one_thread  # noqa: F401  (autouse: single-threaded LAPACK)
 from torchmotion import settings
 from torchmotion.functional import (
     NotPSDError,
@@ -129,6 +130,8 @@ def test_log_prob_gradcheck():
         return linear_gaussian_log_prob(y, H, b, mu, A @ A.mT, noise)
 
     assert torch.autograd.gradcheck(f, inputs)
+    # second order (what training through the unrolled filter needs), on the inputs training tunes
+    assert torch.autograd.gradgradcheck(lambda y, noise: f(y, H, mu, A, noise), (inputs[0], inputs[4]))
 
 
 def test_shape_errors_are_clear():

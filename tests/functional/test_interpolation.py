@@ -7,6 +7,7 @@ import pytest
 import torch
 from scipy.interpolate import CubicSpline
 
+from tests.models._data import one_thread  # noqa: F401  (autouse: single-threaded LAPACK)
 from torchmotion.functional import cubic_spline_evaluate, linear_interpolate, natural_cubic_spline
 
 

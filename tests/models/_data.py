@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 
@@ -22,3 +23,13 @@ def synthetic_demos(n=16, N=30, D=2, dtype=torch.float64, seed=0, noise=0.3):
 
 
 JOINTS2 = ("hip_flexion_r", "knee_angle_r")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Small-matrix LAPACK calls with OpenMP threads spin under CPU oversubscription (2 cores shared by many
+    jobs: 5 ms per 2x2 Cholesky instead of 5 us); these tests run single-threaded and restore the setting."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
