@@ -37,7 +37,7 @@ class FoldDataModule(L.LightningDataModule):
         align: demonstration alignment method. n_samples: phase grid of the models.
         max_demos: at most this many training demonstrations per label (None = all).
         max_pairs: at most this many tuning / test demonstrations (None = all; for quick runs).
-        batch_size: pairs per batch. progress_low, progress_high: range of the random cut during training.
+        batch_size: pairs per training batch. eval_batch_size: pairs per validation / test batch. progress_low, progress_high: range of the random cut during training.
         levels: fixed cuts of validation and test.
         stride: keep every stride-th sample of a pair (shorter unrolled filter; ``Q`` is then per kept sample).
         num_workers: DataLoader workers.
@@ -59,6 +59,7 @@ class FoldDataModule(L.LightningDataModule):
         max_demos: int | None = None,
         max_pairs: int | None = None,
         batch_size: int = 8,
+        eval_batch_size: int = 72,
         progress_low: float = 0.15,
         progress_high: float = 0.85,
         levels: Sequence[float] = (0.2, 0.5, 0.8),
@@ -97,7 +98,8 @@ class FoldDataModule(L.LightningDataModule):
         }
 
     def _loader(self, name: str, shuffle: bool) -> torch.utils.data.DataLoader:
-        return torch.utils.data.DataLoader(self._datasets[name], batch_size=self.hparams.batch_size, shuffle=shuffle,
+        size = self.hparams.batch_size if name == "train" else self.hparams.eval_batch_size
+        return torch.utils.data.DataLoader(self._datasets[name], batch_size=size, shuffle=shuffle,
                                            collate_fn=collate_pairs, num_workers=self.hparams.num_workers)
 
     def train_dataloader(self):

@@ -22,8 +22,42 @@ from torchmotion.training.scoring import level_name, score_pairs
 
 __all__ = ["run_fold", "pool", "write_report", "main"]
 
-CURVES = ["train/loss", "train/nlpd", "train/cross_entropy", "val/nlpd", "val/intent_accuracy", "val/rmse",
+CURVES = [  # exported from the event files"train/loss", "train/nlpd", "train/cross_entropy", "val/nlpd", "val/intent_accuracy", "val/rmse",
           "param/q", "param/p0", "param/r_scale", "param/rho_cond", "param/obs_noise_scale", "val/loss"]
+
+
+def _record_class():
+    from lightning.pytorch.callbacks import Callback
+
+    class RecordValidation(Callback):
+        """Noise values and validation scores at the end of every validation epoch."""
+
+        def __init__(self) -> None:
+            self.epochs: list[dict] = []
+
+        def on_validation_end(self, trainer, pl_module) -> None:  # after the module logged its epoch metrics
+            metrics = {k[4:]: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+            self.epochs.append({"epoch": trainer.current_epoch, "step": trainer.global_step, "val": metrics,
+                                "noise": pl_module.noise.values().to_dict()})
+
+    return RecordValidation
+
+
+def _RecordValidation():
+    return _record_class()()
+
+
+def select_epoch(epochs: list[dict], hand_val: dict) -> dict:
+    """The epoch with the lowest validation NLPD among those whose validation intent accuracy (on the tuning
+    subject) is not below the hand-set values'; the hand-set values themselves when no epoch qualifies.
+
+    Selection sees only the tuning subject, never the held-out one.
+    """
+    ok = [e for e in epochs if e["val"].get("intent_accuracy", -1.0) >= hand_val["intent_accuracy"] - 1e-9
+          and e["val"].get("nlpd", float("inf")) < hand_val["nlpd"]]
+    if not ok:
+        return {"epoch": -1, "val": hand_val, "noise": HAND_SET.to_dict()}
+    return min(ok, key=lambda e: e["val"]["nlpd"])
 
 
 def run_fold(fold: int, out_dir: Path, epochs: int = 12, data: dict | None = None, model: dict | None = None,
@@ -33,7 +67,6 @@ def run_fold(fold: int, out_dir: Path, epochs: int = 12, data: dict | None = Non
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.loggers import TensorBoardLogger
 
-    from torchmotion.training.checkpoint import read_checkpoint
     from torchmotion.training.datamodule import FoldDataModule
     from torchmotion.training.figures import plot_scalars, read_scalars
     from torchmotion.training.system import TuningSystem
@@ -51,21 +84,27 @@ def run_fold(fold: int, out_dir: Path, epochs: int = 12, data: dict | None = Non
                "conditioning_every": system.hparams.conditioning_every}
     hand = score_pairs(stacked, log_prior, dm.test_dataloader(), HAND_SET, levels, **options)
 
+    hand_val = score_pairs(stacked, log_prior, dm.val_dataloader(), HAND_SET, levels, **options)
+
     logger = TensorBoardLogger(str(out_dir / "runs"), name=f"fold{fold}")
-    ckpt = ModelCheckpoint(monitor="val/loss", mode="min", save_last=True, save_top_k=1)
-    run = L.Trainer(max_epochs=epochs, logger=logger, callbacks=[ckpt], enable_progress_bar=False,
+    ckpt = ModelCheckpoint(filename="{epoch}", save_top_k=-1, save_last=True)
+    record = _RecordValidation()
+    run = L.Trainer(max_epochs=epochs, logger=logger, callbacks=[ckpt, record], enable_progress_bar=False,
                     enable_model_summary=False, log_every_n_steps=1, num_sanity_val_steps=0, **(trainer or {}))
     start = time.perf_counter()
     run.fit(system, dm)
     tune_s = time.perf_counter() - start
-    best = read_checkpoint(ckpt.best_model_path)
-    tuned = score_pairs(stacked, log_prior, dm.test_dataloader(), best.noise, levels, **options)
+    chosen = select_epoch(record.epochs, hand_val)
+    values = NoiseValues(**chosen["noise"])
+    tuned = score_pairs(stacked, log_prior, dm.test_dataloader(), values, levels, **options)
+    logger.experiment.flush()
     curves = out_dir / f"curves_fold{fold}.png"
     plot_scalars(read_scalars(logger.log_dir), CURVES, curves,
                  title=f"fold {fold}: held out {dm.split.test}, tuned on {', '.join(dm.split.tune)}")
     return {"fold": fold, "test": dm.split.test, "tune": list(dm.split.tune), "train": list(dm.split.train),
-            "models": list(dm.database.names), "hand": hand, "tuned": tuned, "tuned_values": best.noise.to_dict(),
-            "best_step": best.global_step, "best_checkpoint": str(ckpt.best_model_path), "log_dir": logger.log_dir,
+            "models": list(dm.database.names), "hand": hand, "tuned": tuned, "tuned_values": values.to_dict(),
+            "hand_val": hand_val, "chosen_epoch": chosen["epoch"], "chosen_val": chosen["val"],
+            "epochs": record.epochs, "checkpoint_dir": str(ckpt.dirpath), "log_dir": logger.log_dir,
             "curves": curves.name, "learn_seconds": learn_s, "tune_seconds": tune_s}
 
 
@@ -86,9 +125,10 @@ def write_report(results: list[dict], out_dir: Path, settings: dict) -> Path:
     hand, tuned = pool(results, "hand", levels), pool(results, "tuned", levels)
     lines = ["# Tuned vs hand-set noise parameters, on held-out subjects", "",
              "Generated by `python -m torchmotion.training.protocol " + settings["argv"] + "`.", "",
-             "Per fold: models learned on the training subjects, noise tuned on the tuning subject (checkpoint with the "
-             "lowest validation loss on that subject), both value sets scored on the held-out subject, never seen by "
-             "either. Pairs: every squat/stoop demonstration of the held-out subject cut at 20/50/80 % (prefix "
+             "Per fold: models learned on the training subjects, noise tuned on the tuning subject, the epoch chosen "
+             "on that subject alone (lowest validation NLPD among epochs whose validation intent accuracy is not below "
+             "the hand-set values'; the hand-set values if none), both value sets scored on the held-out subject, "
+             "never seen by either. Pairs: every squat/stoop demonstration of the held-out subject cut at 20/50/80 % (prefix "
              "observed from the labelled onset). LPD = mean log predictive density of the true future per sample and "
              "joint under the posterior mixture of conditioned models (nats, higher is better); RMSE of the selected "
              "model's conditioned mean (degrees); intent accuracy = argmax posterior is the true motion.", "",
@@ -109,7 +149,7 @@ def write_report(results: list[dict], out_dir: Path, settings: dict) -> Path:
                      f"{r['tuned']['intent_accuracy']:.3f} | {r['hand']['rmse']:.2f} -> {r['tuned']['rmse']:.2f} | "
                      f"{r['hand']['lpd']:.3f} -> {r['tuned']['lpd']:.3f} | {v['q']:.3g}, {v['p0']:.3g}, "
                      f"{v['r_scale']:.3g}, {v['rho_cond']:.3g}, {v['obs_noise_scale']:.3g} | "
-                     f"[png]({r['curves']}) |")
+                     f"[png]({r['curves']}) (epoch {r['chosen_epoch']}) |")
     h = HAND_SET
     lines += ["", f"Hand-set (the study's): Q {h.q:g}, P0 {h.p0:g}, R scale {h.r_scale:g} (R = sigma_avg^2 I), "
               f"rho_cond {h.rho_cond:.4g} (rho_cond^2 = 0.001), obs. noise scale {h.obs_noise_scale:g}.", ""]
@@ -128,14 +168,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="reports/tune")
     parser.add_argument("--model", default="ppca", choices=["ppca", "promp"])
     parser.add_argument("--align", default="ltw_nlaaf")
-    parser.add_argument("--stride", type=int, default=2)
-    parser.add_argument("--lr", type=float, default=0.08)
+    parser.add_argument("--stride", type=int, default=3)
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--lr", type=float, default=0.15)
     parser.add_argument("--cross-entropy-weight", type=float, default=1.0)
+    parser.add_argument("--tune", nargs="+", default=["q", "p0", "r_scale", "rho_cond", "obs_noise_scale"])
+    parser.add_argument("--n-tune", type=int, default=1, help="tuning subjects per fold")
     args = parser.parse_args(argv)
     out_dir = Path(args.out)
     data = {"labels": ["squat", "stoop"], "model": args.model, "align": args.align, "stride": args.stride,
             "model_options": {"n_latent": 5} if args.model == "ppca" else {"n_basis": 20}}
-    model = {"lr": args.lr, "cross_entropy_weight": args.cross_entropy_weight, "figures": True}
+    data["n_tune"] = args.n_tune
+    data["batch_size"] = args.batch_size
+    model = {"lr": args.lr, "cross_entropy_weight": args.cross_entropy_weight, "figures": True, "tune": args.tune}
     results = []
     for fold in args.folds:
         results.append(run_fold(fold, out_dir, args.epochs, data, model))

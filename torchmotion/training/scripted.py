@@ -1,0 +1,184 @@
+"""The MotionPredictor's streaming step as a TorchScript module that runs with torch alone (libtorch, C++).
+
+``MotionPredictor.step`` is written for eager speed: it skips work with ``if bool(mask.any())`` when no stream
+needs it, and loops "while some stream still needs a conditioning update". A traced graph would freeze whichever
+branch the example took. Every skipped block is already masked (``torch.where`` on the same mask), so running it
+unconditionally gives the same result; this module traces the step with
+
+- the ``if bool(...)`` shortcuts taken always (``bool`` is swapped for the trace only, inside
+  :mod:`torchmotion.online.predictor`),
+- the ``while`` loop of the conditioning at its bound (one masked update per 5 % crossing, 20), also through
+  that ``bool``,
+- the IEKF at a fixed iteration count (``iekf_tol = 0``, ``iekf_max_iter = iekf_iterations``); the eager
+  predictor compared against it must use the same two settings.
+
+The traced module maps ``(y (B, D), *state)`` to ``(*outputs, *new_state)`` in the field orders of
+:data:`STATE_FIELDS` and :data:`OUTPUT_FIELDS` (saved inside the file as attributes).
+"""
+
+from __future__ import annotations
+
+import builtins
+import contextlib
+import linecache
+import os
+import sys
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["export_torchscript", "scripted_step", "export_config", "STATE_FIELDS", "OUTPUT_FIELDS"]
+
+
+def _fields():
+    from torchmotion.online.state import PredictorState, StepOutput
+
+    return PredictorState._fields, StepOutput._fields
+
+
+STATE_FIELDS, OUTPUT_FIELDS = (), ()
+
+
+def export_config(config, iekf_iterations: int = 8):
+    """The config the exported step implements: the same, with a fixed IEKF iteration count."""
+    return config.replace(iekf_tol=0.0, iekf_max_iter=int(iekf_iterations))
+
+
+class _Step(nn.Module):
+    def __init__(self, predictor, initial_state) -> None:
+        super().__init__()
+        self.predictor = predictor
+        # the idle state of the batch, readable from the saved module (C++: module.attr("init_<field>"))
+        for name, value in zip(type(initial_state)._fields, initial_state):
+            self.register_buffer(f"init_{name}", value.clone())
+
+    def forward(self, y: Tensor, *state: Tensor):
+        from torchmotion.online.state import PredictorState
+
+        out, new = self.predictor.step(y, PredictorState(*state))
+        return tuple(out) + tuple(new)
+
+
+class _TraceBool:
+    """Stand-in for ``bool`` inside :mod:`torchmotion.online.predictor` while tracing.
+
+    ``if bool(mask.any())`` is always taken (every such block is masked, so running it changes nothing for the
+    streams outside the mask); a ``while bool(...)`` line is taken ``loop_bound`` times per step (its body is
+    masked too, and the bound is the most iterations it can need: one per 5 % crossing of the motion).
+    """
+
+    def __init__(self, loop_bound: int) -> None:
+        self.loop_bound = loop_bound
+        self.counts: dict[tuple[str, int], int] = {}
+
+    def __call__(self, value) -> bool:
+        if not isinstance(value, Tensor):
+            return builtins.bool(value)
+        frame = sys._getframe(1)
+        line = linecache.getline(frame.f_code.co_filename, frame.f_lineno).strip()
+        if not line.startswith("while"):
+            return True
+        key = (frame.f_code.co_filename, frame.f_lineno)
+        self.counts[key] = self.counts.get(key, 0) + 1
+        return self.counts[key] <= self.loop_bound
+
+
+class _PadByConcat:
+    """``torch.nn.functional`` with ``pad(..., value=v)`` done by concatenating ``full(v)`` blocks.
+
+    TorchScript writes an integral float pad value (``BIG = 1e10``) as an int literal and then refuses to load it
+    (``aten::pad`` wants ``float?``); ``torch.full`` takes any number, so the saved module loads. Same values.
+    """
+
+    def __getattr__(self, name):
+        return getattr(torch.nn.functional, name)
+
+    @staticmethod
+    def pad(input: Tensor, pad, mode: str = "constant", value=None) -> Tensor:
+        if mode != "constant" or value is None:
+            return torch.nn.functional.pad(input, pad, mode=mode, value=value)
+        out = input
+        for k in range(len(pad) // 2):
+            dim = out.dim() - 1 - k
+            before, after = int(pad[2 * k]), int(pad[2 * k + 1])
+            parts = []
+            if before > 0:
+                shape = list(out.shape)
+                shape[dim] = before
+                parts.append(torch.full(shape, value, dtype=out.dtype, device=out.device))
+            parts.append(out)
+            if after > 0:
+                shape = list(out.shape)
+                shape[dim] = after
+                parts.append(torch.full(shape, value, dtype=out.dtype, device=out.device))
+            out = torch.cat(parts, dim)
+        return out
+
+
+@contextlib.contextmanager
+def _trace_all_blocks(loop_bound: int):
+    import torchmotion.functional.streaming_dtw as dtw_module
+    import torchmotion.online.predictor as module
+
+    module.bool = _TraceBool(loop_bound)
+    saved_F = dtw_module.F
+    dtw_module.F = _PadByConcat()
+    try:
+        yield
+    finally:
+        del module.bool
+        dtw_module.F = saved_F
+
+
+def scripted_step(database, config, batch_size: int = 1, iekf_iterations: int = 8) -> torch.jit.ScriptModule:
+    """Trace the streaming step of ``MotionPredictor(database, export_config(config))`` for ``batch_size`` streams.
+
+    The saved module holds the idle state of the batch as buffers ``init_<field>``.
+    """
+    import warnings
+
+    from torchmotion.online import MotionPredictor
+
+    predictor = MotionPredictor(database, export_config(config, iekf_iterations)).eval()
+    for p in predictor.parameters():
+        p.requires_grad_(False)
+    state = predictor.initial_state(batch_size)
+    y = predictor.tables.prior_mean.new_zeros(batch_size, predictor.tables.n_joints)
+    with _trace_all_blocks(config.n_conditioning), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        traced = torch.jit.trace(_Step(predictor, state), (y, *state), check_trace=False)
+    return traced
+
+
+def export_torchscript(checkpoint_path: str | os.PathLike, out: str | os.PathLike, batch_size: int = 1,
+                       iekf_iterations: int = 8) -> Path:
+    """TorchScript streaming step of a tuning checkpoint (or of a database file, with default settings)."""
+    from torchmotion.models import MotionDatabase
+    from torchmotion.online import OnlineConfig
+    from torchmotion.training.checkpoint import CheckpointError, read_checkpoint
+    from torchmotion.training.export import online_values, tuned_database
+
+    try:
+        checkpoint = read_checkpoint(checkpoint_path)
+        database = tuned_database(checkpoint)
+        stride = int(checkpoint.hyper_parameters.get("stride", 1) or 1)
+        config = OnlineConfig(**online_values(checkpoint.noise, stride))
+    except CheckpointError as error:
+        if "not a torchmotion tuning checkpoint" not in str(error):
+            raise
+        database, config = MotionDatabase.load(checkpoint_path), OnlineConfig()
+    traced = scripted_step(database, config, batch_size, iekf_iterations)
+    state_fields, output_fields = _fields()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    extra = {"state_fields.txt": "\n".join(state_fields), "output_fields.txt": "\n".join(output_fields),
+             "joint_names.txt": "\n".join(database.joint_names), "rate.txt": repr(database.rate)}
+    try:
+        torch.jit.save(traced, str(tmp), _extra_files=extra)
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return out
