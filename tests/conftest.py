@@ -25,6 +25,11 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+# Small LAPACK calls on two OpenMP threads of a shared 2-core machine are orders of magnitude slower than
+# on one (a 2x2 Cholesky took ~5 ms instead of microseconds): the suite runs single-threaded.
+torch.set_num_threads(1)
+
+
 @pytest.fixture(autouse=True)
 def _seed():
     torch.manual_seed(0)
