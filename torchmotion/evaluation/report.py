@@ -203,8 +203,14 @@ def render_markdown(s: dict) -> str:
 
     md.append("## Where the framework loses to a baseline\n")
     losses = s["losses_to_baselines"]
+    for k in all_kinds:
+        t = K[k].get("intent", {}).get("all")
+        if t and t["registered"] < t["instances"]:
+            md.append(f"- {title[k]}: the framework registered only {t['registered']} of {t['instances']} instances "
+                      f"({t['onset_failures']} onset and {t['iekf_failures']} phase failures); the oracle, which needs "
+                      "neither, predicts on all of them.")
     if not losses:
-        md.append("Nowhere in this run: every framework number beats the baselines on the same instances.\n")
+        md.append("\nOn the instances it registered, no baseline beats the framework in this run.\n")
     else:
         for d in losses:
             md.append(f"- {title[d['model']]}, {lv(d['level'])}, {d['metric']}: framework {_f(d['framework'])} vs "

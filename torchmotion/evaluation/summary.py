@@ -38,7 +38,7 @@ def summarise(state) -> dict:
     """Every number of the report, per model type (``ppca``, ``promp``) and progress level."""
     ev = state.cfg["evaluation"]
     levels = [float(x) for x in ev["levels"]]
-    out: dict = {"data": state.info, "seconds": state.seconds, "cpu_seconds": state.cpu_seconds, "models": {}}
+    out: dict = {"data": state.info, "seconds": state.seconds, "cpu_seconds": getattr(state, "cpu_seconds", float("nan")), "models": {}}
     for kind in state.cfg["models"]:
         timing = state.timing.get(kind, {})
         k: dict = {}
