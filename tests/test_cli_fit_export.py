@@ -59,6 +59,14 @@ def test_export_database_holds_the_tuned_values(tmp_path):
     for before, after in zip(db.models, plain.models):
         assert float(after.noise_scale) == pytest.approx(float(before.noise_scale) * tuned.obs_noise_scale, rel=1e-9)
         assert torch.equal(after.prior_mean.double(), before.prior_mean.double())
+    # torchmotion predict reads the exported file like any database
+    from torchmotion.data import Recording, write_mot
+
+    x = torch.cat([torch.zeros(5, 2, dtype=torch.float64), db.models[0].mean(torch.linspace(0, 1, 20)).double()])
+    mot = write_mot(tmp_path / "stream.mot", Recording(torch.arange(25, dtype=torch.float64) / 10.0, x,
+                                                       ("hip", "arm"), 10.0, "s", "t"))
+    assert main(["predict", "--checkpoint", str(out), "--input", str(mot), "--out", str(tmp_path / "p.csv")]) == 0
+    assert len((tmp_path / "p.csv").read_text().splitlines()) == 26
     database, online = load_tuned(out)
     assert online.process_noise == pytest.approx(tuned.q / 2, rel=1e-9)  # per sample: tuned with stride 2
     assert online.initial_variance == pytest.approx(tuned.p0, rel=1e-9)
