@@ -70,7 +70,6 @@ def hard_rows(
 
 def _symmetric_chunk(rs, cs, acc, w_diag, d_outside, begin, st_col):
     R, C = rs.shape[0], cs.shape[0]
-    inf = torch.tensor(float("inf"), dtype=rs.dtype, device=rs.device)
     d = torch.empty(C, rs.shape[-1], dtype=rs.dtype, device=rs.device)
     cand = torch.empty_like(d)
     vert = torch.empty_like(d[1:])
