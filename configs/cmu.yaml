@@ -28,7 +28,8 @@ models:
                              # n_latent + 2); "auto" labels keep the exercises with enough in every fold
   promp: {n_basis: 20}
 align: {method: ltw_nlaaf, n_samples: 100}
-online: {}
+online: {q_deg: 15.0}        # onset tolerance per joint: the study's 8 deg finds no onset in these continuous
+                             # 11-channel routines, 25 deg adds false positives (measured on one routine)
 evaluation:
   onset_tolerance: 30
   lifting: false
