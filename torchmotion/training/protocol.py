@@ -53,7 +53,8 @@ def select_epoch(epochs: list[dict], hand_val: dict) -> dict:
 
     Selection sees only the tuning subject, never the held-out one.
     """
-    ok = [e for e in epochs if e["val"].get("intent_accuracy", -1.0) >= hand_val["intent_accuracy"] - 1e-9
+    # 1e-6: logged metrics are float32, the hand-set scores float64
+    ok = [e for e in epochs if e["val"].get("intent_accuracy", -1.0) >= hand_val["intent_accuracy"] - 1e-6
           and e["val"].get("nlpd", float("inf")) < hand_val["nlpd"]]
     if not ok:
         return {"epoch": -1, "val": hand_val, "noise": HAND_SET.to_dict()}
