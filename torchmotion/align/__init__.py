@@ -4,6 +4,7 @@ NLAAF / DBA averaging."""
 from torchmotion.align.align_demos import METHODS, AlignedDemos, align_demos
 from torchmotion.align.dba import dba
 from torchmotion.align.ltw import LTWResult, local_time_warp
+from torchmotion.align.modules import SoftDTW
 from torchmotion.align.nlaaf import nlaaf, resample_linear
 from torchmotion.align.segment import Match, segment
 from torchmotion.align.warp import warp_from_params
@@ -13,6 +14,7 @@ __all__ = [
     "AlignedDemos",
     "LTWResult",
     "Match",
+    "SoftDTW",
     "align_demos",
     "dba",
     "local_time_warp",
