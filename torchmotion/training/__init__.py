@@ -6,7 +6,12 @@ The only subpackage that imports Lightning, and only when one of its Lightning c
 - :class:`TuningSystem` (LightningModule) and :class:`FoldDataModule` (LightningDataModule);
 - plain-PyTorch pieces: :class:`NoiseParameters`, :class:`NoiseValues`, :data:`HAND_SET`,
   :func:`run_episode` (the objective), :func:`fold_split`, :class:`PairDataset`, :func:`collate_pairs`,
-  :func:`learn_database`, :func:`score_pairs`.
+  :func:`learn_database`, :func:`score_pairs`, :func:`read_checkpoint`, :func:`export_database`,
+  :func:`load_tuned`, :func:`export_torchscript`, :func:`read_scalars`.
+
+The tuning objective (:func:`run_episode`) is the online pipeline batched over (prefix, future) pairs from the
+labelled onset, built from the same functional pieces as :class:`torchmotion.online.MotionPredictor`
+(``iekf_phase_update``, ``condition``, the Woodbury log-density); the exported values drive that predictor.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ import importlib
 
 _EXPORTS = {
     "TuningSystem": "system",
-    "CheckpointError": "system",
+    "CheckpointError": "checkpoint",
     "FoldDataModule": "datamodule",
     "NoiseParameters": "parameters",
     "NoiseValues": "parameters",
@@ -30,6 +35,12 @@ _EXPORTS = {
     "load_dataset": "learn",
     "score_pairs": "scoring",
     "read_scalars": "figures",
+    "plot_scalars": "figures",
+    "read_checkpoint": "checkpoint",
+    "export_database": "export",
+    "load_tuned": "export",
+    "export_torchscript": "scripted",
+    "scripted_step": "scripted",
 }
 
 __all__ = sorted(_EXPORTS)
