@@ -50,7 +50,7 @@ class SoftDTW(nn.Module):
         return nn.functional.softplus(self.raw_gamma)
 
     def _gamma_arg(self):
-        return self.gamma if self.learn_gamma else float(self.gamma)
+        return self.gamma if self.learn_gamma else float(self.gamma.detach())
 
     def forward(self, query: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         return soft_dtw(query, reference, self._gamma_arg(), self.step_pattern, self.open_begin, self.open_end,
@@ -61,5 +61,5 @@ class SoftDTW(nn.Module):
         return soft_dtw_onset(query, reference, self._gamma_arg(), self.step_pattern, self.open_end, self.along)
 
     def extra_repr(self) -> str:
-        return (f"gamma={float(self.gamma):.4g}, step_pattern={self.step_pattern!r}, open_begin={self.open_begin}, "
+        return (f"gamma={float(self.gamma.detach()):.4g}, step_pattern={self.step_pattern!r}, open_begin={self.open_begin}, "
                 f"open_end={self.open_end}, along={self.along!r}, learn_gamma={self.learn_gamma}")
