@@ -29,6 +29,8 @@ model:
   max_intent_obs: 30
   conditioning_every: 0.05
   figures: true
+  onset: labelled           # or soft_dtw: differentiable onset (learns gamma; set data.lead_in, e.g. 30)
+  window: 30                # X, samples in the onset query
 data:
   dataset: paper_like
   options: {seed: 0}
@@ -44,3 +46,4 @@ data:
   progress_high: 0.85
   levels: [0.2, 0.5, 0.8]
   stride: 2                 # every 2nd sample (50 Hz) in the unrolled filter; Q is per kept sample
+  lead_in: 0                # samples before each onset served with the pairs (soft_dtw onset only)

@@ -106,3 +106,24 @@ def test_noise_values_reject_non_positive():
     with pytest.raises(ValueError, match="unknown noise parameter"):
         NoiseParameters(tune=("Q",))
     assert math.isclose(float(NoiseParameters().rho_cond.detach().square()), 0.001)
+
+
+def test_soft_dtw_onset_moves_with_gamma_and_recovers_a_clean_onset():
+    """Motions preceded by rest: the soft onset lands near the label and gamma gets a gradient."""
+    toy = ToyStacked()
+    g = torch.Generator().manual_seed(3)
+    rate = 25.0
+    demos = []
+    for label in (0, 1):
+        for y, _ in sample_motions(toy, label, 2, rate, g):
+            lead = y[:1].expand(20, -1) + 0.3 * torch.randn(20, 2, generator=g, dtype=y.dtype)
+            demos.append((y, label, rate, lead))
+    ep = collate_pairs([PairDataset(demos, progress=(0.6,))[i] for i in range(4)])
+    assert ep.lead.shape == (4, 20, 2) and ep.lead_mask.all()
+    P = NoiseParameters(NoiseValues(gamma=20.0), tune=("gamma", "rho_cond"))
+    out = run_episode(toy, toy.log_prior, ep, P.q, P.p0, P.r_scale, P.rho_cond, P.obs_noise_scale,
+                      gamma=P.gamma, rate=rate, window=20)
+    true_shift = out.onset_shift.gather(-1, ep.label[:, None])[:, 0]
+    assert (true_shift.abs() < 0.4).all(), true_shift  # within 10 samples at 25 Hz
+    out.nlpd.mean().backward()
+    assert torch.isfinite(P.raw_gamma.grad) and P.raw_gamma.grad != 0

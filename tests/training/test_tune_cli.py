@@ -28,6 +28,8 @@ def test_tune_script_fits_and_saves_its_config_beside_the_checkpoints(tmp_path):
         f"--trainer.logger.init_args.save_dir={tmp_path}",
         "--data.align", "linear", "--data.n_samples", "40", "--data.max_demos", "7", "--data.max_pairs", "3",
         "--data.stride", "4", "--data.fold", "2", "--model.figures", "false",
+        "--model.onset", "soft_dtw", "--data.lead_in", "40", "--model.window", "10",
+        "--model.tune", "[gamma, rho_cond]",
     ])
     trainer = cli.trainer
     assert trainer.global_step == 1
@@ -39,3 +41,4 @@ def test_tune_script_fits_and_saves_its_config_beside_the_checkpoints(tmp_path):
     checkpoints = sorted(p.name for p in (log_dir / "checkpoints").iterdir())
     assert "last.ckpt" in checkpoints
     assert cli.datamodule.split.test == "S3" and "S3" not in cli.datamodule.split.train
+    assert cli.model.noise.values().gamma != 10.0  # the soft-DTW onset put gamma in the graph

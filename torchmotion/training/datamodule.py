@@ -40,6 +40,8 @@ class FoldDataModule(L.LightningDataModule):
         batch_size: pairs per training batch. eval_batch_size: pairs per validation / test batch. progress_low, progress_high: range of the random cut during training.
         levels: fixed cuts of validation and test.
         stride: keep every stride-th sample of a pair (shorter unrolled filter; ``Q`` is then per kept sample).
+        lead_in: samples of the recording before each labelled onset served with every pair (for the system's
+            soft-DTW onset; 0 = none).
         num_workers: DataLoader workers.
     """
 
@@ -64,6 +66,7 @@ class FoldDataModule(L.LightningDataModule):
         progress_high: float = 0.85,
         levels: Sequence[float] = (0.2, 0.5, 0.8),
         stride: int = 1,
+        lead_in: int = 0,
         num_workers: int = 0,
     ) -> None:
         super().__init__()
@@ -83,8 +86,16 @@ class FoldDataModule(L.LightningDataModule):
         index = {name: k for k, name in enumerate(self.database.names)}
 
         def demos(subjects):
-            out = [(d.values.to(torch.float64), index[d.label], d.rate)
-                   for label, ds in data.by_label(subjects).items() if label in index for d in ds]
+            out = []
+            for r in data.recordings:
+                if r.subject not in subjects:
+                    continue
+                for seg in r.segments:
+                    if seg.label in index:
+                        demo = (r.values[seg.start:seg.end].to(torch.float64), index[seg.label], r.rate)
+                        if h.lead_in:
+                            demo += (r.values[max(0, seg.start - h.lead_in):seg.start].to(torch.float64),)
+                        out.append(demo)
             return out[: h.max_pairs] if h.max_pairs else out
 
         tune, test = demos(self.split.tune), demos([self.split.test])

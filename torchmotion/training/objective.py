@@ -57,6 +57,8 @@ class Episode:
         y: (B, T, D); t: (B, T); mask: (B, T) bool, False on padding and before the onset;
         y_future: (B, F, D); t_future: (B, F); future_mask: (B, F) bool; label: (B,) model index.
         progress: (B,) observed fraction of the demonstration.
+        lead: (B, L, D) samples just before the labelled onset (right-aligned), for the soft-DTW onset;
+        lead_mask: (B, L) bool, False on the left padding.
     """
 
     y: torch.Tensor
@@ -67,6 +69,8 @@ class Episode:
     future_mask: torch.Tensor
     label: torch.Tensor
     progress: torch.Tensor
+    lead: torch.Tensor | None = None
+    lead_mask: torch.Tensor | None = None
 
 
 @dataclass
@@ -82,6 +86,7 @@ class EpisodeResult:
     log_posterior: torch.Tensor
     mean: torch.Tensor
     std: torch.Tensor
+    onset_shift: torch.Tensor | None = None
 
 
 def iekf_unrolled(models: StackedLike, y: torch.Tensor, t: torch.Tensor, mask: torch.Tensor, q: torch.Tensor,
@@ -96,9 +101,10 @@ def iekf_unrolled(models: StackedLike, y: torch.Tensor, t: torch.Tensor, mask: t
         (v, P): speed estimate and its variance after the last observed sample.
 
     Shape:
-        y: (B, T, D); t, mask: (B, T); returns (B, M), (B, M).
+        y: (B, T, D); t: (B, T) or per model (B, M, T); mask: (B, T); returns (B, M), (B, M).
     """
     B, T, _ = y.shape
+    t = t[:, None, :] if t.dim() == 2 else t  # (B, 1 or M, T)
     M = models.duration.shape[0]
     dtype = y.dtype
     t_nom = models.duration.to(dtype)
@@ -111,13 +117,55 @@ def iekf_unrolled(models: StackedLike, y: torch.Tensor, t: torch.Tensor, mask: t
     v = torch.ones(B, M, dtype=dtype)
     P = p0.to(dtype).expand(B, M)
     for n in range(T):
-        valid = mask[:, n, None] & (t[:, n, None] > 0)  # (B, 1)
+        valid = mask[:, n, None] & (t[..., n] > 0)  # (B, 1 or M)
         if not bool(valid.any()):
             continue
-        out = iekf_phase_update(v, P, t[:, n], y[:, n], mean_fn, t_nom, r, q.to(dtype), max_iter=iterations)
+        elapsed = t[..., n].clamp_min(0.0).expand(B, M)
+        out = iekf_phase_update(v, P, elapsed, y[:, n], mean_fn, t_nom, r, q.to(dtype), max_iter=iterations)
         v = torch.where(valid, out.speed, v)
         P = torch.where(valid, out.variance, P)
     return v, P
+
+
+def soft_onset_shift(models: StackedLike, episode: Episode, gamma: torch.Tensor, rate: float, window: int = 30,
+                     r1_fraction: float = 2.0 / 3.0, r2_fraction: float = 24.0 / 30.0) -> torch.Tensor:
+    """Differentiable onset of every model by streaming soft-DTW (DESIGN.md 4, III-B), relative to the label.
+
+    The lead-in and the first ``window`` observed samples stream through the per-start soft-DTW rows against each
+    model's mean (sampled at ``rate`` over ``T_nom``); the expected start of the Gibbs distribution over admissible
+    (start, end) cells (:func:`~torchmotion.functional.streaming_dtw.soft_streaming_dtw_onset`) minus the
+    labelled onset is the shift. Where no admissible path exists the shift is 0.
+
+    Returns:
+        The shift in seconds. Shape: (B, M).
+    """
+    if episode.lead is None:
+        raise ValueError("soft-DTW onset needs episodes with a lead-in (PairDataset(..., lead=...))")
+    from torchmotion.functional.streaming_dtw import soft_streaming_dtw_onset, streaming_dtw_update
+
+    dtype = episode.y.dtype
+    M = models.duration.shape[0]
+    lengths = torch.round(models.duration.to(torch.float64) * rate).long() + 1  # (M,)
+    N = int(lengths.max())
+    j = torch.arange(N)
+    s = (j[None, :].to(dtype) / (lengths[:, None] - 1).to(dtype)).clamp(max=1.0)  # (M, N)
+    reference = models.mean(s).to(dtype)  # (M, N, D)
+    ref_mask = j[None, :] < lengths[:, None]
+    B = episode.y.shape[0]
+    X = min(window, episode.y.shape[1])
+    stream = torch.cat([episode.lead.to(dtype), episode.y[:, :X]], 1)
+    valid = torch.cat([episode.lead_mask, episode.mask[:, :X]], 1)
+    rows = torch.full((B, M, window, N), 1e10, dtype=dtype)
+    count = torch.zeros(B, dtype=torch.long)
+    g = gamma.to(dtype)
+    for k in range(stream.shape[1]):
+        rows = streaming_dtw_update(rows, stream[:, k], reference, torch.remainder(count, window), ref_mask, g,
+                                    valid[:, k])
+        count = count + valid[:, k].long()
+    match = soft_streaming_dtw_onset(rows, count, g, r1_fraction * window, r2_fraction * window)
+    labelled = episode.lead_mask.sum(-1).to(dtype)  # count index of the first motion sample
+    shift = torch.where(match.found, match.start - labelled[:, None], torch.zeros_like(match.start))
+    return shift / rate
 
 
 def _masked_log_prob(y: torch.Tensor, H: torch.Tensor, b: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
@@ -159,8 +207,11 @@ def _crossings(s: torch.Tensor, mask: torch.Tensor, step: float, count: int) -> 
 def run_episode(models: StackedLike, log_prior: torch.Tensor, episode: Episode, q: torch.Tensor, p0: torch.Tensor,
                 r_scale: torch.Tensor, rho_cond: torch.Tensor, obs_noise_scale: torch.Tensor, *,
                 iekf_iterations: int = 3, max_intent_obs: int = 30, conditioning_every: float = 0.05,
-                ) -> EpisodeResult:
+                gamma: torch.Tensor | None = None, rate: float | None = None, window: int = 30) -> EpisodeResult:
     """Unroll the pipeline over ``episode`` and score its future (see the module docstring).
+
+    With ``gamma`` (and the sample ``rate`` of the episode), the onset of every model is the soft-DTW expected
+    onset (:func:`soft_onset_shift`) instead of the labelled one, so gradients reach ``gamma`` too.
 
     Shape:
         log_prior: (M,); the scalars are 0-d tensors; see :class:`Episode` and :class:`EpisodeResult`.
@@ -174,8 +225,16 @@ def run_episode(models: StackedLike, log_prior: torch.Tensor, episode: Episode, 
     noise = models.noise_covariance.to(dtype) * obs_noise_scale.to(dtype)  # (M, D)
     t_nom = models.duration.to(dtype)
 
-    v, _ = iekf_unrolled(models, y, t, mask, q, p0, r_scale, iekf_iterations)
-    phase = (v[..., None] * t[:, None, :] / t_nom[:, None]).clamp(0.0, 1.0)  # (B, M, T)
+    shift = None
+    t_model = t[:, None, :]  # (B, 1, T): the labelled onset for every model
+    t_future = episode.t_future[:, None, :]
+    if gamma is not None:
+        if rate is None:
+            raise ValueError("run_episode: the soft-DTW onset needs the episode's sample rate")
+        shift = soft_onset_shift(models, episode, gamma, rate, window)  # (B, M) seconds
+        t_model, t_future = t_model - shift[..., None], t_future - shift[..., None]
+    v, _ = iekf_unrolled(models, y, t_model.expand(B, M, T), mask, q, p0, r_scale, iekf_iterations)
+    phase = (v[..., None] * t_model / t_nom[:, None]).clamp(0.0, 1.0)  # (B, M, T)
 
     # Intent: the prior models at their own phases, at <= max_intent_obs observations.
     idx, keep = _spread_indices(mask, max_intent_obs)  # (B, K)
@@ -204,7 +263,7 @@ def run_episode(models: StackedLike, log_prior: torch.Tensor, episode: Episode, 
 
     # Prediction of the future under every conditioned model; mixture by the intent posterior.
     fmask = episode.future_mask
-    s_f = (v[..., None] * episode.t_future[:, None, :] / t_nom[:, None]).clamp(0.0, 1.0)  # (B, M, F)
+    s_f = (v[..., None] * t_future / t_nom[:, None]).clamp(0.0, 1.0)  # (B, M, F)
     Hp, bp = models.basis(s_f)
     mean = (Hp @ mu[:, :, None, :, None])[..., 0] + bp  # (B, M, F, D)
     cov_f = Hp @ sigma[:, :, None] @ Hp.transpose(-1, -2) + torch.diag_embed(noise)[None, :, None]
@@ -224,4 +283,4 @@ def run_episode(models: StackedLike, log_prior: torch.Tensor, episode: Episode, 
     sq = ((mean_sel - episode.y_future).square().sum(-1) * fmask).sum(-1)
     rmse = (sq / n_future).sqrt()
     return EpisodeResult(nlpd=nlpd, cross_entropy=cross_entropy, correct=selected == episode.label, rmse=rmse,
-                         speed=v, log_posterior=log_post, mean=mean_sel, std=std_sel)
+                         speed=v, log_posterior=log_post, mean=mean_sel, std=std_sel, onset_shift=shift)

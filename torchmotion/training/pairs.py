@@ -52,7 +52,8 @@ class PairDataset(torch.utils.data.Dataset):
     """Demonstrations served as (prefix, future) pairs.
 
     Args:
-        demos: list of ``(values (T, D), label_index, rate)``.
+        demos: list of ``(values (T, D), label_index, rate)``, or ``(values, label_index, rate, lead (L, D))`` with
+            the samples of the recording just before the labelled onset (for the soft-DTW onset).
         progress: fixed progress points (each demonstration served once per point), or None to draw
             ``p ~ U(low, high)`` at every ``__getitem__``.
         low, high: range of the random progress.
@@ -74,17 +75,22 @@ class PairDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index: int) -> dict:
         if self.progress is None:
-            values, label, rate = self.demos[index]
+            demo = self.demos[index]
             p = float(torch.empty(()).uniform_(self.low, self.high))
         else:
-            values, label, rate = self.demos[index // len(self.progress)]
+            demo = self.demos[index // len(self.progress)]
             p = self.progress[index % len(self.progress)]
+        values, label, rate = demo[:3]
         T = values.shape[0]
         n = min(max(int(round(p * T)), 2), T - 1)
         times = torch.arange(T, dtype=torch.float64) / rate
         keep = slice(None, None, self.stride)
-        return {"y": values[:n][keep], "t": times[:n][keep], "y_future": values[n:][keep],
+        item = {"y": values[:n][keep], "t": times[:n][keep], "y_future": values[n:][keep],
                 "t_future": times[n:][keep], "label": label, "progress": p}
+        if len(demo) > 3:
+            lead = demo[3]
+            item["lead"] = lead[(lead.shape[0] - 1) % self.stride:: self.stride] if lead.shape[0] else lead
+        return item
 
 
 def collate_pairs(items: Sequence[dict], dtype: torch.dtype = torch.float64) -> Episode:
@@ -105,6 +111,16 @@ def collate_pairs(items: Sequence[dict], dtype: torch.dtype = torch.float64) -> 
         yf[b, :f], tf[b, :f], fmask[b, :f] = item["y_future"], item["t_future"], True
         # Padding carries the last real time so phases stay inside [0, 1] where the mask hides them.
         t[b, n:], tf[b, f:] = item["t"][-1], item["t_future"][-1] if f else 0.0
+    lead = lead_mask = None
+    if all("lead" in i for i in items):
+        L = max(i["lead"].shape[0] for i in items)
+        lead = torch.zeros(B, L, D, dtype=dtype)
+        lead_mask = torch.zeros(B, L, dtype=torch.bool)
+        for b, item in enumerate(items):
+            n = item["lead"].shape[0]
+            if n:  # right-aligned: the last lead sample is just before the onset
+                lead[b, L - n:], lead_mask[b, L - n:] = item["lead"], True
     label = torch.tensor([int(i["label"]) for i in items])
     progress = torch.tensor([float(i["progress"]) for i in items], dtype=dtype)
-    return Episode(y=y, t=t, mask=mask, y_future=yf, t_future=tf, future_mask=fmask, label=label, progress=progress)
+    return Episode(y=y, t=t, mask=mask, y_future=yf, t_future=tf, future_mask=fmask, label=label, progress=progress,
+                   lead=lead, lead_mask=lead_mask)

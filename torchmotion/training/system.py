@@ -78,6 +78,10 @@ class TuningSystem(L.LightningModule):
         figures: log a figure of predictions with bands at every validation epoch (TensorBoard only).
         stride: the data's sample stride (linked from the data module by ``train/tune.py``); export turns the
             tuned per-kept-step ``Q`` into a per-sample one with it.
+        onset: ``"labelled"`` (each pair's prefix starts at its labelled onset) or ``"soft_dtw"`` (every model's
+            onset is the differentiable soft-DTW expected onset over the lead-in and the first ``window``
+            samples, so ``gamma`` is learned too; needs a data module with ``lead_in > 0``).
+        window: ``X``, samples in the onset query.
 
     Shape:
         batches are :class:`~torchmotion.training.objective.Episode` s; see there.
@@ -99,6 +103,8 @@ class TuningSystem(L.LightningModule):
         levels: Sequence[float] = (0.2, 0.5, 0.8),
         figures: bool = True,
         stride: int = 1,
+        onset: str = "labelled",
+        window: int = 30,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -106,6 +112,8 @@ class TuningSystem(L.LightningModule):
         unknown = sorted(set(start) - set(NAMES))
         if unknown:
             raise ValueError(f"initial: unknown noise parameter(s) {unknown}; known: {list(NAMES)}")
+        if onset not in ("labelled", "soft_dtw"):
+            raise ValueError(f"TuningSystem: onset must be 'labelled' or 'soft_dtw', got {onset!r}")
         self.noise = NoiseParameters(NoiseValues(**start), tuple(tune))
         self._database = None
         self._stacked = None
@@ -177,11 +185,14 @@ class TuningSystem(L.LightningModule):
     # -- the objective --------------------------------------------------------------------------------
     def forward(self, batch: Episode) -> EpisodeResult:
         self._require_database()
-        n = self.noise
+        n, h = self.noise, self.hparams
+        soft = h.onset == "soft_dtw"
+        if soft and batch.lead is None:
+            raise ValueError("TuningSystem(onset='soft_dtw') needs pairs with a lead-in (FoldDataModule(lead_in=...))")
         return run_episode(self._stacked, self._database.log_prior, batch, n.q, n.p0, n.r_scale, n.rho_cond,
-                           n.obs_noise_scale, iekf_iterations=self.hparams.iekf_iterations,
-                           max_intent_obs=self.hparams.max_intent_obs,
-                           conditioning_every=self.hparams.conditioning_every)
+                           n.obs_noise_scale, iekf_iterations=h.iekf_iterations, max_intent_obs=h.max_intent_obs,
+                           conditioning_every=h.conditioning_every, gamma=n.gamma if soft else None,
+                           rate=float(self._database.rate) / h.stride if soft else None, window=h.window)
 
     def _loss(self, result: EpisodeResult) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         nlpd, ce = result.nlpd.mean(), result.cross_entropy.mean()
