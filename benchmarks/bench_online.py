@@ -147,7 +147,10 @@ def main() -> None:
         print(f"full step inside a motion, compiled:{stats(comp)}   (compile + first motion {compile_s:.1f} s)")
 
         B = 1000
-        streams = torch.stack([played(db[db.names[b % 3]], 0.8 + 0.45 * (b % 7) / 6, rest=20 + (b * 37) % 200)[:350]
+        def padded(Ys, n=350):
+            return torch.cat([Ys, Ys[-1:].expand(max(0, n - len(Ys)), -1)])[:n]
+
+        streams = torch.stack([padded(played(db[db.names[b % 3]], 0.8 + 0.45 * (b % 7) / 6, rest=20 + (b * 37) % 200))
                                for b in range(B)])
         st = pred.initial_state(B)
         times, n_active = [], []

@@ -58,6 +58,17 @@ def test_recovers_speed_and_intent_on_played_mean(db, speed):
     assert len(ends) >= 1 and abs(int(ends[0]) - (start + n)) <= 0.15 * n
 
 
+def test_mhe_phase_method_tracks_speed(db):
+    _, database = db
+    Y, start, n = played(database["stoop"], 1.2)
+    with torch.no_grad():
+        out = MotionPredictor(database, OnlineConfig(phase="mhe")).run(Y[None, : start + int(0.9 * n)])
+    k = start + int(0.8 * n)
+    assert bool(out.active[0, k])
+    assert float(out.speed[0, k, 1]) == pytest.approx(1.2, rel=0.1)
+    assert database.names[int(out.selected[0, k])] == "stoop"
+
+
 def test_onsets_on_paper_like_recordings(db):
     """Most true onsets found within 25 samples (0.25 s); as in the paper (Table I), misses concentrate on
     demonstrations that start while holding the box."""

@@ -135,15 +135,17 @@ def iekf_phase_update(
         if safeguard:
             # f(v) = g(v) - v has f(0) >= 0 >= f(v_max): keep the bracket [lo, hi] of its root up to date
             # and bisect whenever the Gauss-Newton iterate leaves it (cycles cannot persist).
+            vd = v_i.detach()
             f = (candidate - v_i).detach()
-            lo = torch.where(f > 0, torch.maximum(lo, v_i.detach()), lo)
-            hi = torch.where(f < 0, torch.minimum(hi, v_i.detach()), hi)
+            lo = torch.where(f > 0, torch.maximum(lo, vd), lo)
+            hi = torch.where(f < 0, torch.minimum(hi, vd), hi)
             inside = (candidate > lo) & (candidate < hi) & (f * f_last >= 0)  # no sign flip: not oscillating
-            # on a flip, the regula-falsi root of f between the last two iterates (inside the bracket)
-            secant = v_i.detach() - f * (v_i.detach() - v_last) / torch.where(f != f_last, f - f_last, torch.ones_like(f))
-            secant = torch.where((secant > lo) & (secant < hi), secant, 0.5 * (lo + hi))
-            candidate = torch.where(inside | (f == 0), candidate, v_i + (secant - v_i.detach()))
-            f_last, v_last = f, v_i.detach()
+            if not bool((inside | (f == 0)).all()):  # rare: skip these ops when every filter behaves
+                # on a flip, the regula-falsi root of f between the last two iterates (inside the bracket)
+                secant = vd - f * (vd - v_last) / torch.where(f != f_last, f - f_last, torch.ones_like(f))
+                secant = torch.where((secant > lo) & (secant < hi), secant, 0.5 * (lo + hi))
+                candidate = torch.where(inside | (f == 0), candidate, v_i + (secant - vd))
+            f_last, v_last = f, vd
         delta = torch.where(done, torch.zeros_like(v_i), candidate - v_i)
         v_i = v_i + delta
         dv = (v_prior - v_i).unsqueeze(-1)

@@ -107,8 +107,9 @@ def condition_on(
     H, b = tables.interp_basis(phase, models)  # (B, M, D, m), (B, M, D)
     if y.dim() == 2:
         y = y.unsqueeze(1).expand(-1, tables.n_models, -1)
-    mu_n, Sigma_n, nis = condition(mu, Sigma, H.unsqueeze(-3), b.unsqueeze(-2), tables.noise, y.unsqueeze(-2),
-                                   rho_sq)
+    # a (1,)-shaped process noise keeps condition() from reading a (trainable) scalar back to Python
+    q = rho_sq.reshape(1) if torch.is_tensor(rho_sq) else rho_sq
+    mu_n, Sigma_n, nis = condition(mu, Sigma, H.unsqueeze(-3), b.unsqueeze(-2), tables.noise, y.unsqueeze(-2), q)
     return (torch.where(mask[..., None], mu_n, mu), torch.where(mask[..., None, None], Sigma_n, Sigma),
             torch.where(mask, nis, torch.full_like(nis, float("nan"))))
 
