@@ -22,7 +22,8 @@ from torchmotion.training.scoring import level_name, score_pairs
 
 __all__ = ["run_fold", "pool", "write_report", "main"]
 
-CURVES = [  # exported from the event files"train/loss", "train/nlpd", "train/cross_entropy", "val/nlpd", "val/intent_accuracy", "val/rmse",
+# exported from the event files
+CURVES = ["train/loss", "train/nlpd", "train/cross_entropy", "val/nlpd", "val/intent_accuracy", "val/rmse",
           "param/q", "param/p0", "param/r_scale", "param/rho_cond", "param/obs_noise_scale", "val/loss"]
 
 
@@ -175,8 +176,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cross-entropy-weight", type=float, default=1.0)
     parser.add_argument("--tune", nargs="+", default=["q", "p0", "r_scale", "rho_cond", "obs_noise_scale"])
     parser.add_argument("--n-tune", type=int, default=1, help="tuning subjects per fold")
+    parser.add_argument("--replot", action="store_true", help="only redraw the curves of an existing report from "
+                        "its event files")
     args = parser.parse_args(argv)
     out_dir = Path(args.out)
+    if args.replot:
+        from torchmotion.training.figures import plot_scalars, read_scalars
+
+        for r in json.loads((out_dir / "results.json").read_text())["folds"]:
+            plot_scalars(read_scalars(r["log_dir"]), CURVES, out_dir / r["curves"],
+                         title=f"fold {r['fold']}: held out {r['test']}, tuned on {', '.join(r['tune'])}")
+        return 0
     data = {"labels": ["squat", "stoop"], "model": args.model, "align": args.align, "stride": args.stride,
             "model_options": {"n_latent": 5} if args.model == "ppca" else {"n_basis": 20}}
     data["n_tune"] = args.n_tune
