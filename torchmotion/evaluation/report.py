@@ -69,9 +69,32 @@ def write_report(state, out_dir: str | os.PathLike, figures: bool | None = None)
     if state.cfg["evaluation"].get("figures", True) if figures is None else figures:
         figs = write_figures(state, out)
     summary["figures"] = figs
+    summary["records"] = _records(state)
     atomic_write_text(out / "results.json", json.dumps(_jsonable(summary), indent=1, sort_keys=False) + "\n")
     atomic_write_text(out / "report.md", render_markdown(summary))
     return summary
+
+
+def _records(state) -> dict:
+    """Per-instance and per-run records (compact), so every pooled number can be audited or re-pooled."""
+    keys = ("fold", "trial", "segment", "label", "level", "status", "onset_true", "onset_detected", "t", "selected",
+            "correct", "nn_dtw")
+    out = {}
+    for kind in state.cfg["models"]:
+        rows = []
+        for r in state.instances.get(kind, []):
+            row = {k: r[k] for k in keys if k in r}
+            for m in ("framework", "model_mean", "hold_last", "oracle"):
+                if m in r:
+                    row[m] = {"n": r[m].n, "mae": r[m].mae, "coverage": r[m].coverage}
+            rows.append(row)
+        runs = [{k: r[k] for k in ("fold", "trial", "label", "start", "final_phase", "predictor_final_phase",
+                                   "failed", "dist_iekf", "dist_mhe") if k in r}
+                for r in state.phase_runs.get(kind, [])]
+        lifts = [{k: r[k] for k in ("fold", "demo", "level", "selected", "correct")} | {"mae": r["framework"].mae}
+                 for r in state.lifting.get(kind, [])]
+        out[kind] = {"instances": rows, "phase_runs": runs, "lifting": lifts}
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------- markdown
