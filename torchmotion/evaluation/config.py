@@ -29,7 +29,7 @@ DEFAULTS: dict[str, Any] = {
     "dataset": {"name": "paper_like", "root": None, "folder": None, "options": {}},
     "joints": None,
     "labels": ["squat", "stoop"],
-    "lift_labels": [],
+    "lift_labels": ["lift_knee", "lift_shoulder"],
     "cv": "subject",
     "models": {"ppca": {"n_latent": 5}, "promp": {"n_basis": 20}},
     "align": {"method": "ltw_nlaaf", "n_samples": 100},
@@ -50,8 +50,10 @@ DEFAULTS: dict[str, Any] = {
         "figures": True,
         "dtw_downsample": 2,
     },
-    "quick": {},
-    "tiny": {},
+    # the same reduced runs as configs/paper.yaml (used when that file is not at hand)
+    "quick": {"evaluation": {"folds": 2, "max_recordings": 4, "mhe": False}},
+    "tiny": {"evaluation": {"folds": 1, "max_recordings": 1, "max_train_demos": 8, "figures": False,
+                            "lifting": False, "iekf_runs": False}},
 }
 
 
@@ -96,8 +98,9 @@ def load_config(path: str | os.PathLike | None = None, mode: str | None = None, 
             raise ConfigError(f"config file {path} is not valid YAML: {error}") from None
         if not isinstance(raw, dict):
             raise ConfigError(f"config file {path}: expected a mapping at the top level, got {type(raw).__name__}")
-    # the model set is replaced, not merged, so a config can ask for one model type only
-    base = dict(DEFAULTS, models={}) if "models" in raw else DEFAULTS
+    # the model set and the quick/tiny blocks are replaced, not merged: a config can ask for one model type
+    # only, and its reduced runs do not inherit the paper's
+    base = dict(DEFAULTS, **{k: {} for k in ("models", "quick", "tiny") if k in raw})
     cfg = merge(base, raw, str(path or "config"))
     if "models" in overrides:
         cfg["models"] = {}
