@@ -178,7 +178,13 @@ class MotionPredictor(nn.Module):
         mu, Sigma, n_cond, nis = state.mu, state.Sigma, state.n_cond, state.nis
         detected = torch.zeros_like(valid)
         if bool(idle.any()):
-            rows, row_start = update_rows(tb, cfg, rows, row_start, y, index, idle, gamma)
+            sub = self._compact(idle)
+            if sub is None:
+                rows, row_start = update_rows(tb, cfg, rows, row_start, y, index, idle, gamma)
+            else:  # only the idle streams' rows (identical results, work in proportion)
+                r_sub, s_sub = update_rows(tb, cfg, rows[sub], row_start[sub], y[sub], index[sub],
+                                           torch.ones_like(sub, dtype=torch.bool), gamma)
+                rows, row_start = rows.index_copy(0, sub, r_sub), row_start.index_copy(0, sub, s_sub)
             check = idle & (torch.remainder(count, cfg.every) == 0)
             if bool(check.any()):
                 dec = detect_onset(tb, cfg, rows, row_start, count, state.min_start, check, gamma)
@@ -206,21 +212,16 @@ class MotionPredictor(nn.Module):
         ended = torch.zeros_like(valid)
         elapsed = ((state.clock.to(y.dtype) - onset_clock) / tb.rate).clamp_min(0.0)
         if bool(run.any()):
-            noise_var = tb.sigma_avg**2 * self.noise_scale
-            fn = mean_function(tb, selected, self._selected(mu, Sigma, selected)[0]) \
-                if cfg.phase_uses_conditioned_mean else mean_function(tb)
-            v_new, p_new = estimate_phase(tb, cfg, speed, variance, elapsed, y, fn, self.process_noise, noise_var,
-                                          buffer, buffer_clock, count, onset, onset_clock)
-            r1 = run[:, None]
-            speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
-            lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock)
-            log_post = torch.where(r1, lp, log_post)
-            selected = torch.where(run, log_post.argmax(-1), selected)
-            mu, Sigma, n_cond, nis = self._conditioning(run, speed, mu, Sigma, n_cond, nis, elapsed, buffer,
-                                                        buffer_clock, count, onset, onset_clock)
-            phase_sel = self._phase(speed, elapsed).gather(-1, selected[:, None])[:, 0]
-            timeout = elapsed > cfg.max_duration_factor * tb.duration[selected]
-            ended = run & ((phase_sel >= cfg.end_phase - 1e-6) | timeout)
+            carried = (speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)
+            inputs = (y, elapsed, buffer, buffer_clock, count, onset, onset_clock)
+            sub = self._compact(run)
+            if sub is None:
+                carried = self._motion(run, *carried[:-1], *inputs)
+            else:  # only the streams inside a motion (identical results, work in proportion)
+                new = self._motion(torch.ones_like(sub, dtype=torch.bool), *(x[sub] for x in carried[:-1]),
+                                   *(x[sub] for x in inputs))
+                carried = tuple(x.index_copy(0, sub, n) for x, n in zip(carried, new))
+            speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended = carried
         out = self._output(valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu,
                            Sigma, nis)
         min_start = torch.where(ended, count, state.min_start)
@@ -230,6 +231,35 @@ class MotionPredictor(nn.Module):
                                    onset, onset_clock, speed, variance, log_post, selected, mu, Sigma, n_cond,
                                    nis)
         return out, new_state
+
+    @staticmethod
+    def _compact(mask: Tensor) -> Tensor | None:
+        """Indices of the streams in ``mask`` when they are few enough to be worth gathering, else None."""
+        n, B = int(mask.sum()), mask.shape[0]
+        if B == 1 or n > 0.75 * B:
+            return None
+        return torch.nonzero(mask).flatten()
+
+    def _motion(self, run, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, y, elapsed, buffer,
+                buffer_clock, count, onset, onset_clock):
+        """Phase speed, intent, conditioning and the end test of the streams in ``run``."""
+        tb, cfg = self.tables, self.config
+        noise_var = tb.sigma_avg**2 * self.noise_scale
+        fn = mean_function(tb, selected, self._selected(mu, Sigma, selected)[0]) \
+            if cfg.phase_uses_conditioned_mean else mean_function(tb)
+        v_new, p_new = estimate_phase(tb, cfg, speed, variance, elapsed, y, fn, self.process_noise, noise_var,
+                                      buffer, buffer_clock, count, onset, onset_clock)
+        r1 = run[:, None]
+        speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
+        lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock)
+        log_post = torch.where(r1, lp, log_post)
+        selected = torch.where(run, log_post.argmax(-1), selected)
+        mu, Sigma, n_cond, nis = self._conditioning(run, speed, mu, Sigma, n_cond, nis, elapsed, buffer,
+                                                    buffer_clock, count, onset, onset_clock)
+        phase_sel = self._phase(speed, elapsed).gather(-1, selected[:, None])[:, 0]
+        timeout = elapsed > cfg.max_duration_factor * tb.duration[selected]
+        ended = run & ((phase_sel >= cfg.end_phase - 1e-6) | timeout)
+        return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended
 
     def _phase(self, speed: Tensor, elapsed: Tensor) -> Tensor:
         return (speed * elapsed[:, None] / self.tables.duration).clamp(0.0, 1.0)
