@@ -44,3 +44,11 @@ def test_pool_weights_by_counts():
 
     pooled = pool([{"hand": scores(1.0, 10.0)}, {"hand": scores(0.0, 30.0)}], "hand")
     assert pooled["intent_accuracy"] == pytest.approx(0.25) and pooled["count_50"] == 40.0
+
+
+def test_select_epoch_can_also_keep_the_prediction_error():
+    hand = {"intent_accuracy": 0.75, "nlpd": 10.0, "rmse": 5.0}
+    epochs = [{"epoch": 0, "val": {"intent_accuracy": 0.8, "nlpd": 3.0, "rmse": 6.0}, "noise": {}},
+              {"epoch": 1, "val": {"intent_accuracy": 0.8, "nlpd": 6.0, "rmse": 4.0}, "noise": {}}]
+    assert select_epoch(epochs, hand)["epoch"] == 0
+    assert select_epoch(epochs, hand, keep_rmse=True)["epoch"] == 1

@@ -48,15 +48,17 @@ def _RecordValidation():
     return _record_class()()
 
 
-def select_epoch(epochs: list[dict], hand_val: dict) -> dict:
+def select_epoch(epochs: list[dict], hand_val: dict, keep_rmse: bool = False) -> dict:
     """The epoch with the lowest validation NLPD among those whose validation intent accuracy (on the tuning
-    subject) is not below the hand-set values'; the hand-set values themselves when no epoch qualifies.
+    subject) is not below the hand-set values' (and, with ``keep_rmse``, whose validation RMSE is not above
+    theirs); the hand-set values themselves when no epoch qualifies.
 
     Selection sees only the tuning subject, never the held-out one.
     """
     # 1e-6: logged metrics are float32, the hand-set scores float64
     ok = [e for e in epochs if e["val"].get("intent_accuracy", -1.0) >= hand_val["intent_accuracy"] - 1e-6
-          and e["val"].get("nlpd", float("inf")) < hand_val["nlpd"]]
+          and e["val"].get("nlpd", float("inf")) < hand_val["nlpd"]
+          and (not keep_rmse or e["val"].get("rmse", float("inf")) <= hand_val["rmse"] * (1 + 1e-6))]
     if not ok:
         return {"epoch": -1, "val": hand_val, "noise": HAND_SET.to_dict()}
     return min(ok, key=lambda e: e["val"]["nlpd"])
@@ -108,6 +110,42 @@ def run_fold(fold: int, out_dir: Path, epochs: int = 12, data: dict | None = Non
             "hand_val": hand_val, "chosen_epoch": chosen["epoch"], "chosen_val": chosen["val"],
             "epochs": record.epochs, "checkpoint_dir": str(ckpt.dirpath), "log_dir": logger.log_dir,
             "curves": curves.name, "learn_seconds": learn_s, "tune_seconds": tune_s}
+
+
+def rescore(out_dirs: list[Path], suffix: str = "_keep_rmse") -> list[Path]:
+    """Re-select every fold's epoch with ``keep_rmse=True`` in existing reports and score the new choice on the
+    held-out subject (each fold's database is learned once for all reports). Writes ``<out_dir><suffix>/``."""
+    import shutil
+
+    from torchmotion.training.datamodule import FoldDataModule
+    from torchmotion.training.system import TuningSystem
+
+    reports = [json.loads((d / "results.json").read_text()) for d in out_dirs]
+    new = [[] for _ in reports]
+    for k, first in enumerate(reports[0]["folds"]):
+        settings = reports[0]["settings"]
+        data = {key: settings[key] for key in ("labels", "model", "align", "stride", "model_options", "n_tune",
+                                               "batch_size") if key in settings}
+        dm = FoldDataModule(fold=first["fold"], **data)
+        dm.setup("fit")
+        system = TuningSystem(levels=tuple(dm.hparams.levels), stride=dm.hparams.stride)
+        system.set_database(dm.database)
+        for i, report in enumerate(reports):
+            r = dict(report["folds"][k])
+            chosen = select_epoch(r["epochs"], r["hand_val"], keep_rmse=True)
+            r["tuned"] = score_pairs(system._stacked, system.database.log_prior, dm.test_dataloader(),
+                                     NoiseValues(**chosen["noise"]), dm.hparams.levels)
+            r["tuned_values"], r["chosen_epoch"], r["chosen_val"] = chosen["noise"], chosen["epoch"], chosen["val"]
+            new[i].append(r)
+    paths = []
+    for d, report, results in zip(out_dirs, reports, new):
+        target = Path(str(d) + suffix)
+        target.mkdir(parents=True, exist_ok=True)
+        for png in d.glob("curves_fold*.png"):
+            shutil.copy(png, target / png.name)
+        settings = dict(report["settings"], selection="keep_rmse", argv=report["settings"]["argv"] + " (then --rescore)")
+        paths.append(write_report(results, target, settings))
+    return paths
 
 
 def pool(results: list[dict], which: str, levels=(0.2, 0.5, 0.8)) -> dict[str, float]:
@@ -176,10 +214,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cross-entropy-weight", type=float, default=1.0)
     parser.add_argument("--tune", nargs="+", default=["q", "p0", "r_scale", "rho_cond", "obs_noise_scale"])
     parser.add_argument("--n-tune", type=int, default=1, help="tuning subjects per fold")
+    parser.add_argument("--rescore", nargs="+", default=None, metavar="REPORT_DIR",
+                        help="re-select epochs that also keep the validation RMSE, rescore, write <dir>_keep_rmse")
     parser.add_argument("--replot", action="store_true", help="only redraw the curves of an existing report from "
                         "its event files")
     args = parser.parse_args(argv)
     out_dir = Path(args.out)
+    if args.rescore:
+        for path in rescore([Path(p) for p in args.rescore]):
+            print(f"report: {path}")
+        return 0
     if args.replot:
         from torchmotion.training.figures import plot_scalars, read_scalars
 
