@@ -113,3 +113,124 @@ def test_condition_shape_errors():
         condition(mu, Sigma, H, b, noise, y[:, :1])
     with pytest.raises(ValueError, match="do not fit"):
         condition(mu, Sigma, H, b, noise[:1], y)
+
+
+@pytest.mark.parametrize("T,D", [(1, 1), (1, 2), (1, 3), (2, 2), (5, 1)])
+@pytest.mark.parametrize("m", [3, 6])
+def test_sequential_and_joint_updates_equal_joint_gaussian(T, D, m):
+    """Both update paths, forced, against brute force: mean, covariance and NIS, with process noise."""
+    from torchmotion.functional.conditioning import _joint_update, _sequential_update
+
+    mu, Sigma, H, b, noise, y = _problem((3,), T, D, m, seed=T * 10 + D + m)
+    n = T * D
+    q = 0.05
+    P = Sigma + q * torch.eye(m, dtype=torch.float64)
+    Hf = H.reshape(3, n, m)
+    R = noise.repeat(1, T)
+    nu = (y - b).reshape(3, n, 1) - Hf @ mu.unsqueeze(-1)
+    seq = _sequential_update(mu, P, Hf, R, nu)
+    joint = _joint_update(mu, P, Hf, R, nu)
+    public = condition(mu, Sigma, H, b, noise, y, process_noise=q)
+    for i in range(3):
+        want = _joint_condition(mu[i].numpy(), P[i].numpy(), H[i].numpy(), b[i].numpy(), noise[i].numpy(),
+                                y[i].numpy())
+        for out in (seq, joint, public):
+            for g_, w_ in zip((out[0][i], out[1][i], out[2][i]), want):
+                np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-9, atol=1e-10)
+    assert torch.equal(seq[1], seq[1].mT) and torch.equal(joint[1], joint[1].mT)
+
+
+def test_single_observation_broadcasts_like_the_stacked_models():
+    """(B, M) streams against M priors, one scalar (the online step's shapes): equals the per-item updates."""
+    mu, Sigma, H, b, noise, y = _problem((4, 3), 1, 1, 5, seed=7)
+    mu0, Sigma0, noise0 = mu[0], Sigma[0], noise[0]  # (M, ...) shared by the 4 streams
+    m_c, S_c, nis = condition(mu0, Sigma0, H, b, noise0, y, process_noise=torch.tensor([0.01], dtype=torch.float64))
+    assert m_c.shape == (4, 3, 5) and S_c.shape == (4, 3, 5, 5) and nis.shape == (4, 3)
+    for i in range(4):
+        for j in range(3):
+            want = condition(mu0[j], Sigma0[j] + 0.01 * torch.eye(5, dtype=torch.float64), H[i, j], b[i, j],
+                             noise0[j], y[i, j])
+            for g_, w_ in zip((m_c[i, j], S_c[i, j], nis[i, j]), want):
+                torch.testing.assert_close(g_, w_, rtol=1e-12, atol=1e-12)
+
+
+def test_single_scalar_update_float32_and_gradcheck():
+    mu, Sigma, H, b, noise, y = _problem((8,), 1, 1, 5, dtype=torch.float32)
+    m_c, S_c, nis = condition(mu, Sigma, H, b, noise * 1e-4, y)
+    assert m_c.dtype == S_c.dtype == nis.dtype == torch.float32
+    want = condition(*(t.double() for t in (mu, Sigma, H, b, noise * 1e-4, y)))
+    torch.testing.assert_close(m_c.double(), want[0], rtol=1e-3, atol=1e-3)
+    assert torch.equal(S_c, S_c.mT)
+    assert bool((torch.linalg.eigvalsh(S_c.double()) > -1e-5).all())
+
+    mu, Sigma, H, b, noise, y = _problem((2,), 1, 1, 3)
+    A = torch.linalg.cholesky(Sigma)
+    inputs = tuple(t.clone().requires_grad_() for t in (mu, A, H, noise, y))
+
+    def f(mu, A, H, noise, y):
+        return condition(mu, A @ A.mT, H, b, noise, y, process_noise=0.01)
+
+    assert torch.autograd.gradcheck(f, inputs)
+    assert torch.autograd.gradgradcheck(lambda noise, y: f(inputs[0], inputs[1], inputs[2], noise, y)[1],
+                                        (inputs[3], inputs[4]))
+
+
+def test_noise_with_extra_batch_dimensions_broadcasts():
+    mu, Sigma, H, b, noise, y = _problem((), 3, 2, 4)
+    noises = torch.stack([noise, 2 * noise])  # (2, D): batch only in the noise
+    m_c, S_c, nis = condition(mu, Sigma, H, b, noises, y)
+    for i in range(2):
+        want = condition(mu, Sigma, H, b, noises[i], y)
+        for g_, w_ in zip((m_c[i], S_c[i], nis[i]), want):
+            torch.testing.assert_close(g_, w_)
+
+
+@pytest.mark.parametrize("batch", BATCH_SHAPES)
+def test_information_update_equals_joint_gaussian(batch):
+    """The square-root information form (taken when T*D >= m) against brute force, forced and via condition."""
+    from torchmotion.functional.conditioning import _information_update
+
+    T, D, m = 5, 2, 4
+    mu, Sigma, H, b, noise, y = _problem(batch, T, D, m, seed=3)
+    Hf = H.reshape(*batch, T * D, m)
+    R = noise.repeat(*([1] * len(batch)), T)
+    nu = (y - b).reshape(*batch, T * D, 1) - Hf @ mu.unsqueeze(-1)
+    forced = _information_update(mu, torch.linalg.cholesky(Sigma), Hf, R, nu)
+    public = condition(mu, Sigma, H, b, noise, y)
+    flat = [a.reshape(-1, *a.shape[len(batch):]).numpy() for a in (mu, Sigma, H, b, noise, y)]
+    for i in range(flat[0].shape[0]):
+        want = _joint_condition(*(f[i] for f in flat))
+        for out in (forced, public):
+            got = (out[0].reshape(-1, m)[i], out[1].reshape(-1, m, m)[i], out[2].reshape(-1)[i])
+            for g_, w_ in zip(got, want):
+                np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-9, atol=1e-10)
+    assert torch.equal(public[1], public[1].mT)
+
+
+def test_information_update_zero_innovation_and_shared_prior():
+    """Observations exactly at the prior mean (NIS 0: the +1 pivot guard), M priors against (B, M) streams."""
+    mu, Sigma, H, b, noise, _ = _problem((2, 3), 4, 2, 3, seed=5)
+    y0 = (H @ mu[..., None, :, None]).squeeze(-1) + b
+    _, S0, nis0 = condition(mu, Sigma, H, b, noise, y0)
+    assert float(nis0.abs().max()) < 1e-12
+    mu_c, S_c, nis = condition(mu[0], Sigma[0], H, b, noise[0], y0 + 0.3)
+    for i in range(2):
+        for j in range(3):
+            want = _joint_condition(mu[0, j].numpy(), Sigma[0, j].numpy(), H[i, j].numpy(), b[i, j].numpy(),
+                                    noise[0, j].numpy(), (y0 + 0.3)[i, j].numpy())
+            for g_, w_ in zip((mu_c[i, j], S_c[i, j], nis[i, j]), want):
+                np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-9, atol=1e-10)
+
+
+def test_singular_prior_falls_back_to_the_joint_update_without_jitter():
+    import warnings
+
+    mu, Sigma, H, b, noise, y = _problem((), 4, 2, 4, seed=9)
+    v = torch.randn(4, 2, dtype=torch.float64)
+    singular = v @ v.mT  # rank 2: no Cholesky factor, the information form cannot start
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m_c, S_c, nis = condition(mu, singular, H, b, noise, y)
+    want = _joint_condition(mu.numpy(), singular.numpy(), H.numpy(), b.numpy(), noise.numpy(), y.numpy())
+    for g_, w_ in zip((m_c, S_c, nis), want):
+        np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-8, atol=1e-9)

@@ -10,14 +10,17 @@ noise ``q I_m``, ``q = rho_cond^2``) followed by the update
 
 with the covariance in Joseph form (stays symmetric PSD in float32) and the normalised innovation squared
 ``NIS = nu^T S^{-1} nu`` (chi-square with ``T*D`` degrees of freedom when the model is consistent).
-``S`` is factored by Cholesky; nothing is inverted.
+``S`` is factored by Cholesky; nothing is inverted. Two other exact forms of the same posterior are taken where
+they are cheaper (all three tested against brute-force conditioning of the joint Gaussian): a single scalar
+observation (``T*D = 1``) takes the sequential update (:func:`_sequential_update`, no factorisation), and
+``T*D >= m`` the square-root information form (:func:`_information_update`, only ``m x m`` factored).
 """
 
 from __future__ import annotations
 
 import torch
 
-from torchmotion.functional.gaussian import psd_safe_cholesky
+from torchmotion.functional.gaussian import _broadcast_pair, psd_safe_cholesky
 
 __all__ = ["condition"]
 
@@ -66,17 +69,39 @@ def condition(
             f"H {tuple(H.shape)} (*B, T, D, m)"
         )
     T, D, m = H.shape[-3:]
+    n = T * D
     if torch.is_tensor(process_noise) or process_noise != 0.0:
         q = torch.as_tensor(process_noise, dtype=Sigma.dtype, device=Sigma.device)
         P = Sigma + q[..., None, None] * torch.eye(m, dtype=Sigma.dtype, device=Sigma.device)
     else:
         P = Sigma
-    Hf = H.reshape(*H.shape[:-3], T * D, m)
+    Hf = H.reshape(*H.shape[:-3], n, m)
     # time-major (*B, T*D) noise variances
-    R = noise if T == 1 else noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], T * D)
+    R = noise if T == 1 else noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], n)
     yb = y - b
-    nu = yb.reshape(*yb.shape[:-2], T * D, 1) - Hf @ mu.unsqueeze(-1)  # innovation (*B, TD, 1)
-    HP = Hf @ P  # (*B, TD, m)
+    nu = yb.reshape(*yb.shape[:-2], n, 1) - Hf @ mu.unsqueeze(-1)  # innovation (*B, TD, 1)
+    if n <= SEQUENTIAL_MAX:
+        return _sequential_update(mu, P, Hf, R, nu)
+    # At least as many scalars as latents: the m x m information form is the smaller system. Not when tracing:
+    # its data-dependent fallback would be frozen into the trace.
+    if n >= m and not torch.jit.is_tracing():
+        LP, info = torch.linalg.cholesky_ex(P)
+        if not bool(info.any()):  # a singular prior (no square root) keeps the joint form, no jitter needed
+            return _information_update(mu, LP, Hf, R, nu)
+    return _joint_update(mu, P, Hf, R, nu)
+
+
+# Up to this many scalar observations the sequential update (no factorisation, ~16 small ops per scalar) is the
+# faster one; beyond it the joint update's ~20 ops for any number win (measured by benchmarks/bench_models.py).
+SEQUENTIAL_MAX = 1
+
+
+def _joint_update(mu, P, Hf, R, nu):
+    """All ``n`` scalar observations at once: ``S`` (n x n) factored by Cholesky, Joseph-form covariance.
+
+    Shape: ``mu`` (*B, m), ``P`` (*B, m, m), ``Hf`` (*B, n, m), ``R`` (*B, n), ``nu`` (*B, n, 1).
+    """
+    HP = Hf @ P  # (*B, n, m)
     S = HP @ Hf.mT + torch.diag_embed(R)
     Ls = psd_safe_cholesky(S)
     # Two triangular solves instead of cholesky_solve (much faster on batches of small matrices).
@@ -90,6 +115,66 @@ def condition(
     # O(m^2 TD) instead of O(m^3).
     AP = P - K @ HP
     Sigma_new = AP - (AP @ Hf.mT - K * R.unsqueeze(-2)) @ Kt
-    Sigma_new = 0.5 * (Sigma_new + Sigma_new.mT)
+    Sigma_new = (Sigma_new + Sigma_new.mT) * 0.5
     nis = (w * w).sum((-2, -1))
     return mu_new, Sigma_new, nis
+
+
+def _information_update(mu, LP, Hf, R, nu):
+    """Square-root information form: only ``m x m`` matrices are factored, however many observations.
+
+    With ``LP LP^T = P``, ``W = H LP`` and ``C = I + W^T R^-1 W``,
+
+        Sigma' = (P^-1 + H^T R^-1 H)^-1 = LP C^-1 LP^T = V V^T,   V = LP Lc^-T,
+        mu' = mu + V Lc^-1 W^T R^-1 nu,   NIS = nu^T R^-1 nu - |Lc^-1 W^T R^-1 nu|^2 (Woodbury),
+
+    the same posterior as the Joseph update, symmetric and PSD by construction (a product ``V V^T``) rather
+    than by symmetrisation. One Cholesky factor of the Gram matrix of ``[W | nu]`` under ``R^-1`` plus ``I``,
+    ``[[C, u], [u^T, nu^T R^-1 nu + 1]] = [[Lc, 0], [v^T, l]] [[Lc, 0], [v^T, l]]^T``, gives ``Lc``,
+    ``v = Lc^-1 u`` and ``l^2 = NIS + 1`` at once (the +1 keeps the last pivot >= 1 for a zero innovation).
+
+    Shape: ``mu`` (*B, m), ``LP`` (*B, m, m), ``Hf`` (*B, n, m), ``R`` (*B, n), ``nu`` (*B, n, 1).
+    """
+    m = Hf.shape[-1]
+    W = Hf @ LP  # (*B, n, m)
+    if W.shape[:-1] != nu.shape[:-1]:
+        W, nu = _broadcast_pair(W, nu)
+    A = torch.cat([W, nu], -1)  # (*B, n, m + 1)
+    G = (A / R.unsqueeze(-1)).mT @ A + torch.eye(m + 1, dtype=A.dtype, device=A.device)
+    Lg = psd_safe_cholesky(G)
+    Lc, v = Lg[..., :m, :m], Lg[..., m:, :m]  # v: (*B, 1, m), the row u^T Lc^-T
+    Vt = torch.linalg.solve_triangular(Lc, LP.mT, upper=False)  # V^T = Lc^-1 LP^T
+    mu_new = mu + (v @ Vt).squeeze(-2)  # V v
+    Sigma_new = Vt.mT @ Vt
+    last = Lg[..., m, m]
+    return mu_new, Sigma_new, last * last - 1.0
+
+
+def _sequential_update(mu, P, Hf, R, nu):
+    """The ``n`` scalar observations one after another: exact for diagonal observation noise.
+
+    With diagonal ``R`` the scalars are conditionally independent given ``x``, so updating on them in turn gives
+    the joint posterior, and the NIS splits into ``sum_i e_i^2 / s_i`` over the sequential innovations (the
+    Cholesky factorisation of ``S`` done by hand, one pivot per scalar). Each step is the Joseph form for one
+    scalar with gain ``k = g / s`` (``g = P h^T``, ``s = h P h^T + r``):
+
+        (I - k h) P (I - k h)^T + r k k^T = P - k g^T - (g - s k) k^T,
+
+    exact for any ``k`` (``g - s k`` is zero only for the optimal gain, so it is kept, as Joseph keeps it).
+
+    Shape: ``mu`` (*B, m), ``P`` (*B, m, m), ``Hf`` (*B, n, m), ``R`` (*B, n), ``nu`` (*B, n, 1).
+    """
+    n, m = Hf.shape[-2:]
+    delta = nis = None  # accumulated mean correction (*B, m, 1) and NIS (*B, 1, 1)
+    for i in range(n):
+        h = Hf[..., i:i + 1, :]  # (*B, 1, m)
+        g = P @ h.reshape(*h.shape[:-2], m, 1)  # P h^T (*B, m, 1)
+        s = h @ g + R[..., i:i + 1, None]  # (*B, 1, 1)
+        e = nu[..., i:i + 1, :] if delta is None else nu[..., i:i + 1, :] - h @ delta  # sequential innovation
+        k = g / s
+        delta = k * e if delta is None else torch.addcmul(delta, k, e)
+        P = P - k @ g.mT - torch.addcmul(g, k, s, value=-1.0) @ k.mT
+        term = e * e / s
+        nis = term if nis is None else nis + term
+    Sigma_new = (P + P.mT) * 0.5
+    return mu + delta.squeeze(-1), Sigma_new, nis.reshape(nis.shape[:-2])

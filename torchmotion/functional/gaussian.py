@@ -203,14 +203,28 @@ def linear_gaussian_log_prob(
         return -0.5 * ((z * z).sum((-2, -1)) + logdet + T * D * math.log(2.0 * math.pi))
     # R^-1, time-major (*B, TD, 1)
     rinv = noise.reciprocal().unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], T * D, 1)
-    Wr = W * rinv
-    C = Wr.mT @ W + torch.eye(m, dtype=H.dtype, device=H.device)
-    u = Wr.mT @ r  # (*B, m, 1)
-    Lc = psd_safe_cholesky(C)
-    v = torch.linalg.solve_triangular(Lc, u, upper=False)
-    maha = (r * r * rinv).sum((-2, -1)) - (v * v).sum((-2, -1))
-    logdet = 2.0 * Lc.diagonal(dim1=-2, dim2=-1).log().sum(-1) + T * noise.log().sum(-1)
+    # One Gram matrix of [W | r] under R^-1 holds C - I, u and r^T R^-1 r; the Cholesky factor of
+    # G + I = [[C, u], [u^T, r^T R^-1 r + 1]] is [[Lc, 0], [v^T, l]] with v = Lc^-1 u and
+    # l^2 = r^T R^-1 r - |v|^2 + 1 = Mahalanobis + 1: one factorisation, no triangular solve. The +1 keeps the
+    # last pivot >= 1 even for an exact fit (r = 0).
+    if W.shape[:-1] != r.shape[:-1]:  # torch.broadcast_shapes costs more than this whole function's maths
+        W, r = _broadcast_pair(W, r)
+    A = torch.cat([W, r], -1)  # (*B, TD, m + 1)
+    G = (A * rinv).mT @ A
+    G.diagonal(dim1=-2, dim2=-1).add_(1.0)
+    d = psd_safe_cholesky(G).diagonal(dim1=-2, dim2=-1)  # (*B, m + 1)
+    maha = d[..., m] * d[..., m] - 1.0
+    logdet = 2.0 * d[..., :m].log().sum(-1) + T * noise.log().sum(-1)
     return -0.5 * (maha + logdet + T * D * math.log(2.0 * math.pi))
+
+
+def _broadcast_pair(W: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Expand ``W (*B1, n, m)`` and ``r (*B2, n, 1)`` to their common batch shape (torch.broadcast_shapes is slow)."""
+    nd = max(W.dim(), r.dim())
+    a = (1,) * (nd - W.dim()) + tuple(W.shape[:-2])
+    b = (1,) * (nd - r.dim()) + tuple(r.shape[:-2])
+    batch = tuple(max(x, y) for x, y in zip(a, b))
+    return W.expand(*batch, *W.shape[-2:]), r.expand(*batch, *r.shape[-2:])
 
 
 def marginal(

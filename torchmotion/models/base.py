@@ -39,8 +39,8 @@ def check_phase(s: torch.Tensor, name: str = "phase") -> torch.Tensor:
         raise ValueError(f"{name} must be a floating-point tensor, got {type(s).__name__} {getattr(s, 'dtype', '')}")
     if s.numel() == 0:
         return s
-    d = s.detach()
-    lo, hi = float(d.min()), float(d.max())  # two reductions: cheaper than elementwise masks on the hot path
+    lo, hi = torch.aminmax(s.detach())  # one fused reduction: the cheapest check on the hot path
+    lo, hi = lo.item(), hi.item()
     if not (lo >= -PHASE_TOLERANCE and hi <= 1.0 + PHASE_TOLERANCE):  # NaN fails both
         raise ValueError(f"{name} must lie in [0, 1] (got values in [{lo:.6g}, {hi:.6g}])")
     if lo < 0.0 or hi > 1.0:

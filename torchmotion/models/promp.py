@@ -40,9 +40,13 @@ def default_width(n_basis: int) -> float:
 
 
 def promp_basis(
-    s: torch.Tensor, centers: torch.Tensor, width: torch.Tensor | float, derivative: bool = False
+    s: torch.Tensor, centers: torch.Tensor, width: torch.Tensor | float, derivative: bool = False,
+    shift: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Normalised Gaussian bases and their phase derivative (softmax form: no underflow).
+
+    ``shift=False`` skips subtracting the largest exponent; only safe where :func:`shift_free` holds (centres
+    evenly over [0, 1] and phases in [0, 1]), which :class:`ProMP` checks once.
 
     Shape:
         ``s`` ``(*S)``, ``centers`` ``(K,)``; returns ``(*S, K)`` twice (derivative ``None`` unless asked).
@@ -52,7 +56,10 @@ def promp_basis(
     # exp(a - max) / sum by hand: torch.softmax is ~10x slower on small float64 tensors, and this runs at 100 Hz.
     # Clamped at -200 (exp(-200) ~ 1e-87, nothing next to the largest term, which is 1): far-away bases otherwise
     # hit libm's slow path for huge negative arguments.
-    e = (a - a.amax(-1, keepdim=True)).clamp_min(-200.0).exp()
+    if not shift:
+        e = a.clamp_min(-200.0).exp()
+    else:
+        e = (a - a.amax(-1, keepdim=True)).clamp_min(-200.0).exp()
     phi = e / e.sum(-1, keepdim=True)
     if not derivative:
         return phi, None
@@ -61,13 +68,20 @@ def promp_basis(
     return phi, dphi
 
 
+def shift_free(K: int, width: float) -> bool:
+    """Whether ``K`` centres evenly over [0, 1] keep the largest ``exp(a)`` of any phase in [0, 1] above exp(-20).
+
+    The nearest centre is at most half a spacing away, so the largest term is at least
+    ``exp(-(spacing / 2)^2 / 2h)`` (0.68 for the default width): the max shift changes nothing but rounding.
+    """
+    return K >= 2 and (0.5 / (K - 1)) ** 2 * (0.5 / width) < 20.0
+
+
 def _block(phi: torch.Tensor, D: int) -> torch.Tensor:
-    """(*S, K) -> block-diagonal H (*S, D, D*K): ``H[..., d, d K + k] = phi_k`` (slice copies, differentiable)."""
+    """(*S, K) -> block-diagonal H (*S, D, D*K): ``H[..., d, d K + k] = phi_k`` (one broadcast product)."""
     K = phi.shape[-1]
-    H = phi.new_zeros(*phi.shape[:-1], D, D * K)
-    for d in range(D):
-        H[..., d, d * K:(d + 1) * K] = phi
-    return H
+    eye = torch.eye(D, dtype=phi.dtype, device=phi.device).unsqueeze(-1)  # (D, D, 1)
+    return (phi.unsqueeze(-2).unsqueeze(-2) * eye).reshape(*phi.shape[:-1], D, D * K)
 
 
 class ProMP(TrajectoryModel):
@@ -120,7 +134,8 @@ class ProMP(TrajectoryModel):
 
     def _basis(self, s: torch.Tensor, derivative: bool):
         s = s.to(self.centers.dtype)
-        phi, dphi = promp_basis(s, self.centers, self.width, derivative)
+        # centres are linspace(0, 1, K) and phases validated in [0, 1]: the max shift is needless if shift_free
+        phi, dphi = promp_basis(s, self.centers, self.width, derivative, shift=not shift_free(self.n_basis, self.width))
         D = self.n_joints
         H = _block(phi, D)
         b = torch.zeros(*s.shape, D, dtype=s.dtype, device=s.device)
