@@ -9,6 +9,8 @@ unconditionally gives the same result; this module traces the step with
   :mod:`torchmotion.online.predictor`),
 - the ``while`` loop of the conditioning at its bound (one masked update per 5 % crossing, 20), also through
   that ``bool``,
+- every stage on the whole batch (``_compact`` gathers "the few streams that take part" with data-dependent
+  sizes; the traced step runs the masked full-batch path, which the eager step takes for large shares),
 - the IEKF at a fixed iteration count (``iekf_tol = 0``, ``iekf_max_iter = iekf_iterations``); the eager
   predictor compared against it must use the same two settings.
 
@@ -116,18 +118,27 @@ class _PadByConcat:
         return out
 
 
+def _never(value) -> bool:
+    """``bool`` inside the IEKF while tracing: its rare safeguard block (``if not bool(all behave)``, masked) always
+    runs, and ``if bool(done.all()): break`` never fires (with ``iekf_tol = 0`` it never does eagerly either)."""
+    return builtins.bool(value) if not isinstance(value, Tensor) else False
+
+
 @contextlib.contextmanager
 def _trace_all_blocks(loop_bound: int):
+    import torchmotion.functional.phase_filter as filter_module
     import torchmotion.functional.streaming_dtw as dtw_module
     import torchmotion.online.predictor as module
 
     module.bool = _TraceBool(loop_bound)
+    filter_module.bool = _never
     saved_F = dtw_module.F
     dtw_module.F = _PadByConcat()
     try:
         yield
     finally:
         del module.bool
+        del filter_module.bool
         dtw_module.F = saved_F
 
 
@@ -141,6 +152,9 @@ def scripted_step(database, config, batch_size: int = 1, iekf_iterations: int = 
     from torchmotion.online import MotionPredictor
 
     predictor = MotionPredictor(database, export_config(config, iekf_iterations)).eval()
+    # Eager step gathers the streams of a stage when few take part (data-dependent sizes): the traced step
+    # always runs every stage on the whole batch, masked, which gives the same results.
+    predictor._compact = lambda mask: None
     for p in predictor.parameters():
         p.requires_grad_(False)
     state = predictor.initial_state(batch_size)
