@@ -113,8 +113,9 @@ def run_fold(fold: int, out_dir: Path, epochs: int = 12, data: dict | None = Non
 
 
 def rescore(out_dirs: list[Path], suffix: str = "_keep_rmse") -> list[Path]:
-    """Re-select every fold's epoch with ``keep_rmse=True`` in existing reports and score the new choice on the
-    held-out subject (each fold's database is learned once for all reports). Writes ``<out_dir><suffix>/``."""
+    """Re-select every fold's epoch with ``keep_rmse=True`` in existing reports and score the new choice and the
+    hand-set values on the held-out subject (each fold's database is learned once for all reports; everything is
+    recomputed with the current code). Writes ``<out_dir><suffix>/``."""
     import shutil
 
     from torchmotion.training.datamodule import FoldDataModule
@@ -130,8 +131,12 @@ def rescore(out_dirs: list[Path], suffix: str = "_keep_rmse") -> list[Path]:
         dm.setup("fit")
         system = TuningSystem(levels=tuple(dm.hparams.levels), stride=dm.hparams.stride)
         system.set_database(dm.database)
+        # both value sets scored again, with this code, on the same pairs
+        hand = score_pairs(system._stacked, system.database.log_prior, dm.test_dataloader(), HAND_SET,
+                           dm.hparams.levels)
         for i, report in enumerate(reports):
             r = dict(report["folds"][k])
+            r["hand"] = hand
             chosen = select_epoch(r["epochs"], r["hand_val"], keep_rmse=True)
             r["tuned"] = score_pairs(system._stacked, system.database.log_prior, dm.test_dataloader(),
                                      NoiseValues(**chosen["noise"]), dm.hparams.levels)
