@@ -59,9 +59,9 @@ def reset_rows(config: OnlineConfig, rows: Tensor, row_start: Tensor, which: Ten
 
 def update_rows(
     tables: ModelTables, config: OnlineConfig, rows: Tensor, row_start: Tensor, sample: Tensor, index: Tensor,
-    update: Tensor, gamma: Tensor | None,
+    update: Tensor | None, gamma: Tensor | None,
 ) -> tuple[Tensor, Tensor]:
-    """Advance the rows of the streams in ``update`` by their new sample (index ``index`` in count units)."""
+    """Advance the rows of the streams in ``update`` (all when None) by their new sample (index in count units)."""
     if config.onset_rows == "window":
         rows = streaming_dtw_update(rows, sample, tables.reference, torch.remainder(index, config.window),
                                     tables.reference_mask, gamma if config.onset == "soft_dtw" else None, update)
@@ -70,7 +70,9 @@ def update_rows(
         # row k restarts before each sample index i with i % X == k * every
         K = rows.shape[-2]
         phase = torch.remainder(index, config.window)
-        restart = (torch.remainder(phase, config.every) == 0) & update
+        restart = torch.remainder(phase, config.every) == 0
+        if update is not None:
+            restart = restart & update
         k = torch.div(phase, config.every, rounding_mode="floor")
         hit = (torch.arange(K, device=rows.device) == k[:, None]) & restart[:, None]  # (B, K)
         rows = torch.where(hit[:, None, :, None], torch.full_like(rows, BIG), rows)

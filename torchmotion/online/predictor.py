@@ -180,10 +180,10 @@ class MotionPredictor(nn.Module):
         if bool(idle.any()):
             sub = self._compact(idle)
             if sub is None:
-                rows, row_start = update_rows(tb, cfg, rows, row_start, y, index, idle, gamma)
+                rows, row_start = update_rows(tb, cfg, rows, row_start, y, index,
+                                              None if bool(idle.all()) else idle, gamma)
             else:  # only the idle streams' rows (identical results, work in proportion)
-                r_sub, s_sub = update_rows(tb, cfg, rows[sub], row_start[sub], y[sub], index[sub],
-                                           torch.ones_like(sub, dtype=torch.bool), gamma)
+                r_sub, s_sub = update_rows(tb, cfg, rows[sub], row_start[sub], y[sub], index[sub], None, gamma)
                 rows, row_start = rows.index_copy(0, sub, r_sub), row_start.index_copy(0, sub, s_sub)
             check = idle & (torch.remainder(count, cfg.every) == 0)
             if bool(check.any()):
