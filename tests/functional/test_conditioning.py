@@ -234,3 +234,13 @@ def test_singular_prior_falls_back_to_the_joint_update_without_jitter():
     want = _joint_condition(mu.numpy(), singular.numpy(), H.numpy(), b.numpy(), noise.numpy(), y.numpy())
     for g_, w_ in zip((m_c, S_c, nis), want):
         np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-8, atol=1e-9)
+
+
+def test_cached_scale_tril_gives_the_same_update():
+    mu, Sigma, H, b, noise, y = _problem((3,), 4, 2, 5, seed=11)  # T*D = 8 >= m: the information form
+    L = torch.linalg.cholesky(Sigma)
+    for q in (0.0, 0.02):  # with process noise the factor of Sigma is not used
+        want = condition(mu, Sigma, H, b, noise, y, process_noise=q)
+        got = condition(mu, Sigma, H, b, noise, y, process_noise=q, scale_tril=L)
+        for g_, w_ in zip(got, want):
+            torch.testing.assert_close(g_, w_, rtol=1e-12, atol=1e-12)

@@ -96,3 +96,20 @@ def test_matches_movement_primitives_golden():
     np.testing.assert_allclose(cond.prior_mean.numpy(), gold["cond_weight_mean"], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(c_mean.numpy(), gold["cond_mean"], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(c_var.numpy(), gold["cond_var"], rtol=1e-5, atol=1e-7)
+
+
+def test_basis_without_max_shift_equals_shifted_where_safe():
+    """ProMP skips the softmax max shift only when shift_free proves the largest term cannot underflow."""
+    from torchmotion.models.promp import default_width, promp_basis, shift_free
+
+    s = torch.linspace(0, 1, 401, dtype=torch.float64)
+    for K in (2, 5, 20, 50):
+        centers = torch.linspace(0, 1, K, dtype=torch.float64)
+        width = default_width(K)
+        assert shift_free(K, width)
+        for dtype in (torch.float64, torch.float32):
+            a, da = promp_basis(s.to(dtype), centers.to(dtype), width, derivative=True)
+            b, db = promp_basis(s.to(dtype), centers.to(dtype), width, derivative=True, shift=False)
+            torch.testing.assert_close(b, a)
+            torch.testing.assert_close(db, da)
+    assert not shift_free(20, default_width(20) / 100)  # narrow bases would underflow without the shift

@@ -33,6 +33,7 @@ def condition(
     noise: torch.Tensor,
     y: torch.Tensor,
     process_noise: float | torch.Tensor = 0.0,
+    scale_tril: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Condition ``x ~ N(mu, Sigma)`` on ``y = H x + b + eps``, ``eps ~ N(0, diag(noise))``.
 
@@ -42,6 +43,8 @@ def condition(
         noise: observation-noise variances per joint (``Sigma_y_obs``).
         y: the observations.
         process_noise: variance ``q = rho_cond^2`` added to ``Sigma`` before the update (scalar or ``(*B,)``).
+        scale_tril: optional cached Cholesky factor of ``Sigma`` (used only without process noise, where the
+            information form needs it): saves one factorisation on hot paths.
 
     Returns:
         ``(mu', Sigma', nis)``: conditioned mean and covariance and the NIS of the innovation.
@@ -73,6 +76,7 @@ def condition(
     if torch.is_tensor(process_noise) or process_noise != 0.0:
         q = torch.as_tensor(process_noise, dtype=Sigma.dtype, device=Sigma.device)
         P = Sigma + q[..., None, None] * torch.eye(m, dtype=Sigma.dtype, device=Sigma.device)
+        scale_tril = None  # the factor of Sigma is not one of P
     else:
         P = Sigma
     Hf = H.reshape(*H.shape[:-3], n, m)
@@ -85,6 +89,8 @@ def condition(
     # At least as many scalars as latents: the m x m information form is the smaller system. Not when tracing:
     # its data-dependent fallback would be frozen into the trace.
     if n >= m and not torch.jit.is_tracing():
+        if scale_tril is not None:
+            return _information_update(mu, scale_tril, Hf, R, nu)
         LP, info = torch.linalg.cholesky_ex(P)
         if not bool(info.any()):  # a singular prior (no square root) keeps the joint form, no jitter needed
             return _information_update(mu, LP, Hf, R, nu)
@@ -164,16 +170,21 @@ def _sequential_update(mu, P, Hf, R, nu):
 
     Shape: ``mu`` (*B, m), ``P`` (*B, m, m), ``Hf`` (*B, n, m), ``R`` (*B, n), ``nu`` (*B, n, 1).
     """
-    n, m = Hf.shape[-2:]
+    n = Hf.shape[-2]
+    Ht = Hf.mT  # (*B, m, n): columns h_i^T
     delta = nis = None  # accumulated mean correction (*B, m, 1) and NIS (*B, 1, 1)
     for i in range(n):
-        h = Hf[..., i:i + 1, :]  # (*B, 1, m)
-        g = P @ h.reshape(*h.shape[:-2], m, 1)  # P h^T (*B, m, 1)
-        s = h @ g + R[..., i:i + 1, None]  # (*B, 1, 1)
-        e = nu[..., i:i + 1, :] if delta is None else nu[..., i:i + 1, :] - h @ delta  # sequential innovation
+        h = Ht[..., i:i + 1]  # (*B, m, 1)
+        g = P @ h  # P h^T
+        s = (h * g).sum(-2, keepdim=True) + R[..., i:i + 1, None]  # (*B, 1, 1); products, not matmuls: cheaper
+        e = nu[..., i:i + 1, :]  # sequential innovation against the mean updated so far
+        if delta is not None:
+            e = e - (h * delta).sum(-2, keepdim=True)
         k = g / s
         delta = k * e if delta is None else torch.addcmul(delta, k, e)
-        P = P - k @ g.mT - torch.addcmul(g, k, s, value=-1.0) @ k.mT
+        # P - k g^T - (g - s k) k^T as two broadcast outer products (no matmul for a rank-1 term)
+        P = torch.addcmul(torch.addcmul(P, k, g.mT, value=-1.0), torch.addcmul(g, k, s, value=-1.0), k.mT,
+                          value=-1.0)
         term = e * e / s
         nis = term if nis is None else nis + term
     Sigma_new = (P + P.mT) * 0.5

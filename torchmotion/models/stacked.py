@@ -181,7 +181,8 @@ class StackedModels:
         mu = self.prior_mean if prior_mean is None else prior_mean
         Sigma = self.prior_covariance if prior_covariance is None else prior_covariance
         noise = self.noise_covariance if noise is None else noise
-        return _condition(mu, Sigma, H, b, noise, y_obs.unsqueeze(-3), process_noise)
+        tril = self.prior_scale_tril if prior_covariance is None else None  # cached factor of the prior
+        return _condition(mu, Sigma, H, b, noise, y_obs.unsqueeze(-3), process_noise, scale_tril=tril)
 
     def predict_mean_var(
         self,
