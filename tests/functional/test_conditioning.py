@@ -244,3 +244,16 @@ def test_cached_scale_tril_gives_the_same_update():
         got = condition(mu, Sigma, H, b, noise, y, process_noise=q, scale_tril=L)
         for g_, w_ in zip(got, want):
             torch.testing.assert_close(g_, w_, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("T,D,m", [(1, 2, 4), (3, 2, 4)])  # the joint update (T*D < m), the information form
+def test_every_update_form_passes_gradcheck(T, D, m):
+    mu, Sigma, H, b, noise, y = _problem((2,), T, D, m, seed=13)
+    A = torch.linalg.cholesky(Sigma)
+    inputs = tuple(t.clone().requires_grad_() for t in (mu, A, H, noise, y))
+
+    def f(mu, A, H, noise, y):
+        return condition(mu, A @ A.mT, H, b, noise, y, process_noise=0.01)
+
+    assert torch.autograd.gradcheck(f, inputs)
+    assert torch.autograd.gradgradcheck(lambda A, y: f(inputs[0], A, inputs[2], inputs[3], y)[1], (inputs[1], inputs[4]))
