@@ -256,4 +256,5 @@ def test_every_update_form_passes_gradcheck(T, D, m):
         return condition(mu, A @ A.mT, H, b, noise, y, process_noise=0.01)
 
     assert torch.autograd.gradcheck(f, inputs)
-    assert torch.autograd.gradgradcheck(lambda A, y: f(inputs[0], A, inputs[2], inputs[3], y)[1], (inputs[1], inputs[4]))
+    assert torch.autograd.gradgradcheck(lambda A, y: f(inputs[0], A, inputs[2], inputs[3], y)[1],
+                                        (inputs[1], inputs[4]))
