@@ -18,6 +18,13 @@ from torchmotion.evaluation.summary import STUDY, summarise
 __all__ = ["write_report", "atomic_write_text", "render_markdown"]
 
 
+def _public_mode(tmp: str) -> None:
+    """mkstemp creates 0600 files; give the report the usual permissions (0666 minus the umask)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -25,6 +32,7 @@ def atomic_write_text(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        _public_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -37,6 +45,7 @@ def _savefig(fig, path: Path) -> None:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+        _public_mode(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -281,7 +290,7 @@ def write_figures(state, out: Path) -> list[str]:
 def _fig4(state, out: Path, plt) -> str:
     kinds = [k for k in state.cfg["models"] if k in state.examples]
     levels = [float(x) for x in state.cfg["evaluation"]["levels"]]
-    D = len(state.info["joints"])
+    D = min(3, len(state.info["joints"]))  # the first three joints (the CMU routines have eleven)
     fig, axes = plt.subplots(D * len(kinds), len(levels), figsize=(4 * len(levels), 2.4 * D * len(kinds)), squeeze=False)
     for ki, kind in enumerate(kinds):
         ex = state.examples[kind]
@@ -304,7 +313,7 @@ def _fig4(state, out: Path, plt) -> str:
                 if d == 0:
                     p = panel["posterior"].get(ex["label"], float("nan"))
                     nis = "–" if panel["nis"] is None else f"{panel['nis']:.2f}"
-                    ax.set_title(f"{round(panel['level'] * 100)} %: p({ex['label']})={p:.2f}, NIS({D} df)={nis}", fontsize=8)
+                    ax.set_title(f"{round(panel['level'] * 100)} %: p({ex['label']})={p:.2f}, NIS({len(ex['joints'])} df)={nis}", fontsize=8)
         axes[0, 0].legend(fontsize=7, loc="best")
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
