@@ -33,7 +33,7 @@ online: {q_deg: 15.0}        # onset tolerance per joint: the study's 8 deg find
 evaluation:
   onset_tolerance: 30
   lifting: false
-quick:
-  evaluation: {folds: 2, max_recordings: 2, mhe: false}
+quick:                       # the 11-channel phase runs dominate the cost: IV-B is left to the full run
+  evaluation: {folds: 2, max_recordings: 1, mhe: false, iekf_runs: false}
 tiny:
   evaluation: {folds: 1, max_recordings: 1, figures: false, iekf_runs: false}
