@@ -5,8 +5,9 @@ needs it, and loops "while some stream still needs a conditioning update". A tra
 branch the example took. Every skipped block is already masked (``torch.where`` on the same mask), so running it
 unconditionally gives the same result; this module traces the step with
 
-- the ``if bool(...)`` shortcuts taken always (``bool`` is swapped for the trace only, inside
-  :mod:`torchmotion.online.predictor`),
+- every ``bool(mask.any())`` shortcut taken and every ``bool(mask.all())`` shortcut not taken (``bool`` is
+  swapped for the trace only, inside the online and filter modules; see :class:`_TraceBool`; an unknown kind
+  of test stops the export with an error rather than freezing a branch),
 - the ``while`` loop of the conditioning at its bound (one masked update per 5 % crossing, 20), also through
   that ``bool``,
 - every stage on the whole batch (``_compact`` gathers "the few streams that take part" with data-dependent
@@ -63,11 +64,14 @@ class _Step(nn.Module):
 
 
 class _TraceBool:
-    """Stand-in for ``bool`` inside :mod:`torchmotion.online.predictor` while tracing.
+    """Stand-in for ``bool`` inside the online modules while tracing: the masked, always-correct path is taken.
 
-    ``if bool(mask.any())`` is always taken (every such block is masked, so running it changes nothing for the
-    streams outside the mask); a ``while bool(...)`` line is taken ``loop_bound`` times per step (its body is
-    masked too, and the bound is the most iterations it can need: one per 5 % crossing of the motion).
+    The eager code skips work when it can: ``if bool(mask.any()):`` runs a masked block only when some stream
+    needs it, ``... if bool(mask.all()) else mask`` drops a mask that selects everything, and
+    ``if bool(done.all()): break`` stops converged iterations. For the trace, a ``.any()`` test is True (the
+    block runs, masked), an ``.all()`` test is False (the mask is kept, the loop does not stop early: with
+    ``iekf_tol = 0`` it never does eagerly either), and a ``while`` line is True ``loop_bound`` times per call
+    (its body is masked too; the bound is the most iterations it can need, one per 5 % crossing).
     """
 
     def __init__(self, loop_bound: int) -> None:
@@ -79,11 +83,16 @@ class _TraceBool:
             return builtins.bool(value)
         frame = sys._getframe(1)
         line = linecache.getline(frame.f_code.co_filename, frame.f_lineno).strip()
-        if not line.startswith("while"):
+        if line.startswith("while"):
+            key = (frame.f_code.co_filename, frame.f_lineno)
+            self.counts[key] = self.counts.get(key, 0) + 1
+            return self.counts[key] <= self.loop_bound
+        if ".all()" in line and ".any()" not in line:
+            return False
+        if ".any()" in line and ".all()" not in line:
             return True
-        key = (frame.f_code.co_filename, frame.f_lineno)
-        self.counts[key] = self.counts.get(key, 0) + 1
-        return self.counts[key] <= self.loop_bound
+        raise RuntimeError(f"export: cannot tell how to trace the test {line!r} ({frame.f_code.co_filename}:"
+                           f"{frame.f_lineno}); the streaming step changed, update torchmotion.training.scripted")
 
 
 class _PadByConcat:
@@ -118,27 +127,28 @@ class _PadByConcat:
         return out
 
 
-def _never(value) -> bool:
-    """``bool`` inside the IEKF while tracing: its rare safeguard block (``if not bool(all behave)``, masked) always
-    runs, and ``if bool(done.all()): break`` never fires (with ``iekf_tol = 0`` it never does eagerly either)."""
-    return builtins.bool(value) if not isinstance(value, Tensor) else False
+#: the modules whose ``bool`` tests the trace replaces (everything the streaming step runs that branches on data)
+_TRACED_MODULES = ("torchmotion.online.predictor", "torchmotion.online.onset", "torchmotion.online.steps",
+                   "torchmotion.functional.phase_filter", "torchmotion.functional.streaming_dtw")
 
 
 @contextlib.contextmanager
 def _trace_all_blocks(loop_bound: int):
-    import torchmotion.functional.phase_filter as filter_module
-    import torchmotion.functional.streaming_dtw as dtw_module
-    import torchmotion.online.predictor as module
+    import importlib
 
-    module.bool = _TraceBool(loop_bound)
-    filter_module.bool = _never
+    import torchmotion.functional.streaming_dtw as dtw_module
+
+    modules = [importlib.import_module(name) for name in _TRACED_MODULES]
+    stand_in = _TraceBool(loop_bound)
+    for module in modules:
+        module.bool = stand_in
     saved_F = dtw_module.F
     dtw_module.F = _PadByConcat()
     try:
         yield
     finally:
-        del module.bool
-        del filter_module.bool
+        for module in modules:
+            del module.bool
         dtw_module.F = saved_F
 
 
