@@ -62,7 +62,11 @@ class OnlineConfig:
     gamma: float = 10.0
     onset_rows: str = "staggered"
     phase: str = "iekf"
-    process_noise: float = 1e-4
+    # Q per 10 ms step. The phase speed of one motion is a constant drawn once (its spread is P0), so the
+    # random walk over a whole motion (~250 steps) should add no more than about P0: Q ~ P0 / 250.
+    # 1e-4 let v drift to 0 on amplitude mismatch (IEKF success 37-50 % on paper_like; 100 % at 1.5e-5,
+    # see the note on issue 5 and reports/paper).
+    process_noise: float = 1.5e-5
     initial_speed: float = DEFAULT_V0
     initial_variance: float = DEFAULT_P0
     noise_scale: float = 1.0
