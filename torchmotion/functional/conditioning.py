@@ -97,8 +97,9 @@ def condition(
     return _joint_update(mu, P, Hf, R, nu)
 
 
-# Up to this many scalar observations the sequential update (no factorisation, ~16 small ops per scalar) is the
-# faster one; beyond it the joint update's ~20 ops for any number win (measured by benchmarks/bench_models.py).
+# Up to this many scalar observations the sequential update (no factorisation, ~11 small ops per scalar) is the
+# faster one: measured on 3 models, m = 40 or 5, one thread, it takes ~0.6x the joint update's time for one
+# scalar, the same for two and more beyond (the joint update's ~20 ops serve any number).
 SEQUENTIAL_MAX = 1
 
 
