@@ -85,7 +85,8 @@ def run_fold(fold: int, out_dir: Path, epochs: int = 12, data: dict | None = Non
     system.set_database(dm.database)
     stacked, log_prior = system._stacked, system.database.log_prior
     options = {"iekf_iterations": system.hparams.iekf_iterations, "max_intent_obs": system.hparams.max_intent_obs,
-               "conditioning_every": system.hparams.conditioning_every}
+               "conditioning_every": system.hparams.conditioning_every, "onset": system.hparams.onset,
+               "rate": float(dm.database.rate) / dm.hparams.stride, "window": system.hparams.window}
     hand = score_pairs(stacked, log_prior, dm.test_dataloader(), HAND_SET, levels, **options)
 
     hand_val = score_pairs(stacked, log_prior, dm.val_dataloader(), HAND_SET, levels, **options)
@@ -219,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cross-entropy-weight", type=float, default=1.0)
     parser.add_argument("--tune", nargs="+", default=["q", "p0", "r_scale", "rho_cond", "obs_noise_scale"])
     parser.add_argument("--n-tune", type=int, default=1, help="tuning subjects per fold")
+    parser.add_argument("--onset", default="labelled", choices=["labelled", "soft_dtw"])
+    parser.add_argument("--lead-in", type=int, default=60, help="samples before each onset (soft_dtw onset)")
     parser.add_argument("--rescore", nargs="+", default=None, metavar="REPORT_DIR",
                         help="re-select epochs that also keep the validation RMSE, rescore, write <dir>_keep_rmse")
     parser.add_argument("--replot", action="store_true", help="only redraw the curves of an existing report from "
@@ -240,7 +243,10 @@ def main(argv: list[str] | None = None) -> int:
             "model_options": {"n_latent": 5} if args.model == "ppca" else {"n_basis": 20}}
     data["n_tune"] = args.n_tune
     data["batch_size"] = args.batch_size
-    model = {"lr": args.lr, "cross_entropy_weight": args.cross_entropy_weight, "figures": True, "tune": args.tune}
+    model = {"lr": args.lr, "cross_entropy_weight": args.cross_entropy_weight, "figures": True, "tune": args.tune,
+             "onset": args.onset}
+    if args.onset == "soft_dtw":
+        data["lead_in"] = args.lead_in
     results = []
     for fold in args.folds:
         results.append(run_fold(fold, out_dir, args.epochs, data, model))

@@ -66,15 +66,19 @@ class LevelScores:
 
 @torch.no_grad()
 def score_pairs(stacked, log_prior: torch.Tensor, batches: Iterable[Episode], values: NoiseValues,
-                levels: Sequence[float] = (0.2, 0.5, 0.8), **options) -> dict[str, float]:
+                levels: Sequence[float] = (0.2, 0.5, 0.8), onset: str = "labelled", rate: float | None = None,
+                window: int = 30, **options) -> dict[str, float]:
     """Score fixed noise ``values`` on ``batches`` of pairs (see :meth:`LevelScores.compute` for the keys).
 
-    ``options`` go to :func:`~torchmotion.training.objective.run_episode` (``iekf_iterations``, ...).
+    ``onset="soft_dtw"`` scores with the soft-DTW onset at ``values.gamma`` (pairs need a lead-in; ``rate`` is
+    their sample rate). ``options`` go to :func:`~torchmotion.training.objective.run_episode`
+    (``iekf_iterations``, ...).
     """
     scores = LevelScores(levels)
     as_tensor = {k: torch.tensor(v, dtype=torch.float64) for k, v in values.to_dict().items()}
     for batch in batches:
+        soft = {"gamma": as_tensor["gamma"], "rate": rate, "window": window} if onset == "soft_dtw" else {}
         result = run_episode(stacked, log_prior, batch, as_tensor["q"], as_tensor["p0"], as_tensor["r_scale"],
-                             as_tensor["rho_cond"], as_tensor["obs_noise_scale"], **options)
+                             as_tensor["rho_cond"], as_tensor["obs_noise_scale"], **soft, **options)
         scores.update(result, batch.progress)
     return scores.compute()
