@@ -34,6 +34,6 @@ evaluation:
   onset_tolerance: 30
   lifting: false
 quick:                       # the 11-channel phase runs dominate the cost: IV-B is left to the full run
-  evaluation: {folds: 2, max_recordings: 1, mhe: false, iekf_runs: false}
+  evaluation: {folds: 1, max_recordings: 1, mhe: false, iekf_runs: false}
 tiny:
   evaluation: {folds: 1, max_recordings: 1, figures: false, iekf_runs: false}
