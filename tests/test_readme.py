@@ -1,0 +1,37 @@
+"""The README stays true: its test command is what CI runs, and its Python tour runs as written."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+from tests.conftest import REPO_ROOT
+
+README = (REPO_ROOT / "README.md").read_text()
+
+
+def _bash_blocks() -> list[str]:
+    return re.findall(r"```bash\n(.*?)```", README, flags=re.S)
+
+
+def test_readme_opens_with_two_commands_and_the_second_is_what_ci_runs():
+    blocks = _bash_blocks()
+    assert len(blocks) >= 2, "README must open with two commands (main job, tests)"
+    main_job, tests = blocks[0].strip(), blocks[1].strip()
+    assert "torchmotion evaluate" in main_job
+    ci = (REPO_ROOT / ".ci" / "run").read_text()
+    pytest_command = tests.split("&&")[-1].strip()
+    assert pytest_command in ci, f"CI does not run the README's test command {pytest_command!r}"
+    assert "pip install -q torch==2.13.0" in tests and "torch==2.13.0" in ci
+
+
+def test_readme_python_tour_runs(tmp_path):
+    (block,) = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+    (tmp_path / "checkpoints").mkdir()
+    script = tmp_path / "tour.py"
+    script.write_text("import torch\ntorch.set_num_threads(1)\n" + block + "\nprint('tour ok', out.active.shape)\n")
+    done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "tour ok" in done.stdout
+    assert (tmp_path / "checkpoints" / "paper_ppca.pt").is_file()
