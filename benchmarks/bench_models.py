@@ -174,14 +174,23 @@ def main(quick: bool = False) -> None:
             times = {k: (timeit(f, repeat=R), None) for k, f in ours.items()}
             times["1x3 vs 1"] = times["1x3"]
         row("1 observation, 1 model: model.condition", *times["1"])
-        row("1 observation, 3 models: stacked.condition (peer: 1 model)", *times["1x3 vs 1"])
+        t1 = times["1x3 vs 1"]
+        row("1 observation, 3 models: stacked.condition (peer: 1 model)", *t1)
         row("1 observation, 3 models: stacked.condition (peer: 3 models)", *times["1x3"])
-        row("20 observations, 3 models, one update: stacked.condition (peer: 1 model, 20 chained)", *times["20x3"])
+        t20 = times["20x3"]
+        row("20 observations, 3 models, one update: stacked.condition (peer: 1 model, 20 chained)", *t20)
         row("20 observations, 3 models, 20 chained updates (peer: 1 model, 20 chained)", *times["chain"])
         row(f"predicted mean + per-sample variance, {N} phases (peer: via full covariance)", *times["pred"])
         s30 = torch.linspace(0, 0.6, 30, dtype=torch.float64).expand(3, 30)
         y30 = Yt[7, :30 * 4:4]
-        row("log_prob, 30 observations x 3 models (stacked)", timeit(lambda: st.log_prob(y30, s30), repeat=R))
+        lp = row("log_prob, 30 observations x 3 models (stacked)", timeit(lambda: st.log_prob(y30, s30), repeat=R))
+        if t1[1] is not None:  # the targets, from this run's medians
+            r20 = statistics.median(t20[1]) / statistics.median(t20[0])
+            r1 = statistics.median(t1[1]) / statistics.median(t1[0])
+            print(f"  targets: 20 obs x 3 models x{r20:.1f} faster than the peer's 20 chained (>= 3: "
+                  f"{'met' if r20 >= 3 else 'NOT met'}); 1 obs x 3 models x{r1:.2f} of the peer's one update "
+                  f"(>= 1: {'met' if r1 >= 1 else 'NOT met'}); log_prob {lp * 1e3:.3f} ms (< 0.5: "
+                  f"{'met' if lp < 5e-4 else 'NOT met'})")
         sB = torch.linspace(0, 0.6, 30, dtype=torch.float64).expand(64, 3, 30)
         yB = Yt[:64, :120:4]
         row("log_prob, 64 streams x 30 observations x 3 models", timeit(lambda: st.log_prob(yB, sB), repeat=R))
