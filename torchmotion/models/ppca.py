@@ -30,6 +30,7 @@ import torch
 
 from torchmotion.functional.gaussian import psd_safe_cholesky
 from torchmotion.functional.interpolation import cubic_spline_evaluate, linear_interpolate, natural_cubic_spline
+from torchmotion.models._ppoly import SplineTable
 from torchmotion.models._validation import validate_training_data
 from torchmotion.models.base import TrajectoryModel
 
@@ -220,9 +221,31 @@ class PPCA(TrajectoryModel):
         self._fit_options = {"method": method}
         return self
 
+    def _spline_table(self) -> SplineTable | None:
+        """The tables in per-interval power form (fewer ops per evaluation), rebuilt when a buffer changes.
+
+        ``None`` while the tables take gradients (a cached conversion would hold a stale graph).
+        """
+        table, second = self.table, self.second
+        if table.requires_grad or second.requires_grad:
+            return None
+        knots = self.knots
+        # the cache holds the tensors themselves (compared by identity and in-place version), so a buffer
+        # replaced by load or fit, or edited in place, is never mistaken for the cached one
+        key = (self.interpolation, table, table._version, second, second._version, knots, knots._version)
+        cached = self.__dict__.get("_spline_cache")
+        if cached is None or len(cached[0]) != len(key) or any(a is not b if torch.is_tensor(a) else a != b
+                                                               for a, b in zip(cached[0], key)):
+            spline = SplineTable(knots, table, second if self.interpolation == "cubic" else None)
+            self.__dict__["_spline_cache"] = cached = (key, spline)
+        return cached[1]
+
     def _basis(self, s: torch.Tensor, derivative: bool):
         s = s.to(self.table.dtype)
-        if self.interpolation == "cubic":
+        spline = self._spline_table()
+        if spline is not None:
+            val, dval = spline.evaluate(s, derivative)
+        elif self.interpolation == "cubic":
             val, dval = cubic_spline_evaluate(self.knots, self.table, self.second, s, derivative)
         else:
             val, dval = linear_interpolate(self.knots, self.table, s, derivative)

@@ -16,6 +16,7 @@ import torch
 from torchmotion.functional.conditioning import condition as _condition
 from torchmotion.functional.gaussian import linear_gaussian_log_prob, linear_gaussian_mean_var, psd_safe_cholesky
 from torchmotion.functional.interpolation import cubic_spline_evaluate, linear_interpolate
+from torchmotion.models._ppoly import SplineTable
 from torchmotion.models.base import TrajectoryModel, check_phase
 from torchmotion.models.ppca import PPCA
 from torchmotion.models.promp import ProMP
@@ -81,6 +82,10 @@ class StackedModels:
                 self._table = torch.stack([padded(model.table) for model in self.models])  # (M, N, C)
                 self._second = torch.stack([padded(model.second) for model in self.models])
                 self._knots = first.knots
+                self._spline = None  # power-form tables (fewer ops per evaluation) unless they take gradients
+                if not (self._table.requires_grad or self._second.requires_grad):
+                    second = self._second if first.interpolation == "cubic" else None
+                    self._spline = SplineTable(self._knots, self._table, second)
                 return "ppca"
         if all(type(model) is ProMP for model in self.models):
             if all(model.n_basis == first.n_basis and model.width == first.width for model in self.models):
@@ -101,7 +106,9 @@ class StackedModels:
         D, m = len(self.joint_names), self.n_latent
         if self._mode == "ppca":
             s = s.to(self._table.dtype)
-            if self.models[0].interpolation == "cubic":
+            if self._spline is not None:
+                val, dval = self._spline.evaluate(s, derivative)
+            elif self.models[0].interpolation == "cubic":
                 val, dval = cubic_spline_evaluate(self._knots, self._table, self._second, s, derivative)
             else:
                 val, dval = linear_interpolate(self._knots, self._table, s, derivative)
