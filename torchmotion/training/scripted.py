@@ -16,7 +16,8 @@ unconditionally gives the same result; this module traces the step with
   predictor compared against it must use the same two settings.
 
 The traced module maps ``(y (B, D), *state)`` to ``(*outputs, *new_state)`` in the field orders of
-:data:`STATE_FIELDS` and :data:`OUTPUT_FIELDS` (saved inside the file as attributes).
+``PredictorState`` and ``StepOutput`` (saved inside the file as ``state_fields.txt`` / ``output_fields.txt``, with
+``joint_names.txt`` and ``rate.txt``); the idle state of the batch is in the buffers ``init_<field>``.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-__all__ = ["export_torchscript", "scripted_step", "export_config", "STATE_FIELDS", "OUTPUT_FIELDS"]
+__all__ = ["export_torchscript", "scripted_step", "export_config"]
 
 
 def _fields():
@@ -39,8 +40,6 @@ def _fields():
 
     return PredictorState._fields, StepOutput._fields
 
-
-STATE_FIELDS, OUTPUT_FIELDS = (), ()
 
 
 def export_config(config, iekf_iterations: int = 8):
