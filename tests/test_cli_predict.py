@@ -57,3 +57,28 @@ def test_predict_reports_missing_columns(tmp_path, capsys):
     code = main(["predict", "--checkpoint", str(tmp_path / "nope.pt"), "--input", str(rec_path), "--out",
                  str(tmp_path / "x.csv")])
     assert code == 2 and "nope.pt" in capsys.readouterr().err
+
+
+def test_predict_applies_the_tuned_online_values_of_an_exported_file(tmp_path, monkeypatch):
+    """A file written by `torchmotion export` carries tuned OnlineConfig values: predict must run with them."""
+    from torchmotion.online import MotionPredictor
+
+    rec, db_path, rec_path = _files(tmp_path)
+    raw = torch.load(db_path, weights_only=True)
+    raw["online"] = {"process_noise": 3e-6, "conditioning_noise": 0.02, "horizon": 0.1}
+    tuned_path = tmp_path / "tuned.pt"
+    torch.save(raw, tuned_path)
+    seen = []
+    original_init = MotionPredictor.__init__
+
+    def spy(self, database, config=None, *args, **kwargs):
+        seen.append(config)
+        original_init(self, database, config, *args, **kwargs)
+
+    monkeypatch.setattr(MotionPredictor, "__init__", spy)
+    code = main(["predict", "--checkpoint", str(tuned_path), "--input", str(rec_path), "--out",
+                 str(tmp_path / "t.csv"), "--horizon", "0.3"])
+    assert code == 0
+    (config,) = seen
+    assert config.process_noise == 3e-6 and config.conditioning_noise == 0.02
+    assert config.horizon == 0.3  # the command-line flag wins over the file

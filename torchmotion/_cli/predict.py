@@ -32,9 +32,11 @@ def _load(args):
     import torch
 
     from torchmotion.data import read_mot
-    from torchmotion.models import MotionDatabase
+    from torchmotion.training.export import load_tuned  # plain torch: no Lightning is imported
 
-    database = MotionDatabase.load(args.checkpoint)
+    # A file written by `torchmotion export` also carries the tuned online values; a plain database file
+    # gives the study's settings.
+    database, tuned = load_tuned(args.checkpoint)
     joints = tuple(database.joint_names)
     columns = [c.strip() for c in args.columns.split(",")] if args.columns else list(joints)
     if len(columns) != len(joints):
@@ -48,7 +50,7 @@ def _load(args):
     recording = recording.select(columns)
     if abs(recording.rate - database.rate) > 1e-6 * database.rate:
         recording = recording.resample(database.rate)
-    return database, recording
+    return database, recording, tuned
 
 
 def _write_csv(path: Path, names, joints, times, out) -> None:
@@ -103,15 +105,17 @@ def _plot(path: Path, recording, out, horizon: float) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
     import torch
 
     from torchmotion.cli import CLIError
-    from torchmotion.online import MotionPredictor, OnlineConfig
+    from torchmotion.online import MotionPredictor
 
     try:
-        database, recording = _load(args)
+        database, recording, tuned = _load(args)
         changes = {k: getattr(args, k) for k in ("horizon", "onset", "phase") if getattr(args, k) is not None}
-        config = OnlineConfig(**changes)
+        config = dataclasses.replace(tuned, **changes)  # command-line flags win over the file's values
         predictor = MotionPredictor(database, config)
         with torch.no_grad():
             out = predictor.run(recording.values[None].to(predictor.tables.prior_mean.dtype))
