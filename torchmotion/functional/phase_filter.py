@@ -85,11 +85,14 @@ def iekf_phase_update(
         tol: stop when every ``|v_{i+1} - v_i| < tol``.
         max_iter: at most this many iterations.
         safeguard: keep a bracket of the fixed point of the Gauss-Newton map ``g`` (``f(v) = g(v) - v``
-            is >= 0 at ``v = 0`` and <= 0 at ``v = T/t``); when the step flips sign (oscillation) take the
-            regula-falsi root between the last two iterates, and bisect when an iterate leaves the bracket. The plain
-            IEKF can cycle for ``max_iter`` iterations on a model that fits the observation badly and then
-            stops at an arbitrary point of the cycle; with the bracket it converges onto a stationary point,
-            and in convergent cases it takes the same steps (``safeguard=False`` is the textbook iteration).
+            is >= 0 at ``v = 0`` and <= 0 at ``v = T/t``) and, from the second iteration on, take the
+            secant root of ``f`` through the last two iterates when it lies inside the bracket (the
+            regula-falsi root on a sign flip; superlinear where the plain iteration converges linearly), else
+            the Gauss-Newton iterate while it stays inside without a flip, else bisect. The plain IEKF can
+            cycle for ``max_iter`` iterations on a model that fits the observation badly and then stops at
+            an arbitrary point of the cycle; with the bracket it converges onto a stationary point. It
+            converges to the same fixed point as the textbook iteration (``safeguard=False``) in fewer
+            iterations, and its gradient at convergence is the implicit one, ``(dg/dθ) / (1 - g')``.
 
     Returns:
         :class:`PhaseFilterResult`.
@@ -118,40 +121,53 @@ def iekf_phase_update(
     ratio_u = ratio.unsqueeze(-1)
 
     v_i = v_prior
-    lo, hi = torch.zeros_like(v_prior), v_max.detach().expand_as(v_prior).clone()
-    f_last, v_last = torch.zeros_like(v_prior), v_prior.detach()
+    zero = torch.zeros_like(v_prior)
+    # bracket [lo, hi] of the root of f(v) = g(v) - v, stacked so that one `where` updates both ends
+    sides = torch.tensor([1.0, -1.0], dtype=v_prior.dtype, device=v_prior.device).view(2, *([1] * v_prior.dim()))
+    lohi = torch.stack([zero, v_max.detach().expand_as(v_prior)])
+    f_last = v_last = zero
     # Each filter stops at its own convergence (frozen afterwards), so a batch gives exactly the
-    # per-filter results whatever else it contains.
+    # per-filter results whatever else it contains. Few ops per iteration: each small op costs ~3 us.
     done = torch.zeros(v_prior.shape, dtype=torch.bool, device=v_prior.device)
-    dv = (v_prior - v_i).unsqueeze(-1)
+    dv = zero  # v^- - v_i
     iterations = 0
     for iterations in range(1, max_iter + 1):
         mean, dmean = mean_fn(v_i * ratio)
         jac = dmean * ratio_u
         # IEKF update linearised at v_i: v^- + K (z - h(v_i) - J (v^- - v_i))
-        jnu = (jac * (obs - mean - jac * dv)).sum(-1)
-        v_unc = v_prior + p_prior * jnu / (noise_variance + p_prior * (jac * jac).sum(-1))
-        candidate = torch.minimum(v_unc.clamp_min(0.0), v_max)  # the Gauss-Newton iterate g(v_i)
+        jj = torch.linalg.vecdot(jac, jac)
+        jnu = torch.linalg.vecdot(jac, obs - mean) - jj * dv
+        v_unc = v_prior + p_prior * jnu / (noise_variance + p_prior * jj)
+        candidate = torch.clamp(v_unc, zero, v_max)  # the Gauss-Newton iterate g(v_i)
+        step = candidate - v_i
         if safeguard:
-            # f(v) = g(v) - v has f(0) >= 0 >= f(v_max): keep the bracket [lo, hi] of its root up to date
-            # and bisect whenever the Gauss-Newton iterate leaves it (cycles cannot persist).
-            vd = v_i.detach()
-            f = (candidate - v_i).detach()
-            lo = torch.where(f > 0, torch.maximum(lo, vd), lo)
-            hi = torch.where(f < 0, torch.minimum(hi, vd), hi)
-            inside = (candidate > lo) & (candidate < hi) & (f * f_last >= 0)  # no sign flip: not oscillating
-            if not bool((inside | (f == 0)).all()):  # rare: skip these ops when every filter behaves
-                # on a flip, the regula-falsi root of f between the last two iterates (inside the bracket)
-                secant = vd - f * (vd - v_last) / torch.where(f != f_last, f - f_last, torch.ones_like(f))
-                secant = torch.where((secant > lo) & (secant < hi), secant, 0.5 * (lo + hi))
-                candidate = torch.where(inside | (f == 0), candidate, v_i + (secant - vd))
+            # f(v) = g(v) - v has f(0) >= 0 >= f(v_max): keep the bracket of its root up to date.
+            vd, f = v_i.detach(), step.detach()
+            lohi = torch.where(f.sign() == sides, vd, lohi)
+            lo, hi = lohi.unbind(0)
+            inside = (candidate > lo) & (candidate < hi) | (f == 0)
+            w = inside.to(f.dtype)  # weight of the Gauss-Newton step g(v_i) - v_i (0: bisect)
+            if iterations > 1:
+                # Secant on f through the last two iterates (superlinear where Gauss-Newton converges
+                # linearly; the regula-falsi root when it flips sign), written as the relaxed Gauss-Newton
+                # step w (g(v) - v) with w = 1 / (1 - g') detached: at the fixed point the gradient is then
+                # the implicit one, (dg/dtheta) / (1 - g'). Only inside the bracket (inf/NaN when f = f_last
+                # fail the test).
+                w_sec = (vd - v_last) / (f_last - f)
+                secant = vd + w_sec * f
+                use_secant = (secant > lo) & (secant < hi)
+                w = torch.where(use_secant, w_sec, w)
+                inside = inside | use_secant
+            # bisect where neither step stays inside the bracket (cycles cannot persist)
+            step = w * step + torch.where(inside, 0.0, 0.5 * (lo + hi) - vd)
             f_last, v_last = f, vd
-        delta = torch.where(done, torch.zeros_like(v_i), candidate - v_i)
-        v_i = v_i + delta
-        dv = (v_prior - v_i).unsqueeze(-1)
-        done = done | (delta.detach().abs() < tol)
+        step = torch.where(done, 0.0, step)
+        v_i = v_i + step
+        dv = v_prior - v_i
+        done = done | (step.detach().abs() < tol)
         if bool(done.all()):
             break
+    dv = dv.unsqueeze(-1)
 
     # Covariance with the Jacobian at the final estimate.
     mean, dmean = mean_fn(v_i * ratio)

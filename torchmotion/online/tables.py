@@ -101,6 +101,8 @@ class ModelTables(nn.Module):
         values = torch.cat([H.reshape(M, G, F), b, dH.reshape(M, G, F), db], -1)
         mean = torch.cat([(H @ mu[:, None, :, None])[..., 0] + b, (dH @ mu[:, None, :, None])[..., 0] + db], -1)
         self.register_buffer("hb", self._with_slopes(values))
+        # first row of each model's tables (model a's rows are a * G ... a * G + G - 1)
+        self.register_buffer("grid_offset", torch.arange(M) * G, persistent=False)
         self.register_buffer("mean", self._with_slopes(mean))
         self.register_buffer("prior_mean", mu)
         self.register_buffer("prior_covariance", cov)
@@ -128,14 +130,17 @@ class ModelTables(nn.Module):
         slope = torch.cat([values[:, 1:] - values[:, :-1], torch.zeros_like(values[:, :1])], 1)
         return torch.cat([values, slope], -1).reshape(M * G, 2 * Fv)
 
-    def _interp(self, table: Tensor, s: Tensor, model: Tensor) -> Tensor:
+    def _interp(self, table: Tensor, s: Tensor, model: Tensor | None) -> Tensor:
+        """Linear interpolation of ``table`` at ``s`` for model ``model`` (every model along the last axis
+        of ``s`` when None): one ``index_select`` of both ends and one ``addcmul`` (few ops: hot path)."""
         G = self.grid_size
         x = s.clamp(0.0, 1.0) * (G - 1)
-        i0 = x.detach().floor().clamp(max=G - 2)
+        i0 = x.detach().floor().clamp_(max=G - 2)
         w = (x - i0).unsqueeze(-1)
-        rows = table[model * G + i0.long()]
-        half = rows.shape[-1] // 2
-        return rows[..., :half] + w * rows[..., half:]
+        index = i0.long() + (self.grid_offset if model is None else model * G)
+        rows = table.index_select(0, index.reshape(-1)).view(*index.shape, table.shape[-1])
+        half = table.shape[-1] // 2
+        return torch.addcmul(rows[..., :half], w, rows[..., half:])
 
     def interp_mean(self, s: Tensor) -> Tensor:
         """Prior mean ``m(s)`` and ``m'(s)`` of every model at its own phase.
@@ -143,8 +148,7 @@ class ModelTables(nn.Module):
         Shape:
             s: (*B, M) -> (*B, M, 2D) as ``[m | m']``.
         """
-        model = torch.arange(self.n_models, device=s.device)
-        return self._interp(self.mean, s, model)
+        return self._interp(self.mean, s, None)
 
     def interp_basis(self, s: Tensor, model: Tensor, derivative: bool = False):
         """``H(s), b(s)`` (and ``H'(s), b'(s)``) of model ``model`` (broadcast with ``s``).
