@@ -54,7 +54,7 @@ def _load(args):
 
 
 def _write_csv(path: Path, names, joints, times, out) -> None:
-    from torchmotion.data._atomic import atomic_open
+    from torchmotion._atomic import atomic_open
 
     header = ["index", "time", "valid", "active", "detected", "ended", "onset", "selected"]
     header += [f"{k}_{n}" for k in ("phase", "speed", "posterior") for n in names]
@@ -83,7 +83,7 @@ def _plot(path: Path, recording, out, horizon: float) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchmotion.data._atomic import atomic_open
+    from torchmotion._atomic import atomic_open
 
     t = recording.times.numpy()
     D = recording.values.shape[1]

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchmotion.data._atomic import atomic_open
+from torchmotion._atomic import atomic_open
 from torchmotion.data.errors import DataFormatError, check_file, where
 from torchmotion.data.recording import Recording
 

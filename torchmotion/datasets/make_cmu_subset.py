@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from torchmotion.data import read_amc, read_cmu_labels
-from torchmotion.data._atomic import atomic_open
+from torchmotion._atomic import atomic_open
 from torchmotion.data.acclaim import read_skeleton_key
 from torchmotion.datasets._paths import dataset_folder
 from torchmotion.datasets.cmu import AMC_RATE, FOLDER, SUBSET_CHANNELS, SUBSET_PATH

@@ -20,6 +20,7 @@ from typing import Any, Mapping, Sequence
 import torch
 from torch import nn
 
+from torchmotion._atomic import atomic_open
 from torchmotion.models.base import TrajectoryModel
 from torchmotion.models.ppca import PPCA
 from torchmotion.models.promp import ProMP
@@ -171,13 +172,8 @@ class MotionDatabase(nn.Module):
     def save(self, path: str | os.PathLike) -> Path:
         """Write the portable file atomically; returns its path."""
         path = Path(path)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            torch.save(self.to_dict(), tmp)
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        with atomic_open(path, "wb") as handle:
+            torch.save(self.to_dict(), handle)
         return path
 
     @classmethod

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from torchmotion._atomic import atomic_open
 from torchmotion.training.checkpoint import CheckpointError, TunedCheckpoint, read_checkpoint
 from torchmotion.training.parameters import NoiseValues
 
@@ -58,13 +59,8 @@ def export_database(checkpoint_path: str | os.PathLike, out: str | os.PathLike) 
                          "noise": checkpoint.noise.to_dict(), "stride": stride}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    try:
-        torch.save(raw, tmp)
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_open(out, "wb") as handle:
+        torch.save(raw, handle)
     return out
 
 

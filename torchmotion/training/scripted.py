@@ -32,6 +32,8 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from torchmotion._atomic import atomic_path
+
 __all__ = ["export_torchscript", "scripted_step", "export_config"]
 
 
@@ -195,13 +197,8 @@ def export_torchscript(checkpoint_path: str | os.PathLike, out: str | os.PathLik
     state_fields, output_fields = _fields()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     extra = {"state_fields.txt": "\n".join(state_fields), "output_fields.txt": "\n".join(output_fields),
              "joint_names.txt": "\n".join(database.joint_names), "rate.txt": repr(database.rate)}
-    try:
+    with atomic_path(out) as tmp:
         torch.jit.save(traced, str(tmp), _extra_files=extra)
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return out
