@@ -40,3 +40,26 @@ def test_evaluate_reports_bad_config_without_traceback(tmp_path, capsys):
     assert main(["evaluate", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "levels" in capsys.readouterr().err
     assert main(["evaluate", "--config", str(tmp_path / "missing.yaml")]) == 2
+
+
+def test_evaluate_takes_the_tuned_online_values_of_an_exported_file(tmp_path, monkeypatch):
+    import torch
+
+    from tests.online.helpers import paper_like_database
+
+    _, database = paper_like_database("ppca")
+    raw = database.to_dict()
+    raw["online"] = {"process_noise": 2.5e-5, "conditioning_noise": 0.05}
+    tuned = tmp_path / "tuned.pt"
+    torch.save(raw, tuned)
+    monkeypatch.chdir(REPO)
+    rc = main(["evaluate", "--config", "configs/paper.yaml", "--tiny", "--out", str(tmp_path / "o"), "--no-progress",
+               "--no-figures", "--tuned", str(tuned)])
+    assert rc == 0
+    results = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert results["config"]["online"] == {"process_noise": 2.5e-5, "conditioning_noise": 0.05}
+
+    plain = tmp_path / "plain.pt"
+    database.save(plain)
+    assert main(["evaluate", "--config", "configs/paper.yaml", "--tiny", "--out", str(tmp_path / "p"),
+                 "--tuned", str(plain)]) == 2

@@ -22,6 +22,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="output folder (default reports/<config name>)")
     parser.add_argument("--no-progress", action="store_true", help="do not draw the progress bar on stderr")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--tuned", default=None, metavar="FILE",
+                        help="a file written by `torchmotion export`: its tuned online values (Q, P0, R scale, "
+                             "rho_cond^2, gamma) replace the config's online block; the models are still learned "
+                             "per fold")
+
+
+def _tuned_online_values(path: str) -> dict:
+    """The OnlineConfig values of an exported file (a plain database file has none: an error here)."""
+    import dataclasses
+
+    from torchmotion.online import OnlineConfig
+    from torchmotion.training.export import load_tuned  # plain torch: no Lightning is imported
+
+    _, tuned = load_tuned(path)
+    defaults = OnlineConfig()
+    values = {f.name: getattr(tuned, f.name) for f in dataclasses.fields(OnlineConfig)
+              if getattr(tuned, f.name) != getattr(defaults, f.name)}
+    if not values:
+        raise ValueError(f"{path}: holds no tuned online values (not written by `torchmotion export`?)")
+    return values
 
 
 def run(args: argparse.Namespace) -> int:
@@ -34,7 +54,10 @@ def run(args: argparse.Namespace) -> int:
     mode = "tiny" if args.tiny else "quick" if args.quick else None
     try:
         cfg = load_config(config, mode=mode)
-    except ConfigError as error:
+        if args.tuned:
+            cfg["online"] = {**(cfg.get("online") or {}), **_tuned_online_values(args.tuned)}
+            cfg["_tuned"] = str(Path(args.tuned).resolve())
+    except (ConfigError, ValueError, FileNotFoundError) as error:
         raise CLIError(str(error)) from None
     out = Path(args.out) if args.out else Path("reports") / cfg["name"]
 
