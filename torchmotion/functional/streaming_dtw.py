@@ -240,16 +240,16 @@ def spring_update(
     d = d.view(*d.shape[:-1], *([1] * extra), d.shape[-1])
     index = index.view(*index.shape, *([1] * (row.dim() - index.dim())))
     c = d.cumsum(-1)
-    diag = F.pad(row[..., :-1], (1, 0), value=BIG) + 2 * d
-    diag_start = F.pad(start[..., :-1], (1, 0))
+    # A new path starts at (t, 1): the diagonal predecessor of column 1 is -d(t, 1) with start `index`, so
+    # its diagonal arrival is exactly d(t, 1) (-a + 2a == a in floating point) and wins (rows are >= 0).
+    # (Two full-size `where` passes fewer than overwriting column 1 afterwards: hot path for many streams.)
+    lead = row.shape[:-1]
+    diag = torch.cat([-d[..., :1].expand(*lead, 1), row[..., :-1]], -1) + 2 * d
+    diag_start = torch.cat([index.expand(*lead, 1), start[..., :-1]], -1)
     vert = row + d
     take_diag = diag <= vert
     arrive = torch.where(take_diag, diag, vert)
     arrive_start = torch.where(take_diag, diag_start, start)
-    first = torch.zeros(row.shape[-1], dtype=torch.bool, device=row.device)
-    first[0] = True
-    arrive = torch.where(first, d, arrive)  # a new path starts at (t, 1)
-    arrive_start = torch.where(first, index.expand_as(start), arrive_start)
     best, arg = torch.cummin(arrive - c, dim=-1)
     new_row = (c + best).clamp(max=BIG)
     new_start = torch.gather(arrive_start, -1, arg)

@@ -75,7 +75,7 @@ def update_rows(
             restart = restart & update
         k = torch.div(phase, config.every, rounding_mode="floor")
         hit = (torch.arange(K, device=rows.device) == k[:, None]) & restart[:, None]  # (B, K)
-        rows = torch.where(hit[:, None, :, None], torch.full_like(rows, BIG), rows)
+        rows = torch.where(hit[:, None, :, None], BIG, rows)
     return spring_update(rows, row_start, sample, tables.reference, index, tables.reference_mask, update)
 
 

@@ -183,7 +183,8 @@ class MotionPredictor(nn.Module):
                 rows, row_start = update_rows(tb, cfg, rows, row_start, y, index,
                                               None if bool(idle.all()) else idle, gamma)
             else:  # only the idle streams' rows (identical results, work in proportion)
-                r_sub, s_sub = update_rows(tb, cfg, rows[sub], row_start[sub], y[sub], index[sub], None, gamma)
+                r_sub, s_sub = update_rows(tb, cfg, rows.index_select(0, sub), row_start.index_select(0, sub),
+                                             y.index_select(0, sub), index.index_select(0, sub), None, gamma)
                 rows, row_start = rows.index_copy(0, sub, r_sub), row_start.index_copy(0, sub, s_sub)
             check = idle & (torch.remainder(count, cfg.every) == 0)
             if bool(check.any()):
@@ -218,8 +219,9 @@ class MotionPredictor(nn.Module):
             if sub is None:
                 carried = self._motion(run, *carried[:-1], *inputs)
             else:  # only the streams inside a motion (identical results, work in proportion)
-                new = self._motion(torch.ones_like(sub, dtype=torch.bool), *(x[sub] for x in carried[:-1]),
-                                   *(x[sub] for x in inputs))
+                new = self._motion(torch.ones_like(sub, dtype=torch.bool),
+                                   *(x.index_select(0, sub) for x in carried[:-1]),
+                                   *(x.index_select(0, sub) for x in inputs))
                 carried = tuple(x.index_copy(0, sub, n) for x, n in zip(carried, new))
             speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended = carried
         out = self._output(valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu,
