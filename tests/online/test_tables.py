@@ -28,6 +28,10 @@ def test_tables_match_exact_basis(kind):
         assert torch.all(H[..., k:] == 0)
         torch.testing.assert_close(dH[..., :k], dHe, atol=5e-3 * dHe.abs().max(), rtol=0)
         torch.testing.assert_close(db, dbe, atol=5e-3 * dbe.abs().max().clamp_min(1), rtol=0)
+        # the intent's table: H mu + b and H L interpolated, equal to the products of the interpolated basis
+        mean_f, W = tables.interp_prior_factor(s, torch.tensor(i))
+        torch.testing.assert_close(mean_f, (H @ tables.prior_mean[i]) + b, atol=1e-9 * b.abs().max(), rtol=1e-9)
+        torch.testing.assert_close(W, H @ tables.prior_scale_tril[i], atol=1e-9 * scale, rtol=1e-9)
         mean = tables.interp_mean(s[:, None].expand(-1, tables.n_models))[:, i]
         torch.testing.assert_close(mean[:, :2], model.mean(s), atol=1e-3, rtol=0)
         torch.testing.assert_close(mean[:, 2:], model.mean_derivative(s), atol=5e-3 * model.mean_derivative(s).abs().max(), rtol=0)

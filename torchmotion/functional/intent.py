@@ -24,7 +24,7 @@ from torch import Tensor
 
 from torchmotion.functional.gaussian import psd_safe_cholesky
 
-__all__ = ["evenly_spread", "masked_linear_gaussian_log_prob", "intent_log_posterior"]
+__all__ = ["evenly_spread", "masked_linear_gaussian_log_prob", "masked_residual_log_prob", "intent_log_posterior"]
 
 
 def evenly_spread(first: Tensor, last: Tensor, n_max: int) -> tuple[Tensor, Tensor]:
@@ -65,20 +65,32 @@ def masked_linear_gaussian_log_prob(
         y: (*B, T, D); mask: (*B, T); H: (*B, T, D, m); b: (*B, T, D); mu: (*B, m); scale_tril: (*B, m, m);
         noise: (*B, D) -> (*B,).
     """
-    m = H.shape[-1]
-    maskf = mask.to(y.dtype).unsqueeze(-1)  # (*B, T, 1)
-    r = (y - b - (H @ mu[..., None, :, None]).squeeze(-1)) * maskf
+    r = y - b - (H @ mu[..., None, :, None]).squeeze(-1)
     W = H @ scale_tril.unsqueeze(-3)
+    return masked_residual_log_prob(r, mask, W, noise)
+
+
+def masked_residual_log_prob(r: Tensor, mask: Tensor, W: Tensor, noise: Tensor) -> Tensor:
+    """:func:`masked_linear_gaussian_log_prob` from the residuals ``r = y - H mu - b`` and factors ``W = H L``.
+
+    (The predictor interpolates ``H mu + b`` and ``H L`` from tables, saving two matrix products per call.)
+
+    Shape:
+        r: (*B, T, D); mask: (*B, T); W: (*B, T, D, m); noise: (*B, D) -> (*B,).
+    """
+    m = W.shape[-1]
+    maskf = mask.to(r.dtype).unsqueeze(-1)  # (*B, T, 1)
+    r = r * maskf
     rinv = noise.reciprocal().unsqueeze(-2) * maskf  # zero where masked
     Wr = W * rinv.unsqueeze(-1)
-    C = torch.einsum("...tda,...tdb->...ab", Wr, W) + torch.eye(m, dtype=H.dtype, device=H.device)
+    C = torch.einsum("...tda,...tdb->...ab", Wr, W) + torch.eye(m, dtype=W.dtype, device=W.device)
     u = torch.einsum("...tda,...td->...a", Wr, r)
     Lc = psd_safe_cholesky(C)
     v = torch.linalg.solve_triangular(Lc, u.unsqueeze(-1), upper=False).squeeze(-1)
     maha = (r * r * rinv).sum((-2, -1)) - (v * v).sum(-1)
     n_obs = maskf.sum((-2, -1))
     logdet = 2.0 * Lc.diagonal(dim1=-2, dim2=-1).log().sum(-1) + n_obs * noise.log().sum(-1)
-    return -0.5 * (maha + logdet + n_obs * y.shape[-1] * math.log(2.0 * math.pi))
+    return -0.5 * (maha + logdet + n_obs * r.shape[-1] * math.log(2.0 * math.pi))
 
 
 def intent_log_posterior(log_likelihood: Tensor, log_prior: Tensor) -> Tensor:

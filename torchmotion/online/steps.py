@@ -10,7 +10,7 @@ import torch
 from torch import Tensor
 
 from torchmotion.functional.conditioning import condition
-from torchmotion.functional.intent import evenly_spread, intent_log_posterior, masked_linear_gaussian_log_prob
+from torchmotion.functional.intent import evenly_spread, intent_log_posterior, masked_residual_log_prob
 from torchmotion.functional.mhe import mhe_phase_speed
 from torchmotion.functional.phase_filter import iekf_phase_update
 from torchmotion.online.config import OnlineConfig
@@ -89,9 +89,8 @@ def estimate_intent(
     t = ((clk.to(speed.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)  # (B, L)
     s = (speed.unsqueeze(-1) * t.unsqueeze(-2) / tables.duration[:, None]).clamp(0.0, 1.0)  # (B, M, L)
     models = torch.arange(tables.n_models, device=s.device)[:, None]
-    H, b = tables.interp_basis(s, models)
-    ll = masked_linear_gaussian_log_prob(obs.unsqueeze(1), mask.unsqueeze(1), H, b, tables.prior_mean,
-                                         tables.prior_scale_tril, tables.noise)
+    mean, W = tables.interp_prior_factor(s, models)
+    ll = masked_residual_log_prob(obs.unsqueeze(1) - mean, mask.unsqueeze(1), W, tables.noise)
     return intent_log_posterior(ll, tables.log_prior)
 
 

@@ -64,6 +64,7 @@ class ModelTables(nn.Module):
         hb: ``[H | b | H' | b']`` flattened per grid point, with the forward difference to the next point
             appended (so one gather gives both interpolation ends) ``(M*G, 2F)``.
         mean: prior mean trajectory and its derivative ``[m | m']`` likewise ``(M*G, 4D)``.
+        prior_factor: ``[H mu + b | H L]`` likewise ``(M*G, 2(D + F))`` (intent).
         prior_mean ``(M, m)``, prior_covariance ``(M, m, m)``, prior_scale_tril ``(M, m, m)``,
         noise ``(M, D)`` (``Sigma_y``), duration ``(M,)``, sigma_avg ``(M,)``, log_prior ``(M,)``,
         reference ``(M, N, D)`` (means at the stream rate over ``T_nom``), reference_mask ``(M, N)``.
@@ -104,9 +105,13 @@ class ModelTables(nn.Module):
         # first row of each model's tables (model a's rows are a * G ... a * G + G - 1)
         self.register_buffer("grid_offset", torch.arange(M) * G, persistent=False)
         self.register_buffer("mean", self._with_slopes(mean))
+        # for the intent: [H mu + b | H L] (the prior's Woodbury factor), interpolated like the rest
+        scale_tril = psd_safe_cholesky(cov)
+        self.register_buffer("prior_factor", self._with_slopes(torch.cat(
+            [mean[..., :D], (H @ scale_tril[:, None]).reshape(M, G, F)], -1)), persistent=False)
         self.register_buffer("prior_mean", mu)
         self.register_buffer("prior_covariance", cov)
-        self.register_buffer("prior_scale_tril", psd_safe_cholesky(cov))
+        self.register_buffer("prior_scale_tril", scale_tril)
         self.register_buffer("noise", noise)
         self.register_buffer("duration", duration)
         self.register_buffer("sigma_avg", sigma_avg)
@@ -149,6 +154,16 @@ class ModelTables(nn.Module):
             s: (*B, M) -> (*B, M, 2D) as ``[m | m']``.
         """
         return self._interp(self.mean, s, None)
+
+    def interp_prior_factor(self, s: Tensor, model: Tensor) -> tuple[Tensor, Tensor]:
+        """Prior mean ``H(s) mu + b(s)`` and Woodbury factor ``H(s) L`` (``Sigma_x = L L^T``) of model ``model``.
+
+        Shape:
+            s: (*S); model: broadcastable to (*S), long -> mean (*S, D), W (*S, D, m).
+        """
+        D = self.n_joints
+        out = self._interp(self.prior_factor, s, model)
+        return out[..., :D], out[..., D:].unflatten(-1, (D, self.n_latent))
 
     def interp_basis(self, s: Tensor, model: Tensor, derivative: bool = False):
         """``H(s), b(s)`` (and ``H'(s), b'(s)``) of model ``model`` (broadcast with ``s``).
