@@ -301,19 +301,20 @@ class MotionPredictor(nn.Module):
         mu_sel, Sigma_sel = self._selected(mu, Sigma, selected)
         mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f[:, None])
         nis = nis.gather(-1, selected[:, None])[:, 0]
+        # where with a scalar: one op per field instead of where + full_like
         return StepOutput(
             active=active,
             detected=detected,
             ended=ended,
-            onset=torch.where(active, torch.round(onset_clock).long(), torch.full_like(selected, -1)),
-            onset_time=torch.where(active, onset_clock, torch.full_like(onset_clock, nan)),
-            phase=torch.where(a1, phase, torch.full_like(phase, nan)),
-            speed=torch.where(a1, speed, torch.full_like(speed, nan)),
-            log_posterior=torch.where(a1, log_post, torch.full_like(log_post, nan)),
-            selected=torch.where(active, selected, torch.full_like(selected, -1)),
-            mean=torch.where(a1, mean[:, 0], torch.full_like(mean[:, 0], nan)),
-            std=torch.where(a1, var[:, 0].clamp_min(0).sqrt(), torch.full_like(mean[:, 0], nan)),
-            nis=torch.where(active, nis, torch.full_like(nis, nan)),
+            onset=torch.where(active, torch.round(onset_clock).long(), -1),
+            onset_time=torch.where(active, onset_clock, nan),
+            phase=torch.where(a1, phase, nan),
+            speed=torch.where(a1, speed, nan),
+            log_posterior=torch.where(a1, log_post, nan),
+            selected=torch.where(active, selected, -1),
+            mean=torch.where(a1, mean[:, 0], nan),
+            std=torch.where(a1, var[:, 0].clamp_min(0).sqrt(), nan),
+            nis=torch.where(active, nis, nan),
             valid_sample=valid,
         )
 
