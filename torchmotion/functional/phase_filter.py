@@ -56,6 +56,11 @@ class PhaseFilterResult(NamedTuple):
     iterations: int
 
 
+def _value(x: Tensor) -> Tensor:
+    """``x`` without its graph (no op when it has none: the iterations are counted in ops)."""
+    return x.detach() if x.requires_grad else x
+
+
 def iekf_phase_update(
     speed: Tensor,
     variance: Tensor,
@@ -142,12 +147,13 @@ def iekf_phase_update(
         step = candidate - v_i
         if safeguard:
             # f(v) = g(v) - v has f(0) >= 0 >= f(v_max): keep the bracket of its root up to date.
-            vd, f = v_i.detach(), step.detach()
+            vd, f = _value(v_i), _value(step)
             lohi = torch.where(f.sign() == sides, vd, lohi)
             lo, hi = lohi.unbind(0)
             inside = (candidate > lo) & (candidate < hi) | (f == 0)
-            w = inside.to(f.dtype)  # weight of the Gauss-Newton step g(v_i) - v_i (0: bisect)
-            if iterations > 1:
+            if iterations == 1:
+                step = torch.where(inside, step, 0.5 * (lo + hi) - vd)  # Gauss-Newton, or bisect
+            else:
                 # Secant on f through the last two iterates (superlinear where Gauss-Newton converges
                 # linearly; the regula-falsi root when it flips sign), written as the relaxed Gauss-Newton
                 # step w (g(v) - v) with w = 1 / (1 - g') detached: at the fixed point the gradient is then
@@ -156,15 +162,14 @@ def iekf_phase_update(
                 w_sec = (vd - v_last) / (f_last - f)
                 secant = vd + w_sec * f
                 use_secant = (secant > lo) & (secant < hi)
-                w = torch.where(use_secant, w_sec, w)
-                inside = inside | use_secant
-            # bisect where neither step stays inside the bracket (cycles cannot persist)
-            step = w * step + torch.where(inside, 0.0, 0.5 * (lo + hi) - vd)
+                w = torch.where(use_secant, w_sec, inside)  # weight of g(v_i) - v_i: 1 (Gauss-Newton), 0
+                # bisect where neither step stays inside the bracket (cycles cannot persist)
+                step = w * step + torch.where(inside | use_secant, 0.0, 0.5 * (lo + hi) - vd)
             f_last, v_last = f, vd
         step = torch.where(done, 0.0, step)
         v_i = v_i + step
         dv = v_prior - v_i
-        done = done | (step.detach().abs() < tol)
+        done = done | (_value(step).abs() < tol)
         if bool(done.all()):
             break
     dv = dv.unsqueeze(-1)

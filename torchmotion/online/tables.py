@@ -140,7 +140,7 @@ class ModelTables(nn.Module):
         of ``s`` when None): one ``index_select`` of both ends and one ``addcmul`` (few ops: hot path)."""
         G = self.grid_size
         x = s.clamp(0.0, 1.0) * (G - 1)
-        i0 = x.detach().floor().clamp_(max=G - 2)
+        i0 = (x.detach() if x.requires_grad else x).floor().clamp_(max=G - 2)
         w = (x - i0).unsqueeze(-1)
         index = i0.long() + (self.grid_offset if model is None else model * G)
         rows = table.index_select(0, index.reshape(-1)).view(*index.shape, table.shape[-1])
