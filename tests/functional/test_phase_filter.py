@@ -172,3 +172,32 @@ def test_safeguard_converges_where_the_plain_iteration_cycles():
     assert inside.sum() > n / 2
     curvature = 1 / (P + Q) + (dm[..., 0] * ratio) ** 2 / r  # Gauss-Newton curvature: grad / curvature is in v units
     assert float((grad / curvature)[inside].abs().max()) < 1e-5
+
+
+def test_secant_safeguard_reaches_the_textbook_fixed_point_with_the_implicit_gradient():
+    """The safeguarded iteration (secant steps) converges to the plain Gauss-Newton fixed point in fewer
+    iterations, and its gradient is that of the fixed point (central difference of converged solutions)."""
+    dtype = torch.float64
+    g = torch.Generator().manual_seed(3)
+    n = 40
+    v = 0.8 + 0.4 * torch.rand(n, 2, generator=g, dtype=dtype)
+    P = 0.002 + 0.02 * torch.rand(n, 2, generator=g, dtype=dtype)
+    t = 0.2 + 1.0 * torch.rand(n, generator=g, dtype=dtype)
+    z = toy_mean((1.1 * t / 1.5).clamp(max=1.0)[:, None].expand(n, 2))[0][:, 0] \
+        + 2 * torch.randn(n, 2, generator=g, dtype=dtype)
+    T, r = torch.tensor([1.5, 2.0], dtype=dtype), torch.tensor([4.0, 9.0], dtype=dtype)
+
+    def solve(Q, safeguard, tol=1e-13):
+        return iekf_phase_update(v, P, t, z, toy_mean, T, r, Q, tol=tol, safeguard=safeguard)
+
+    plain, fast = solve(1e-3, False), solve(1e-3, True)
+    assert (plain.iterations < 200) and (fast.iterations <= plain.iterations)
+    torch.testing.assert_close(fast.speed, plain.speed, atol=1e-10, rtol=0)
+    torch.testing.assert_close(fast.variance, plain.variance, atol=1e-10, rtol=1e-8)
+    # at the default tolerance the secant iteration needs fewer iterations than Gauss-Newton
+    assert solve(1e-3, True, 1e-6).iterations < solve(1e-3, False, 1e-6).iterations
+    Q = torch.tensor(1e-3, dtype=dtype, requires_grad=True)
+    (grad,) = torch.autograd.grad(solve(Q, True).speed.sum(), Q)
+    h = 1e-6
+    numeric = (solve(1e-3 + h, False).speed.sum() - solve(1e-3 - h, False).speed.sum()) / (2 * h)
+    assert float(grad) == pytest.approx(float(numeric), rel=1e-4)
