@@ -160,7 +160,7 @@ def onset_windows(db, fold, outputs, meta, ocfg, tol=30):
             busy_info = (start - int(out["onset"][start]), float(torch.nan_to_num(out["phase"][start], nan=-1).max())) \
                 if busy_from_earlier else None
             rows.append({"label": label, "tag": meta[(stream.subject, stream.trial)][k], "found": det is not None,
-                         "held": meta[(stream.subject, stream.trial, "held")], "busy": busy_from_earlier, "busy_info": busy_info, "T_nom": float(db.models[a].duration) * rate, "dev": dev.tolist(), **res,
+                         "held": meta[(stream.subject, stream.trial, "held")], "busy": busy_from_earlier, "busy_info": busy_info, "T_nom": float(db.models[a].duration) * tables.rate, "dev": dev.tolist(), **res,
                          "r3": r3})
     return rows
 
