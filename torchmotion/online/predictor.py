@@ -275,9 +275,9 @@ class MotionPredictor(nn.Module):
         phase = (speed * elapsed[:, None] / T).clamp(0.0, 1.0)  # (B, M)
         k_target = torch.floor(phase.detach() / cfg.conditioning_every + 1e-9).long().clamp(max=cfg.n_conditioning)
         need = run[:, None] & (n_cond < k_target)
-        last = (count - 1).to(speed.dtype)[:, None]
-        first = torch.maximum(torch.ceil(onset)[:, None], last - self.capacity + 1)
-        while bool(need.any()):
+        while bool(need.any()):  # about one step in ten: the bounds below are only computed then
+            last = (count - 1).to(speed.dtype)[:, None]
+            first = torch.maximum(torch.ceil(onset)[:, None], last - self.capacity + 1)
             # the sample where model a's phase crossed (k * 5 %) under its current speed estimate
             t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / speed.detach().clamp_min(1e-6)
             at = torch.minimum(torch.maximum(onset.detach()[:, None] + (t_k * tb.rate).clamp(max=1e9), first), last)
