@@ -21,7 +21,7 @@ class OnlineConfig:
     Attributes:
         window: ``X``, observations in the onset query (30).
         every: run the onset test every this many valid samples while idle (10).
-        q_deg: ``q``, tolerated mean deviation per joint in degrees; ``r3 = X ||q||^2`` (8).
+        q_deg: ``q``, tolerated mean deviation per joint in degrees; ``r3 = 2 X ||q||^2`` (8; see :meth:`r3`).
         r1_fraction, r2_fraction: ``r1 = r1_fraction X`` (2/3), ``r2 = r2_fraction X`` (24/30).
         onset: ``"dtw"`` (the paper's hard rule) or ``"soft_dtw"`` (differentiable expected onset).
         gamma: soft-DTW temperature (squared degrees), trainable.
@@ -48,8 +48,9 @@ class OnlineConfig:
         end_phase: the motion ends when the selected model's phase reaches this (1.0, within 1e-6).
         max_duration_factor: a motion still running after this many times the selected model's ``T_nom``
             ends (a stream that stops mid-motion, or a phase estimate that stalls short of 1 because the
-            motion ends in a posture the model's mean does not reach, returns to idle). 1.5 covers phase
-            speeds down to 0.67.
+            motion ends in a posture the model's mean does not reach, returns to idle). 1.25 covers phase
+            speeds down to 0.8 (the study's speeds have a standard deviation of 0.062); 1.5 kept a pick-up
+            whose phase stalled at 0.93 running into the put-down that followed it, which was then missed.
         grid_size: phase-grid points of the interpolation tables (hot path, linear interpolation).
     """
 
@@ -79,7 +80,7 @@ class OnlineConfig:
     max_intent_obs: int = 30
     horizon: float = 0.25
     end_phase: float = 1.0
-    max_duration_factor: float = 1.5
+    max_duration_factor: float = 1.25
     grid_size: int = 1001
 
     def __post_init__(self) -> None:
@@ -113,8 +114,15 @@ class OnlineConfig:
         return self.r2_fraction * self.window
 
     def r3(self, n_joints: int) -> float:
-        """``r3 = X ||q||^2`` with ``q`` = ``q_deg`` for each of ``n_joints`` joints."""
-        return self.window * n_joints * self.q_deg**2
+        """``r3 = 2 X ||q||^2`` with ``q`` = ``q_deg`` for each of ``n_joints`` joints.
+
+        The study writes ``r3 = X ||q||^2`` and says it "models an average difference of 8 deg ... at every time
+        step". Its DTW (symmetric2) weights every diagonal step twice, so a constant deviation ``q`` over ``X``
+        matched samples costs ``(2X - 1) ||q||^2``: with ``X ||q||^2`` the rule tolerated only 5.7 deg and
+        missed 13 % of the paper-like onsets, all put-down motions (benchmarks/diagnose_gaps.py,
+        reports/paper/DIAGNOSIS.md). The factor 2 keeps the stated meaning of ``q``.
+        """
+        return 2.0 * self.window * n_joints * self.q_deg**2
 
     @property
     def n_conditioning(self) -> int:
