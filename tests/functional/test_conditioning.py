@@ -6,22 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from tests.functional.gaussian_problems import BATCH_SHAPES
+from tests.functional.gaussian_problems import random_problem as _problem
 from tests.models._data import one_thread  # noqa: F401  (autouse: single-threaded LAPACK)
 from torchmotion.functional import condition
-
-BATCH_SHAPES = [(), (4,), (3, 2)]
-
-
-def _problem(batch, T, D, m, dtype=torch.float64, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    H = torch.randn(*batch, T, D, m, generator=g, dtype=dtype)
-    b = torch.randn(*batch, T, D, generator=g, dtype=dtype)
-    mu = torch.randn(*batch, m, generator=g, dtype=dtype)
-    A = torch.randn(*batch, m, m, generator=g, dtype=dtype)
-    Sigma = A @ A.mT / m + 0.1 * torch.eye(m, dtype=dtype)
-    noise = torch.rand(*batch, D, generator=g, dtype=dtype) + 0.2
-    y = torch.randn(*batch, T, D, generator=g, dtype=dtype)
-    return mu, Sigma, H, b, noise, y
 
 
 def _joint_condition(mu, Sigma, H, b, noise, y):
@@ -94,8 +82,9 @@ def test_joseph_form_stays_psd_in_float32():
     assert bool((torch.linalg.eigvalsh(S_c.double()) > -1e-5).all())
 
 
-def test_condition_gradcheck():
-    mu, Sigma, H, b, noise, y = _problem((2,), 2, 2, 3)
+def _check_condition_gradients(T, D, m, second_order_output):
+    """gradcheck of every output, gradgradcheck of one, wrt (mu, chol(Sigma), H, noise, y), float64."""
+    mu, Sigma, H, b, noise, y = _problem((2,), T, D, m)
     A = torch.linalg.cholesky(Sigma)
     inputs = tuple(t.clone().requires_grad_() for t in (mu, A, H, noise, y))
 
@@ -103,8 +92,12 @@ def test_condition_gradcheck():
         return condition(mu, A @ A.mT, H, b, noise, y, process_noise=0.01)
 
     assert torch.autograd.gradcheck(f, inputs)
-    assert torch.autograd.gradgradcheck(lambda noise, y: f(inputs[0], inputs[1], inputs[2], noise, y)[0],
-                                        (inputs[3], inputs[4]))
+    assert torch.autograd.gradgradcheck(
+        lambda noise, y: f(inputs[0], inputs[1], inputs[2], noise, y)[second_order_output], (inputs[3], inputs[4]))
+
+
+def test_condition_gradcheck():
+    _check_condition_gradients(2, 2, 3, second_order_output=0)
 
 
 def test_condition_shape_errors():
@@ -163,16 +156,7 @@ def test_single_scalar_update_float32_and_gradcheck():
     assert torch.equal(S_c, S_c.mT)
     assert bool((torch.linalg.eigvalsh(S_c.double()) > -1e-5).all())
 
-    mu, Sigma, H, b, noise, y = _problem((2,), 1, 1, 3)
-    A = torch.linalg.cholesky(Sigma)
-    inputs = tuple(t.clone().requires_grad_() for t in (mu, A, H, noise, y))
-
-    def f(mu, A, H, noise, y):
-        return condition(mu, A @ A.mT, H, b, noise, y, process_noise=0.01)
-
-    assert torch.autograd.gradcheck(f, inputs)
-    assert torch.autograd.gradgradcheck(lambda noise, y: f(inputs[0], inputs[1], inputs[2], noise, y)[1],
-                                        (inputs[3], inputs[4]))
+    _check_condition_gradients(1, 1, 3, second_order_output=1)
 
 
 def test_noise_with_extra_batch_dimensions_broadcasts():

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from tests.models._data import one_thread  # noqa: F401  (autouse: single-threaded LAPACK)
+from tests.functional.gaussian_problems import BATCH_SHAPES, random_problem
 from torchmotion import settings
 from torchmotion.functional import (
     NotPSDError,
@@ -20,18 +21,8 @@ from torchmotion.functional import (
     psd_safe_cholesky,
 )
 
-BATCH_SHAPES = [(), (4,), (3, 2)]
-
-
 def _problem(batch, T, D, m, dtype=torch.float64, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    H = torch.randn(*batch, T, D, m, generator=g, dtype=dtype)
-    b = torch.randn(*batch, T, D, generator=g, dtype=dtype)
-    mu = torch.randn(*batch, m, generator=g, dtype=dtype)
-    A = torch.randn(*batch, m, m, generator=g, dtype=dtype)
-    Sigma = A @ A.mT / m + 0.1 * torch.eye(m, dtype=dtype)
-    noise = torch.rand(*batch, D, generator=g, dtype=dtype) + 0.2
-    y = torch.randn(*batch, T, D, generator=g, dtype=dtype) * 2
+    mu, Sigma, H, b, noise, y = random_problem(batch, T, D, m, dtype, seed, y_scale=2.0)
     return H, b, mu, Sigma, noise, y
 
 

@@ -1,0 +1,24 @@
+"""Random linear-Gaussian problems shared by the gaussian and conditioning tests."""
+
+from __future__ import annotations
+
+import torch
+
+BATCH_SHAPES = [(), (4,), (3, 2)]
+
+
+def random_problem(batch, T, D, m, dtype=torch.float64, seed=0, y_scale=1.0):
+    """``(mu, Sigma, H, b, noise, y)`` of a random model ``y = H x + b + eps`` with a well-conditioned prior.
+
+    Shape:
+        mu (*batch, m); Sigma (*batch, m, m); H (*batch, T, D, m); b, y (*batch, T, D); noise (*batch, D).
+    """
+    g = torch.Generator().manual_seed(seed)
+    H = torch.randn(*batch, T, D, m, generator=g, dtype=dtype)
+    b = torch.randn(*batch, T, D, generator=g, dtype=dtype)
+    mu = torch.randn(*batch, m, generator=g, dtype=dtype)
+    A = torch.randn(*batch, m, m, generator=g, dtype=dtype)
+    Sigma = A @ A.mT / m + 0.1 * torch.eye(m, dtype=dtype)
+    noise = torch.rand(*batch, D, generator=g, dtype=dtype) + 0.2
+    y = torch.randn(*batch, T, D, generator=g, dtype=dtype) * y_scale
+    return mu, Sigma, H, b, noise, y
