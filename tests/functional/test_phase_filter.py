@@ -201,3 +201,54 @@ def test_secant_safeguard_reaches_the_textbook_fixed_point_with_the_implicit_gra
     h = 1e-6
     numeric = (solve(1e-3 + h, False).speed.sum() - solve(1e-3 - h, False).speed.sum()) / (2 * h)
     assert float(grad) == pytest.approx(float(numeric), rel=1e-4)
+
+
+def table_mean(G: int = 101):
+    """``toy_mean`` as a piecewise-linear table on G grid points (values and exact derivatives interpolated,
+    like the predictor's tables); with ``slopes=True`` it also returns the cell slopes of both interpolants."""
+    grid = torch.linspace(0, 1, G, dtype=torch.float64)
+    m, dm = toy_mean(grid[:, None].expand(G, 2))  # (G, M, D)
+
+    def fn(s, slopes=False):
+        x = s.clamp(0, 1) * (G - 1)
+        i0 = x.detach().floor().clamp(max=G - 2).long()
+        w = (x - i0).unsqueeze(-1)
+        idx = torch.arange(2).expand_as(i0)
+        m0, m1, d0, d1 = m[i0, idx], m[i0 + 1, idx], dm[i0, idx], dm[i0 + 1, idx]
+        out = (m0 + w * (m1 - m0), d0 + w * (d1 - d0))
+        return out + ((m1 - m0) * (G - 1), (d1 - d0) * (G - 1)) if slopes else out
+    return fn
+
+
+def test_newton_steps_reach_the_gauss_newton_fixed_point_with_the_implicit_gradient():
+    """A mean function that returns its exact slopes gets Newton steps: the same fixed point as plain Gauss-Newton
+    (1e-10) in fewer iterations, a clipped fixed point at s = 1 reached exactly, and the implicit gradient."""
+    dtype = torch.float64
+    g = torch.Generator().manual_seed(3)
+    n = 40
+    v = 0.8 + 0.4 * torch.rand(n, 2, generator=g, dtype=dtype)
+    P = 0.002 + 0.02 * torch.rand(n, 2, generator=g, dtype=dtype)
+    t = 0.2 + 1.0 * torch.rand(n, generator=g, dtype=dtype)
+    z = toy_mean((1.1 * t / 1.5).clamp(max=1.0)[:, None].expand(n, 2))[0][:, 0] \
+        + 2 * torch.randn(n, 2, generator=g, dtype=dtype)
+    v[-1], t[-1], z[-1] = 1.3, 1.4, torch.tensor([-10.0, 5.0], dtype=dtype)  # pushed past s = 1: clipped
+    T, r = torch.tensor([1.5, 2.0], dtype=dtype), torch.tensor([4.0, 9.0], dtype=dtype)
+    fn = table_mean()
+    newton_fn = lambda s: fn(s, slopes=True)  # noqa: E731
+
+    def solve(Q, mean_fn, safeguard=True, tol=1e-13):
+        return iekf_phase_update(v, P, t, z, mean_fn, T, r, Q, tol=tol, safeguard=safeguard)
+
+    plain, newton = solve(1e-3, fn, False), solve(1e-3, newton_fn)
+    assert plain.iterations < 200 and newton.iterations < plain.iterations
+    torch.testing.assert_close(newton.speed, plain.speed, atol=1e-10, rtol=0)
+    torch.testing.assert_close(newton.variance, plain.variance, atol=1e-10, rtol=1e-8)
+    v_max = 1.0 / (t[-1] / T)  # as the filter computes it
+    assert float(newton.phase[-1, 0]) == 1.0 and float(newton.speed[-1, 0]) <= float(v_max[0])
+    # at the default tolerance Newton needs fewer iterations than the secant safeguard
+    assert solve(1e-3, newton_fn, tol=1e-6).iterations < solve(1e-3, fn, tol=1e-6).iterations
+    Q = torch.tensor(1e-3, dtype=dtype, requires_grad=True)
+    (grad,) = torch.autograd.grad(solve(Q, newton_fn).speed.sum(), Q)
+    h = 1e-6
+    numeric = (solve(1e-3 + h, fn, False).speed.sum() - solve(1e-3 - h, fn, False).speed.sum()) / (2 * h)
+    assert float(grad) == pytest.approx(float(numeric), rel=1e-4)

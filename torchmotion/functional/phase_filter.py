@@ -125,6 +125,40 @@ def iekf_phase_update(
     obs = observation.unsqueeze(-2)  # (*B, 1, D) against (*B, M, D)
     ratio_u = ratio.unsqueeze(-1)
 
+    first = mean_fn(v_prior * ratio)
+    if safeguard and len(first) == 4:  # the mean function gives its exact slopes: Newton steps
+        v_i, dv, iterations = _newton_iterations(v_prior, p_prior, ratio, v_max, obs, noise_variance, mean_fn, first,
+                                                 tol, max_iter)
+    else:
+        v_i, dv, iterations = _gauss_newton_iterations(v_prior, p_prior, ratio, v_max, obs, noise_variance, mean_fn,
+                                                       first, tol, max_iter, safeguard)
+    dv = dv.unsqueeze(-1)
+
+    # Covariance with the Jacobian at the final estimate.
+    mean, dmean = mean_fn(v_i * ratio)[:2]
+    jac = dmean * ratio_u
+    innovation = obs - mean - jac * dv
+    jj = (jac * jac).sum(-1)
+    jnu = (jac * innovation).sum(-1)
+    denom = noise_variance + p_prior * jj
+    v_unc = v_prior + p_prior * jnu / denom
+    # Projected gain (Simon & Chia): the minimum-trace gain subject to K nu = v_clip - v^- is
+    # K_p = K - (K nu - delta) nu^T S^-1 / (nu^T S^-1 nu); its Joseph-form covariance is the optimal
+    # one plus (v_clip - v_unc)^2 / (nu^T S^-1 nu). With S = r I + P J J^T everything stays scalar.
+    nn_ = (innovation * innovation).sum(-1)
+    nu_s_nu = (nn_ - p_prior * jnu**2 / denom) / noise_variance
+    excess = torch.minimum(torch.maximum(v_unc, torch.zeros_like(v_unc)), v_max) - v_unc
+    clipped = (excess != 0) & (nu_s_nu > tiny)
+    correction = torch.where(clipped, excess**2 / torch.where(clipped, nu_s_nu, torch.ones_like(nu_s_nu)),
+                             torch.zeros_like(nu_s_nu))
+    p_post = p_prior * noise_variance / denom + correction
+    return PhaseFilterResult(v_i, p_post, (v_i * ratio).clamp(0.0, 1.0), iterations)
+
+
+def _gauss_newton_iterations(v_prior, p_prior, ratio, v_max, obs, noise_variance, mean_fn, first, tol, max_iter,
+                             safeguard):
+    """Gauss-Newton iterations of the IEKF (secant/bisection safeguard); ``first`` is ``mean_fn`` at ``v^-``."""
+    ratio_u = ratio.unsqueeze(-1)
     v_i = v_prior
     zero = torch.zeros_like(v_prior)
     # bracket [lo, hi] of the root of f(v) = g(v) - v, stacked so that one `where` updates both ends
@@ -137,7 +171,7 @@ def iekf_phase_update(
     dv = zero  # v^- - v_i
     iterations = 0
     for iterations in range(1, max_iter + 1):
-        mean, dmean = mean_fn(v_i * ratio)
+        mean, dmean = first if iterations == 1 else mean_fn(v_i * ratio)[:2]
         jac = dmean * ratio_u
         # IEKF update linearised at v_i: v^- + K (z - h(v_i) - J (v^- - v_i))
         jj = torch.linalg.vecdot(jac, jac)
@@ -172,24 +206,57 @@ def iekf_phase_update(
         done = done | (_value(step).abs() < tol)
         if bool(done.all()):
             break
-    dv = dv.unsqueeze(-1)
+    return v_i, dv, iterations
 
-    # Covariance with the Jacobian at the final estimate.
-    mean, dmean = mean_fn(v_i * ratio)
-    jac = dmean * ratio_u
-    innovation = obs - mean - jac * dv
-    jj = (jac * jac).sum(-1)
-    jnu = (jac * innovation).sum(-1)
-    denom = noise_variance + p_prior * jj
-    v_unc = v_prior + p_prior * jnu / denom
-    # Projected gain (Simon & Chia): the minimum-trace gain subject to K nu = v_clip - v^- is
-    # K_p = K - (K nu - delta) nu^T S^-1 / (nu^T S^-1 nu); its Joseph-form covariance is the optimal
-    # one plus (v_clip - v_unc)^2 / (nu^T S^-1 nu). With S = r I + P J J^T everything stays scalar.
-    nn_ = (innovation * innovation).sum(-1)
-    nu_s_nu = (nn_ - p_prior * jnu**2 / denom) / noise_variance
-    excess = torch.minimum(torch.maximum(v_unc, torch.zeros_like(v_unc)), v_max) - v_unc
-    clipped = (excess != 0) & (nu_s_nu > tiny)
-    correction = torch.where(clipped, excess**2 / torch.where(clipped, nu_s_nu, torch.ones_like(nu_s_nu)),
-                             torch.zeros_like(nu_s_nu))
-    p_post = p_prior * noise_variance / denom + correction
-    return PhaseFilterResult(v_i, p_post, (v_i * ratio).clamp(0.0, 1.0), iterations)
+
+def _newton_iterations(v_prior, p_prior, ratio, v_max, obs, r, mean_fn, first, tol, max_iter):
+    """Newton's method on the stationarity condition of the MAP objective, inside a bracket.
+
+    The fixed points of the Gauss-Newton map ``g`` are the roots of ``F(v) = r (v^- - v) + P J(v)^T (z - m(v))``
+    (``g(v) - v = F / (r + P |J|^2)``), so Newton on ``F`` converges to the same fixed point, quadratically: with
+    the exact slopes ``dm/ds`` and ``dm'/ds`` of the mean function (for a piecewise-linear table, those of the
+    cell), ``F' = -r + P c^2 (dm'/ds . (z - m) - m' . dm/ds)`` with ``c = t_n / T_nom``. The Newton step is written
+    as the relaxed Gauss-Newton step ``w (g(v) - v)``, ``w = (r + P |J|^2) / -F'`` detached (``1 / (1 - g')``, so at
+    the fixed point the gradient is the implicit one), ``w = 1`` where ``g`` is clipped (``g' = 0``). A step that
+    leaves the open bracket of the root bisects it. The bracket starts at ``(0, v_max + ulp)``: the clipped fixed
+    point ``v = v_max`` (phase 1, the end of a motion) is reached by its step instead of ~20 bisections, while
+    ``v = 0`` stays excluded as in the Gauss-Newton iteration (bisection only: a motion has not stopped).
+    """
+    pc = p_prior * ratio  # P c
+    pc2 = pc * ratio  # P c^2
+    zero = torch.zeros_like(v_prior)
+    one = torch.ones((), dtype=v_prior.dtype, device=v_prior.device)
+    half = torch.full((), 0.5, dtype=v_prior.dtype, device=v_prior.device)
+    v_max = _value(v_max).expand_as(v_prior)
+    lo, hi = zero, torch.nextafter(v_max, v_max + 1)
+    done = torch.zeros(v_prior.shape, dtype=torch.bool, device=v_prior.device)
+    v_i, dv, out = v_prior, zero, first
+    iterations = 0
+    for iterations in range(1, max_iter + 1):
+        mean, dmean, slope, dslope = out
+        e = obs - mean
+        pjj = pc2 * (dmean * dmean).sum(-1)
+        denom = r + pjj
+        v_unc = v_i + (r * dv + pc * (dmean * e).sum(-1)) / denom
+        candidate = torch.clamp(v_unc, zero, v_max)  # the Gauss-Newton iterate g(v_i)
+        step = candidate - v_i
+        vd, f = _value(v_i), _value(step)
+        lo = torch.where(f > 0, vd, lo)
+        hi = torch.where(f < 0, vd, hi)
+        curvature = (dslope * e).sum(-1) - (dmean * slope).sum(-1)
+        w = torch.where(candidate == v_unc, _value(denom / (r - pc2 * curvature)), one)
+        proposal = vd + w * f
+        # inside the bracket (inf/NaN weights fail the test), or a step below the resolution of v (then vd is
+        # an end of the bracket)
+        ok = (proposal > lo) & (proposal < hi) | (proposal == vd)
+        step = torch.where(ok, w * step, half * (lo + hi) - vd)
+        step = torch.where(done, zero, step)
+        v_i = v_i + step
+        dv = v_prior - v_i
+        done = done | (_value(step).abs() < tol)
+        if bool(done.all()):
+            break
+        out = mean_fn(v_i * ratio)
+    # a bisection of the widened bracket may land within one ulp outside [0, v_max]
+    v_i = torch.minimum(torch.maximum(v_i, zero), v_max)
+    return v_i, v_prior - v_i, iterations

@@ -26,10 +26,8 @@ def mean_function(tables: ModelTables, selected: Tensor | None = None, mu: Tenso
     """
     D = tables.n_joints
     if selected is None:
-        def fn(s: Tensor):
-            md = tables.interp_mean(s)
-            return md[..., :D], md[..., D:]
-        return fn
+        # with the slopes of the interpolants: the IEKF takes Newton steps (see iekf_phase_update)
+        return tables.interp_mean_slopes
     delta = (mu - tables.prior_mean[selected]).unsqueeze(-1)  # (B, m, 1)
     onehot = torch.nn.functional.one_hot(selected, tables.n_models).to(mu.dtype).unsqueeze(-1)  # (B, M, 1)
 
@@ -69,7 +67,7 @@ def estimate_phase(
     t = ((clk.to(y.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)
     # MHE wants (L, B, M) phases: move the horizon to the front as an extra batch axis.
     def fn(s: Tensor):  # s (B, L, M)
-        m, dm = mean_fn(s.transpose(0, 1))
+        m, dm = mean_fn(s.transpose(0, 1))[:2]
         return m.transpose(0, 1), dm.transpose(0, 1)
     prior_var = variance + process_noise
     v = mhe_phase_speed(t, obs, mask, fn, tables.duration, noise_var, speed, prior_var)

@@ -105,6 +105,9 @@ class ModelTables(nn.Module):
         # first row of each model's tables (model a's rows are a * G ... a * G + G - 1)
         self.register_buffer("grid_offset", torch.arange(M) * G, persistent=False)
         self.register_buffer("mean", self._with_slopes(mean))
+        # the IEKF's Newton steps also need the exact slope of the interpolated m and m' in each cell (per unit s)
+        self.register_buffer("mean_slopes", torch.cat([self.mean, self.mean[:, 2 * D:] * (G - 1)], -1),
+                             persistent=False)
         # for the intent: [H mu + b | H L] (the prior's Woodbury factor), interpolated like the rest
         scale_tril = psd_safe_cholesky(cov)
         self.register_buffer("prior_factor", self._with_slopes(torch.cat(
@@ -140,12 +143,25 @@ class ModelTables(nn.Module):
         of ``s`` when None): one ``index_select`` of both ends and one ``addcmul`` (few ops: hot path)."""
         G = self.grid_size
         x = s.clamp(0.0, 1.0) * (G - 1)
-        i0 = (x.detach() if x.requires_grad else x).floor().clamp_(max=G - 2)
+        i0 = x.long().clamp_(max=G - 2)  # floor: x >= 0
         w = (x - i0).unsqueeze(-1)
-        index = i0.long() + (self.grid_offset if model is None else model * G)
-        rows = table.index_select(0, index.reshape(-1)).view(*index.shape, table.shape[-1])
+        rows = torch.nn.functional.embedding(i0 + (self.grid_offset if model is None else model * G), table)
         half = table.shape[-1] // 2
         return torch.addcmul(rows[..., :half], w, rows[..., half:])
+
+    def interp_mean_slopes(self, s: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``m(s)``, ``m'(s)`` of every model at its own phase (as :meth:`interp_mean`) and the exact slopes
+        ``dm/ds``, ``dm'/ds`` of these piecewise-linear interpolants (the IEKF's Newton steps).
+
+        Shape:
+            s: (*B, M) -> four (*B, M, D).
+        """
+        G, D = self.grid_size, self.n_joints
+        x = s.clamp(0.0, 1.0) * (G - 1)
+        i0 = x.long().clamp_(max=G - 2)
+        rows = torch.nn.functional.embedding(i0 + self.grid_offset, self.mean_slopes)
+        md = torch.addcmul(rows[..., : 2 * D], (x - i0).unsqueeze(-1), rows[..., 2 * D : 4 * D])
+        return md[..., :D], md[..., D:], rows[..., 4 * D : 5 * D], rows[..., 5 * D :]
 
     def interp_mean(self, s: Tensor) -> Tensor:
         """Prior mean ``m(s)`` and ``m'(s)`` of every model at its own phase.
