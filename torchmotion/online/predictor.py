@@ -77,6 +77,7 @@ class MotionPredictor(nn.Module):
         self.log_initial_variance = _log_param(cfg.initial_variance, dtype)
         T = self.tables.duration
         self.capacity = int(math.ceil(cfg.max_duration_factor * float(T.max()) * self.rate)) + cfg.window + 2
+        self.register_buffer("_slots", torch.arange(self.capacity), persistent=False)  # ring-buffer slot numbers
 
     # ----- parameters (positive through exp) -------------------------------------------------------------
     @property
@@ -160,13 +161,19 @@ class MotionPredictor(nn.Module):
         tb, cfg = self.tables, self.config
         B, C = y.shape[0], self.capacity
         valid = torch.isfinite(y).all(-1)
-        y = torch.where(valid[:, None], y, torch.zeros_like(y))
         index = state.count  # count index of this sample (when valid)
-        slot = torch.arange(C, device=y.device) == torch.remainder(index, C)[:, None]
-        write = slot & valid[:, None]
-        buffer = torch.where(write[..., None], y[:, None, :], state.buffer)
-        buffer_clock = torch.where(write, state.clock[:, None], state.buffer_clock)
-        count = state.count + valid.long()
+        every_valid = bool(valid.all())
+        if every_valid:  # the usual case: one out-of-place write per buffer, no masks
+            at = (torch.arange(B, device=y.device), torch.remainder(index, C))
+            buffer = torch.index_put(state.buffer, at, y)
+            buffer_clock = torch.index_put(state.buffer_clock, at, state.clock)
+            count = index + 1
+        else:
+            y = torch.where(valid[:, None], y, torch.zeros_like(y))
+            write = (self._slots == torch.remainder(index, C)[:, None]) & valid[:, None]
+            buffer = torch.where(write[..., None], y[:, None, :], state.buffer)
+            buffer_clock = torch.where(write, state.clock[:, None], state.buffer_clock)
+            count = state.count + valid.long()
         clock = state.clock + 1
         gamma = self.gamma if cfg.onset == "soft_dtw" else None
 
@@ -212,20 +219,23 @@ class MotionPredictor(nn.Module):
         run = active & valid
         ended = torch.zeros_like(valid)
         elapsed = ((state.clock.to(y.dtype) - onset_clock) / tb.rate).clamp_min(0.0)
+        phase = None
         if bool(run.any()):
             carried = (speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)
             inputs = (y, elapsed, buffer, buffer_clock, count, onset, onset_clock)
-            sub = self._compact(run)
-            if sub is None:
-                carried = self._motion(run, *carried[:-1], *inputs)
+            every_run = bool(run.all())
+            sub = None if every_run else self._compact(run)
+            if every_run:  # no stream to leave untouched: no masks (exactly what the masks would select)
+                *carried, phase = self._motion(None, *carried[:-1], *inputs)
+            elif sub is None:
+                carried = self._motion(run, *carried[:-1], *inputs)[:-1]
             else:  # only the streams inside a motion (identical results, work in proportion)
-                new = self._motion(torch.ones_like(sub, dtype=torch.bool),
-                                   *(x.index_select(0, sub) for x in carried[:-1]),
+                new = self._motion(None, *(x.index_select(0, sub) for x in carried[:-1]),
                                    *(x.index_select(0, sub) for x in inputs))
                 carried = tuple(x.index_copy(0, sub, n) for x, n in zip(carried, new))
             speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended = carried
         out = self._output(valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu,
-                           Sigma, nis)
+                           Sigma, nis, phase)
         min_start = torch.where(ended, count, state.min_start)
         if bool(ended.any()):  # later matches must start after this motion
             rows, row_start = reset_rows(cfg, rows, row_start, ended)
@@ -237,45 +247,58 @@ class MotionPredictor(nn.Module):
     @staticmethod
     def _compact(mask: Tensor) -> Tensor | None:
         """Indices of the streams in ``mask`` when they are few enough to be worth gathering, else None."""
-        n, B = int(mask.sum()), mask.shape[0]
-        if B == 1 or n > 0.75 * B:
+        B = mask.shape[0]
+        if B == 1:
+            return None
+        if int(mask.sum()) > 0.75 * B:
             return None
         return torch.nonzero(mask).flatten()
 
     def _motion(self, run, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, y, elapsed, buffer,
                 buffer_clock, count, onset, onset_clock):
-        """Phase speed, intent, conditioning and the end test of the streams in ``run``."""
+        """Phase speed, intent, conditioning and the end test of the streams in ``run`` (all when None).
+
+        Returns the new ``(speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)`` and the phase.
+        """
         tb, cfg = self.tables, self.config
-        noise_var = tb.sigma_avg**2 * self.noise_scale
+        noise_var = tb.sigma_avg_sq * self.noise_scale
         fn = mean_function(tb, selected, self._selected(mu, Sigma, selected)[0]) \
             if cfg.phase_uses_conditioned_mean else mean_function(tb)
         v_new, p_new = estimate_phase(tb, cfg, speed, variance, elapsed, y, fn, self.process_noise, noise_var,
                                       buffer, buffer_clock, count, onset, onset_clock)
-        r1 = run[:, None]
-        speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
+        if run is None:
+            speed, variance = v_new, p_new
+        else:
+            r1 = run[:, None]
+            speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
         lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock)
-        log_post = torch.where(r1, lp, log_post)
-        selected = torch.where(run, log_post.argmax(-1), selected)
-        mu, Sigma, n_cond, nis = self._conditioning(run, speed, mu, Sigma, n_cond, nis, elapsed, buffer,
+        if run is None:
+            log_post, selected = lp, lp.argmax(-1)
+        else:
+            log_post = torch.where(r1, lp, log_post)
+            selected = torch.where(run, log_post.argmax(-1), selected)
+        phase = self._phase(speed, elapsed)
+        mu, Sigma, n_cond, nis = self._conditioning(run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
                                                     buffer_clock, count, onset, onset_clock)
-        phase_sel = self._phase(speed, elapsed).gather(-1, selected[:, None])[:, 0]
+        phase_sel = phase.gather(-1, selected[:, None])[:, 0]
         timeout = elapsed > cfg.max_duration_factor * tb.duration[selected]
-        ended = run & ((phase_sel >= cfg.end_phase - 1e-6) | timeout)
-        return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended
+        ended = (phase_sel >= cfg.end_phase - 1e-6) | timeout
+        if run is not None:
+            ended = run & ended
+        return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended, phase
 
     def _phase(self, speed: Tensor, elapsed: Tensor) -> Tensor:
         return (speed * elapsed[:, None] / self.tables.duration).clamp(0.0, 1.0)
 
-    def _conditioning(self, run, speed, mu, Sigma, n_cond, nis, elapsed, buffer, buffer_clock, count, onset,
+    def _conditioning(self, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer, buffer_clock, count, onset,
                       onset_clock):
         """Condition every model on each multiple of 5 % of its own progress crossed since the last step."""
         tb, cfg = self.tables, self.config
-        rho_sq = self.conditioning_noise
         T = tb.duration
-        phase = (speed * elapsed[:, None] / T).clamp(0.0, 1.0)  # (B, M)
         k_target = torch.floor(phase.detach() / cfg.conditioning_every + 1e-9).long().clamp(max=cfg.n_conditioning)
-        need = run[:, None] & (n_cond < k_target)
+        need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
         while bool(need.any()):  # about one step in ten: the bounds below are only computed then
+            rho_sq = self.conditioning_noise
             last = (count - 1).to(speed.dtype)[:, None]
             first = torch.maximum(torch.ceil(onset)[:, None], last - self.capacity + 1)
             # the sample where model a's phase crossed (k * 5 %) under its current speed estimate
@@ -287,42 +310,62 @@ class MotionPredictor(nn.Module):
             mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
             nis = torch.where(need, nis_k, nis)
             n_cond = n_cond + need.long()
-            need = run[:, None] & (n_cond < k_target)
+            need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
         return mu, Sigma, n_cond, nis
 
     def _output(self, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu, Sigma,
-                nis) -> StepOutput:
+                nis, phase=None) -> StepOutput:
+        """The step's output; ``phase`` is the per-model phase when the motion stage computed it for all streams."""
         tb = self.tables
         nan = float("nan")
-        a1 = active[:, None]
-        phase = self._phase(speed, elapsed)
+        B, M, D = active.shape[0], tb.n_models, tb.n_joints
+        if not bool(active.any()):  # every stream idle: nothing to predict
+            f = dict(dtype=speed.dtype, device=speed.device)
+            return StepOutput(
+                active=active, detected=detected, ended=ended,
+                onset=torch.full((B,), -1, dtype=torch.long, device=speed.device),
+                onset_time=torch.full((B,), nan, **f), phase=torch.full((B, M), nan, **f),
+                speed=torch.full((B, M), nan, **f), log_posterior=torch.full((B, M), nan, **f),
+                selected=torch.full((B,), -1, dtype=torch.long, device=speed.device),
+                mean=torch.full((B, D), nan, **f), std=torch.full((B, D), nan, **f), nis=torch.full((B,), nan, **f),
+                valid_sample=valid,
+            )
+        phase = self._phase(speed, elapsed) if phase is None else phase
         v_sel = speed.gather(-1, selected[:, None])[:, 0]
         s_f = (v_sel * (elapsed + self.config.horizon) / tb.duration[selected]).clamp(0.0, 1.0)
         mu_sel, Sigma_sel = self._selected(mu, Sigma, selected)
         mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f[:, None])
         nis = nis.gather(-1, selected[:, None])[:, 0]
+        onset = torch.round(onset_clock).long()
+        std = var[:, 0].clamp_min(0).sqrt()
+        if bool(active.all()):  # every stream inside a motion: the masks below would select everything
+            return StepOutput(active, detected, ended, onset, onset_clock, phase, speed, log_post, selected,
+                              mean[:, 0], std, nis, valid)
+        a1 = active[:, None]
         # where with a scalar: one op per field instead of where + full_like
         return StepOutput(
             active=active,
             detected=detected,
             ended=ended,
-            onset=torch.where(active, torch.round(onset_clock).long(), -1),
+            onset=torch.where(active, onset, -1),
             onset_time=torch.where(active, onset_clock, nan),
             phase=torch.where(a1, phase, nan),
             speed=torch.where(a1, speed, nan),
             log_posterior=torch.where(a1, log_post, nan),
             selected=torch.where(active, selected, -1),
             mean=torch.where(a1, mean[:, 0], nan),
-            std=torch.where(a1, var[:, 0].clamp_min(0).sqrt(), nan),
+            std=torch.where(a1, std, nan),
             nis=torch.where(active, nis, nan),
             valid_sample=valid,
         )
 
     @staticmethod
     def _selected(mu: Tensor, Sigma: Tensor, selected: Tensor) -> tuple[Tensor, Tensor]:
-        idx = selected.view(-1, 1, 1)
-        mu_sel = mu.gather(1, idx.expand(-1, 1, mu.shape[-1]))[:, 0]
-        Sigma_sel = Sigma.gather(1, idx.unsqueeze(-1).expand(-1, 1, *Sigma.shape[-2:]))[:, 0]
+        """``mu``, ``Sigma`` of each stream's selected model (one row gather each)."""
+        B, M, m = mu.shape
+        flat = selected if B == 1 else selected + torch.arange(B, device=selected.device) * M
+        mu_sel = torch.nn.functional.embedding(flat, mu.reshape(B * M, m))
+        Sigma_sel = torch.nn.functional.embedding(flat, Sigma.reshape(B * M, m * m)).view(B, m, m)
         return mu_sel, Sigma_sel
 
     # ----- whole recordings and predictions --------------------------------------------------------------------
