@@ -242,3 +242,123 @@ def test_every_update_form_passes_gradcheck(T, D, m):
     assert torch.autograd.gradcheck(f, inputs)
     assert torch.autograd.gradgradcheck(lambda A, y: f(inputs[0], A, inputs[2], inputs[3], y)[1],
                                         (inputs[1], inputs[4]))
+
+
+def _kron_problem(batch, T, D, K, dtype=torch.float64, seed=0):
+    """A random problem whose basis is ``H(s_t) = I_D (x) phi_t^T``: ``(mu, Sigma, phi, noise, y)`` and the dense
+    ``H`` written out block by block (the independent reference)."""
+    mu, Sigma, _, _, noise, y = _problem(batch, T, D, D * K, dtype=dtype, seed=seed)
+    g = torch.Generator().manual_seed(seed + 100)
+    phi = torch.rand(*batch, T, K, generator=g, dtype=dtype) + 0.1
+    phi = phi / phi.sum(-1, keepdim=True)
+    H = torch.zeros(*batch, T, D, D * K, dtype=dtype)
+    for d in range(D):
+        H[..., d, d * K:(d + 1) * K] = phi
+    return mu, Sigma, phi, noise, y, H
+
+
+# (T, D, K): T*D < m (the joint form, one scalar, one time step, several), T*D >= m (the information form)
+KRON_SIZES = [(1, 2, 4), (1, 1, 3), (4, 2, 5), (3, 2, 3), (2, 3, 2), (6, 2, 4)]
+
+
+@pytest.mark.parametrize("T,D,K", KRON_SIZES)
+@pytest.mark.parametrize("batch", BATCH_SHAPES)
+def test_kron_conditioning_equals_joint_gaussian(batch, T, D, K):
+    """condition_kron, with and without cached tables, against brute force on the dense H, with process noise."""
+    from torchmotion.functional.conditioning import condition_kron, kron_tables
+
+    mu, Sigma, phi, noise, y, H = _kron_problem(batch, T, D, K, seed=T + 10 * D + 100 * K)
+    m, q = D * K, 0.05
+    P = Sigma + q * torch.eye(m, dtype=torch.float64)
+    tables = kron_tables(mu, P, noise, torch.linalg.cholesky(P))
+    outs = [condition_kron(mu, Sigma, phi, noise, y, process_noise=q),
+            condition_kron(mu, P, phi, noise, y),
+            condition_kron(mu, P, phi, noise, y, tables=tables),
+            condition_kron(mu, Sigma, phi, noise, y, process_noise=q, tables=tables)]  # ignored: not P's
+    flat = [a.reshape(-1, *a.shape[len(batch):]).numpy() for a in (mu, P, H, torch.zeros_like(y), noise, y)]
+    for i in range(flat[0].shape[0]):
+        want = _joint_condition(*(f[i] for f in flat))
+        for out in outs:
+            got = (out[0].reshape(-1, m)[i], out[1].reshape(-1, m, m)[i], out[2].reshape(-1)[i])
+            for g_, w_ in zip(got, want):
+                np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-9, atol=1e-10)
+    for out in outs:
+        assert torch.equal(out[1], out[1].mT)
+
+
+def test_kron_conditioning_broadcasts_like_the_stacked_models():
+    """M priors (and their cached tables) against (B, M) phases and (B, 1) observation sets."""
+    from torchmotion.functional.conditioning import condition_kron, kron_tables
+
+    for T in (1, 5):  # the joint form and the information form (T*D = 10 >= m = 8)
+        mu, Sigma, phi, noise, y, H = _kron_problem((4, 3), T, 2, 4, seed=T)
+        mu0, Sigma0, noise0, y0 = mu[0], Sigma[0], noise[0], y[:, :1]
+        tables = kron_tables(mu0, Sigma0, noise0, torch.linalg.cholesky(Sigma0))
+        m_c, S_c, nis = condition_kron(mu0, Sigma0, phi, noise0, y0, tables=tables)
+        assert m_c.shape == (4, 3, 8) and S_c.shape == (4, 3, 8, 8) and nis.shape == (4, 3)
+        for i in range(4):
+            for j in range(3):
+                want = condition(mu0[j], Sigma0[j], H[i, j], torch.zeros_like(y[i, 0]), noise0[j], y[i, 0])
+                for g_, w_ in zip((m_c[i, j], S_c[i, j], nis[i, j]), want):
+                    torch.testing.assert_close(g_, w_, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("T", [1, 3])  # the joint form (T*D = 2 < m = 6), the information form (6 >= 6)
+def test_kron_conditioning_gradcheck(T):
+    from torchmotion.functional.conditioning import condition_kron
+
+    mu, Sigma, phi, noise, y, _ = _kron_problem((2,), T, 2, 3, seed=17)
+    A = torch.linalg.cholesky(Sigma)
+    inputs = tuple(t.clone().requires_grad_() for t in (mu, A, phi, noise, y))
+
+    def f(mu, A, phi, noise, y):
+        return condition_kron(mu, A @ A.mT, phi, noise, y, process_noise=0.01)
+
+    assert torch.autograd.gradcheck(f, inputs)
+    assert torch.autograd.gradgradcheck(lambda A, y: f(inputs[0], A, inputs[2], inputs[3], y)[1],
+                                        (inputs[1], inputs[4]))
+
+
+@pytest.mark.parametrize("T", [1, 6])
+def test_kron_conditioning_float32(T):
+    from torchmotion.functional.conditioning import condition_kron
+
+    args = _kron_problem((8,), T, 2, 3, dtype=torch.float32, seed=21)[:5]
+    m_c, S_c, nis = condition_kron(*args)
+    assert m_c.dtype == S_c.dtype == nis.dtype == torch.float32
+    want = condition_kron(*(t.double() for t in args))
+    for g_, w_ in zip((m_c, S_c, nis), want):
+        torch.testing.assert_close(g_.double(), w_, rtol=1e-4, atol=1e-4)
+    assert bool((torch.linalg.eigvalsh(S_c.double()) > -1e-5).all())
+
+
+def test_kron_conditioning_singular_prior_and_bad_shapes():
+    import warnings
+
+    from torchmotion.functional.conditioning import condition_kron
+
+    mu, _, phi, noise, y, H = _kron_problem((), 3, 2, 2, seed=23)  # T*D = 6 >= m = 4: the information form...
+    v = torch.randn(4, 2, dtype=torch.float64)
+    singular = v @ v.mT  # ... cannot start without a factor: the joint form, no jitter
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = condition_kron(mu, singular, phi, noise, y)
+    want = _joint_condition(mu.numpy(), singular.numpy(), H.numpy(), np.zeros((3, 2)), noise.numpy(), y.numpy())
+    for g_, w_ in zip(got, want):
+        np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-8, atol=1e-9)
+    with pytest.raises(ValueError, match="shapes do not fit"):
+        condition_kron(mu, singular, phi, noise, y[:2])
+    with pytest.raises(ValueError, match="shapes do not fit"):
+        condition_kron(mu[:3], singular, phi, noise, y)
+
+
+def test_joint_square_root_update_float32_with_precise_observations():
+    """The joint form (T*D < m) in float32 with observations 1e4 x more precise than before: symmetric, PSD to
+    round-off, and the float64 posterior to float32 accuracy."""
+    mu, Sigma, H, b, noise, y = _problem((16,), 1, 2, 5, dtype=torch.float32, seed=25)
+    m_c, S_c, nis = condition(mu, Sigma, H, b, noise * 1e-4, y)
+    want = condition(*(t.double() for t in (mu, Sigma, H, b, noise * 1e-4, y)))
+    assert torch.equal(S_c, S_c.mT)
+    assert bool((torch.linalg.eigvalsh(S_c.double()) > -1e-5).all())
+    for g_, w_ in zip((m_c, S_c, nis), want):
+        torch.testing.assert_close(g_.double(), w_, rtol=1e-4, atol=1e-4)

@@ -6,23 +6,27 @@ noise ``q I_m``, ``q = rho_cond^2``) followed by the update
 .. math::
 
     S = H P H^\\top + R,\\quad K = P H^\\top S^{-1},\\quad \\mu' = \\mu + K (y - H\\mu - b),\\quad
-    \\Sigma' = (I - K H) P (I - K H)^\\top + K R K^\\top,
+    \\Sigma' = (I - K H) P = P - P H^\\top S^{-1} H P,
 
-with the covariance in Joseph form (stays symmetric PSD in float32) and the normalised innovation squared
-``NIS = nu^T S^{-1} nu`` (chi-square with ``T*D`` degrees of freedom when the model is consistent).
-``S`` is factored by Cholesky; nothing is inverted. Two other exact forms of the same posterior are taken where
-they are cheaper (all three tested against brute-force conditioning of the joint Gaussian): a single scalar
-observation (``T*D = 1``) takes the sequential update (:func:`_sequential_update`, no factorisation), and
-``T*D >= m`` the square-root information form (:func:`_information_update`, only ``m x m`` factored).
+and the normalised innovation squared ``NIS = nu^T S^{-1} nu`` (chi-square with ``T*D`` degrees of freedom when
+the model is consistent). Nothing is inverted; three exact forms of the same posterior, each taken where it is
+cheapest (all tested against brute-force conditioning of the joint Gaussian): a single scalar observation
+(``T*D = 1``) takes the sequential update (:func:`_sequential_update`, no factorisation, Joseph form), fewer
+scalars than latents the square-root form ``Sigma' = P - W^T W``, ``W = Ls^-1 H P`` (:func:`_joint_update`,
+``S = Ls Ls^T`` factored), and ``T*D >= m`` the square-root information form (:func:`_information_update`, only
+``m x m`` factored). :func:`condition_kron` is the same update for a Kronecker basis ``H = I_D (x) phi^T`` (a
+ProMP) without building ``H``.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import torch
 
 from torchmotion.functional.gaussian import _broadcast_pair, psd_safe_cholesky
 
-__all__ = ["condition"]
+__all__ = ["condition", "condition_kron"]
 
 
 def condition(
@@ -104,27 +108,27 @@ SEQUENTIAL_MAX = 1
 
 
 def _joint_update(mu, P, Hf, R, nu):
-    """All ``n`` scalar observations at once: ``S`` (n x n) factored by Cholesky, Joseph-form covariance.
+    """All ``n`` scalar observations at once: ``S`` (n x n) factored by Cholesky, square-root covariance form.
+
+    With ``Ls Ls^T = S = H P H^T + R``, ``W = Ls^-1 H P`` and ``w = Ls^-1 nu``,
+
+        Sigma' = P - W^T W,   mu' = mu + W^T w,   NIS = |w|^2,
+
+    the exact posterior (``W^T W = P H^T S^-1 H P``). All three come from one Gram matrix
+    ``X^T X = [[W^T W, W^T w], [w^T W, |w|^2]]`` of ``X = Ls^-1 [H P | nu]`` (one triangular solve, one
+    product), and ``W^T W`` is symmetric by construction (a Gram product), so ``Sigma'`` is as symmetric as ``P``.
 
     Shape: ``mu`` (*B, m), ``P`` (*B, m, m), ``Hf`` (*B, n, m), ``R`` (*B, n), ``nu`` (*B, n, 1).
     """
+    m = P.shape[-1]
     HP = Hf @ P  # (*B, n, m)
     S = HP @ Hf.mT + torch.diag_embed(R)
     Ls = psd_safe_cholesky(S)
-    # Two triangular solves instead of cholesky_solve (much faster on batches of small matrices).
-    W = torch.linalg.solve_triangular(Ls, HP, upper=False)  # Ls^-1 H P
-    w = torch.linalg.solve_triangular(Ls, nu, upper=False)  # Ls^-1 nu, so NIS = |w|^2
-    Kt = torch.linalg.solve_triangular(Ls.mT, W, upper=True)  # K^T = S^-1 H P
-    K = Kt.mT
-    mu_new = mu + (W.mT @ w).squeeze(-1)  # K nu = (H P)^T S^-1 nu
-    # Joseph form (I - KH) P (I - KH)^T + K R K^T, associated as AP - (AP H^T - K R) K^T with AP = P - K (HP):
-    # the same expression for any gain K (so it keeps Joseph's first-order insensitivity to errors in K), in
-    # O(m^2 TD) instead of O(m^3).
-    AP = P - K @ HP
-    Sigma_new = AP - (AP @ Hf.mT - K * R.unsqueeze(-2)) @ Kt
-    Sigma_new = (Sigma_new + Sigma_new.mT) * 0.5
-    nis = (w * w).sum((-2, -1))
-    return mu_new, Sigma_new, nis
+    if HP.shape[:-1] != nu.shape[:-1]:
+        HP, nu = _broadcast_pair(HP, nu)
+    X = torch.linalg.solve_triangular(Ls, torch.cat([HP, nu], -1), upper=False)  # Ls^-1 [H P | nu]
+    G = X.mT @ X  # (*B, m + 1, m + 1)
+    return mu + G[..., :m, m], P - G[..., :m, :m], G[..., m, m]
 
 
 def _information_update(mu, LP, Hf, R, nu):
@@ -190,3 +194,162 @@ def _sequential_update(mu, P, Hf, R, nu):
         nis = term if nis is None else nis + term
     Sigma_new = (P + P.mT) * 0.5
     return mu + delta.squeeze(-1), Sigma_new, nis.reshape(nis.shape[:-2])
+
+
+
+class KronTables(NamedTuple):
+    """Constants of :func:`condition_kron` for one prior and noise (:func:`kron_tables`; reuse while they hold).
+
+    ``joint`` ``(*B, K, D*(m+1))``: ``[P | mu]`` regrouped by basis index, ``joint[k, d (m+1) + j] =
+    [P | mu][d K + k, j]``, so that ``phi_t^T`` times it is row ``(t, d)`` of ``[H P | H mu]`` for every joint at
+    once (one plain matrix product). ``pick`` ``(m+1,)``: the unit vector of the last column. ``noise_diag``
+    ``(*B, D, D)``: ``diag(noise)``. ``information`` (or None): ``[L | mu]`` regrouped likewise with joint
+    ``d``'s rows scaled by ``r_d^-1/2`` (``L`` the prior's Cholesky factor); ``pick_information``
+    ``(*B, 1, D, m+1)``: ``r_d^-1/2`` in the last column; ``scale_tril_t`` ``(*B, m+1, m)``: ``[L^T; 0]``.
+    """
+
+    joint: torch.Tensor | None
+    pick: torch.Tensor
+    noise_diag: torch.Tensor
+    information: torch.Tensor | None = None
+    pick_information: torch.Tensor | None = None
+    scale_tril_t: torch.Tensor | None = None
+
+
+def _regrouped(F: torch.Tensor, mu: torch.Tensor, D: int) -> torch.Tensor:
+    """``[F | mu]`` (*B, m, m + 1) as (*B, K, D, m + 1): row ``d K + k`` goes to ``[k, d]``."""
+    if F.shape[:-2] != mu.shape[:-1]:
+        batch = torch.broadcast_shapes(F.shape[:-2], mu.shape[:-1])
+        F, mu = F.expand(*batch, *F.shape[-2:]), mu.expand(*batch, mu.shape[-1])
+    m = F.shape[-1]
+    return torch.cat([F, mu.unsqueeze(-1)], -1).view(*F.shape[:-2], D, m // D, m + 1).transpose(-3, -2)
+
+
+def kron_tables(
+    mu: torch.Tensor,
+    Sigma: torch.Tensor | None,
+    noise: torch.Tensor,
+    scale_tril: torch.Tensor | None = None,
+) -> KronTables:
+    """The constants of :func:`condition_kron` for the prior ``N(mu, Sigma)`` and the noise (see :class:`KronTables`).
+
+    ``Sigma=None`` skips the joint-form table, ``scale_tril=None`` the information-form ones.
+
+    Shape:
+        ``mu`` ``(*B, m)``, ``Sigma``/``scale_tril`` ``(*B, m, m)``, ``noise`` ``(*B, D)``.
+    """
+    D = noise.shape[-1]
+    m = mu.shape[-1]
+    pick = torch.zeros(m + 1, dtype=mu.dtype, device=mu.device)
+    pick[m] = 1.0
+    joint = None if Sigma is None else _regrouped(Sigma, mu, D).flatten(-2)
+    tables = KronTables(joint, pick, torch.diag_embed(noise))
+    if scale_tril is None:
+        return tables
+    rs = noise.rsqrt()  # R^-1/2 per joint
+    information = (_regrouped(scale_tril, mu, D) * rs[..., None, :, None]).flatten(-2)
+    scale_tril_t = torch.nn.functional.pad(scale_tril.mT, (0, 0, 0, 1))  # [L^T; 0]
+    return tables._replace(information=information, pick_information=(rs[..., :, None] * pick).unsqueeze(-3),
+                           scale_tril_t=scale_tril_t)
+
+
+def condition_kron(
+    mu: torch.Tensor,
+    Sigma: torch.Tensor,
+    phi: torch.Tensor,
+    noise: torch.Tensor,
+    y: torch.Tensor,
+    process_noise: float | torch.Tensor = 0.0,
+    scale_tril: torch.Tensor | None = None,
+    tables: KronTables | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`condition` for ``H(s_t) = I_D (x) phi_t^T`` and ``b = 0`` (a ProMP) without building ``H``.
+
+    With the weights joint-major (``x[d K + k]``), row ``(t, d)`` of ``H P`` is ``phi_t^T P[d K:(d + 1) K, :]``
+    and ``(H P H^T)[(t, d), (u, e)] = (H P)[(t, d), e K:(e + 1) K] phi_u``: contractions of ``P`` with ``phi``
+    (``D`` times fewer products than with the block-diagonal ``H``, none with its zeros), and ``H P`` and
+    ``H mu`` come from one product with ``[P | mu]`` (:class:`KronTables`, cacheable per prior). The same update
+    forms and choice as :func:`condition` (square-root information form for ``T*D >= m``, else the joint
+    square-root form), so the same posterior and NIS to round-off.
+
+    Args:
+        mu, Sigma: latent mean and covariance (``m = D K``). phi: basis values at the observed phases.
+        noise: observation-noise variances per joint. y: the observations.
+        process_noise, scale_tril: as in :func:`condition`.
+        tables: :func:`kron_tables` of ``(mu, Sigma, noise, scale_tril)``, cached by the caller (ignored with
+            process noise, which changes the prior).
+
+    Returns:
+        ``(mu', Sigma', nis)`` as :func:`condition`.
+
+    Shape:
+        ``mu`` ``(*B, m)``, ``Sigma`` ``(*B, m, m)``, ``phi`` ``(*B, T, K)``, ``noise`` ``(*B, D)``,
+        ``y`` ``(*B, T, D)``; returns ``(*B, m)``, ``(*B, m, m)``, ``(*B,)`` (batch dims broadcast).
+    """
+    if phi.dim() < 2 or y.dim() < 2:
+        raise ValueError(f"condition_kron: phi {tuple(phi.shape)} must be (*B, T, K), y {tuple(y.shape)} (*B, T, D)")
+    T, K = phi.shape[-2:]
+    D = y.shape[-1]
+    m = D * K
+    if y.shape[-2] != T or noise.shape[-1] != D or mu.shape[-1] != m or Sigma.shape[-2:] != (m, m):
+        raise ValueError(
+            f"condition_kron: shapes do not fit: mu {tuple(mu.shape)} (*B, D*K), Sigma {tuple(Sigma.shape)}, "
+            f"phi {tuple(phi.shape)} (*B, T, K), noise {tuple(noise.shape)} (*B, D), y {tuple(y.shape)} (*B, T, D)"
+        )
+    if torch.is_tensor(process_noise) or process_noise != 0.0:
+        q = torch.as_tensor(process_noise, dtype=Sigma.dtype, device=Sigma.device)
+        P = Sigma + q[..., None, None] * torch.eye(m, dtype=Sigma.dtype, device=Sigma.device)
+        scale_tril = tables = None
+    else:
+        P = Sigma
+    if T * D >= m and not torch.jit.is_tracing():
+        if tables is None or tables.information is None:
+            if scale_tril is None:
+                LP, info = torch.linalg.cholesky_ex(P)
+                scale_tril = None if info.count_nonzero().item() else LP  # singular: the joint form, as condition
+            if scale_tril is not None:
+                tables = kron_tables(mu, None, noise, scale_tril)
+        if tables is not None and tables.information is not None:
+            return _kron_information_update(mu, phi, y, tables)
+    if tables is None or tables.joint is None:
+        tables = kron_tables(mu, P, noise)
+    return _kron_joint_update(mu, P, phi, noise, y, tables)
+
+
+def _kron_joint_update(mu, P, phi, noise, y, tables):
+    """:func:`_joint_update` with ``H = I_D (x) phi_t^T``, rows time-major. Shape: as :func:`condition_kron`."""
+    T, K = phi.shape[-2:]
+    D = y.shape[-1]
+    m, n = D * K, T * D
+    E = (phi @ tables.joint).unflatten(-1, (D, m + 1))  # (*B, T, D, m + 1): rows (t, d) of [H P | H mu]
+    A = torch.addcmul(E, y.unsqueeze(-1), tables.pick, value=-1.0)  # [H P | -nu]
+    HPk = E[..., :m].unflatten(-1, (D, K))  # (*B, T, D, D, K): (H P)[(t, d), e K + k]
+    if T == 1:  # (H P H^T)[d, e] = (H P)[d, e K:(e + 1) K] . phi
+        S = (HPk * phi[..., None, None, :]).sum(-1).squeeze(-3) + tables.noise_diag
+    else:
+        HPphi = HPk.flatten(-4, -3) @ phi.mT.unsqueeze(-3)  # (*B, n, D, T): [(t, d), e, u]
+        R = noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], n)
+        S = HPphi.transpose(-1, -2).reshape(*HPphi.shape[:-2], n) + torch.diag_embed(R)
+    Ls = psd_safe_cholesky(S)
+    X = torch.linalg.solve_triangular(Ls, A.flatten(-3, -2), upper=False)  # Ls^-1 [H P | -nu]
+    G = X.mT @ X
+    return mu - G[..., :m, m], P - G[..., :m, :m], G[..., m, m]
+
+
+def _kron_information_update(mu, phi, y, tables):
+    """:func:`_information_update` with ``H = I_D (x) phi_t^T``, rows scaled by ``R^-1/2`` inside the table.
+
+    Shape: as :func:`condition_kron`.
+    """
+    T, K = phi.shape[-2:]
+    D = y.shape[-1]
+    m = D * K
+    E = (phi @ tables.information).unflatten(-1, (D, m + 1))  # R^-1/2 [H L | H mu], (*B, T, D, m + 1)
+    A = torch.addcmul(E, y.unsqueeze(-1), tables.pick_information, value=-1.0).flatten(-3, -2)  # R^-1/2 [W | -nu]
+    G = A.mT @ A
+    G.diagonal(dim1=-2, dim2=-1).add_(1.0)  # + I, in place on a fresh product (its backward does not need it)
+    Lg = psd_safe_cholesky(G)  # [[Lc, 0], [v^T, l]], v = -(the v of _information_update): the innovation's sign
+    # Lg^-1 [L^T; 0] = [[Vt], [-v^T Vt / l]]: the factor V^T and the mean step from one triangular solve
+    Y = torch.linalg.solve_triangular(Lg, tables.scale_tril_t, upper=False)
+    Vt, last = Y[..., :m, :], Lg[..., m, m]
+    return torch.addcmul(mu, last.unsqueeze(-1), Y[..., m, :]), Vt.mT @ Vt, last * last - 1.0

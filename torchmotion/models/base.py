@@ -196,7 +196,7 @@ class TrajectoryModel(nn.Module):
     def condition(
         self, s_obs: torch.Tensor, y_obs: torch.Tensor, process_noise: float | torch.Tensor = 0.0
     ) -> tuple["TrajectoryModel", torch.Tensor]:
-        """Kalman update of ``(mu_x, Sigma_x)`` on observations (eqs. 8-10), Joseph form.
+        """Kalman update of ``(mu_x, Sigma_x)`` on observations (eqs. 8-10).
 
         Args:
             s_obs: phases of the observations. y_obs: observations.

@@ -31,7 +31,7 @@ from torchmotion.functional.gaussian import psd_safe_cholesky
 from torchmotion.models._validation import validate_training_data
 from torchmotion.models.base import TrajectoryModel
 
-__all__ = ["ProMP", "promp_basis", "default_width"]
+__all__ = ["ProMP", "promp_basis", "basis_from_differences", "default_width"]
 
 
 def default_width(n_basis: int) -> float:
@@ -51,7 +51,17 @@ def promp_basis(
     Shape:
         ``s`` ``(*S)``, ``centers`` ``(K,)``; returns ``(*S, K)`` twice (derivative ``None`` unless asked).
     """
-    diff = s.unsqueeze(-1) - centers
+    return basis_from_differences(s.unsqueeze(-1) - centers, width, derivative, shift)
+
+
+def basis_from_differences(
+    diff: torch.Tensor, width: torch.Tensor | float, derivative: bool = False, shift: bool = True
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """:func:`promp_basis` from ``diff = s[..., None] - centers`` (callers that also check phases on ``diff``).
+
+    Shape:
+        ``diff`` ``(*S, K)``; returns ``(*S, K)`` twice (derivative ``None`` unless asked).
+    """
     a = diff * diff * (-0.5 / width)
     # exp(a - max) / sum by hand: torch.softmax is ~10x slower on small float64 tensors, and this runs at 100 Hz.
     # Clamped at -200 (exp(-200) ~ 1e-87, nothing next to the largest term, which is 1): far-away bases otherwise

@@ -14,12 +14,13 @@ from typing import Sequence
 import torch
 
 from torchmotion.functional.conditioning import condition as _condition
+from torchmotion.functional.conditioning import condition_kron, kron_tables
 from torchmotion.functional.gaussian import linear_gaussian_log_prob, linear_gaussian_mean_var, psd_safe_cholesky
 from torchmotion.functional.interpolation import cubic_spline_evaluate, linear_interpolate
 from torchmotion.models._ppoly import SplineTable
 from torchmotion.models.base import TrajectoryModel, check_phase
 from torchmotion.models.ppca import PPCA
-from torchmotion.models.promp import ProMP
+from torchmotion.models.promp import ProMP, basis_from_differences, shift_free
 
 __all__ = ["StackedModels"]
 
@@ -89,6 +90,13 @@ class StackedModels:
                 return "ppca"
         if all(type(model) is ProMP for model in self.models):
             if all(model.n_basis == first.n_basis and model.width == first.width for model in self.models):
+                centers = first.centers
+                # Centres at exactly 0 and 1 let the phase check reuse s - centres (see _promp_phi).
+                ends = bool(centers[0] == 0.0) and bool(centers[-1] == 1.0)
+                self._promp = (centers, first.width, not shift_free(first.n_basis, first.width), ends)
+                # constants of the prior's Kronecker-basis conditioning (functional.conditioning.KronTables)
+                self._kron = kron_tables(self.prior_mean, self.prior_covariance, self.noise_covariance,
+                                         self.prior_scale_tril)
                 return "promp"
         return "loop"
 
@@ -100,6 +108,27 @@ class StackedModels:
         if s.dim() < 2 or s.shape[-2] != self.n_models:
             raise ValueError(f"stacked phases must be (*B, M={self.n_models}, T), got {tuple(s.shape)}")
         return check_phase(s)
+
+    def _promp_phi(self, s: torch.Tensor) -> torch.Tensor:
+        """The ProMP basis values ``phi`` ``(*B, M, T, K)`` at phases ``(*B, M, T)``, checked like
+        :func:`check_phase` by one reduction of ``s - c`` (needed anyway): with centres from exactly 0 to 1,
+        ``max(s - c) = max(s)`` and ``min(s - c) = min(s) - 1``, so both within ``[-1, 1]`` means every phase
+        is in [0, 1] (to the rounding of ``min(s) - 1``, below which ``phi`` cannot tell ``s`` from 0); anything
+        else (out of range, NaN, round-off to clamp) goes to :func:`check_phase`, which decides."""
+        if s.dim() < 2 or s.shape[-2] != self.n_models:
+            raise ValueError(f"stacked phases must be (*B, M={self.n_models}, T), got {tuple(s.shape)}")
+        centers, width, shift, ends = self._promp
+        if not (ends and s.is_floating_point() and s.numel()):
+            s = check_phase(s)  # raises on non-float phases; the general check otherwise
+            ends = False
+        if s.dtype != centers.dtype:
+            s = s.to(centers.dtype)
+        diff = s.unsqueeze(-1) - centers
+        if ends:
+            lo, hi = torch.aminmax(diff)  # diff is contiguous: no copy, unlike s (often an expanded view)
+            if not (lo.item() >= -1.0 and hi.item() <= 1.0):
+                diff = check_phase(s).unsqueeze(-1) - centers
+        return basis_from_differences(diff, width, False, shift)[0]
 
     def _basis(self, s: torch.Tensor, derivative: bool):
         s = self._check_phase(s)
@@ -177,18 +206,23 @@ class StackedModels:
         prior_covariance: torch.Tensor | None = None,
         noise: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Condition every model on the observations (eqs. 8-10, Joseph form).
+        """Condition every model on the observations (eqs. 8-10); ProMPs by :func:`~torchmotion.functional.conditioning.condition_kron`.
 
         Shape:
             ``s_obs`` ``(*B, M, T)``, ``y_obs`` ``(*B, T, D)``, priors ``(*B, M, m)``/``(*B, M, m, m)``;
             returns ``mu`` ``(*B, M, m)``, ``Sigma`` ``(*B, M, m, m)``, ``nis`` ``(*B, M)``.
         """
         self._check_obs(y_obs)
-        H, b = self.basis(s_obs)
+        own_prior = prior_mean is None and prior_covariance is None and noise is None
         mu = self.prior_mean if prior_mean is None else prior_mean
         Sigma = self.prior_covariance if prior_covariance is None else prior_covariance
         noise = self.noise_covariance if noise is None else noise
         tril = self.prior_scale_tril if prior_covariance is None else None  # cached factor of the prior
+        if self._mode == "promp":  # H = I_D (x) phi^T: contractions with phi, no block-diagonal H
+            tables = self._kron if own_prior else None  # cached constants of the database's own prior
+            return condition_kron(mu, Sigma, self._promp_phi(s_obs), noise, y_obs.unsqueeze(-3), process_noise,
+                                  scale_tril=tril, tables=tables)
+        H, b = self.basis(s_obs)
         return _condition(mu, Sigma, H, b, noise, y_obs.unsqueeze(-3), process_noise, scale_tril=tril)
 
     def predict_mean_var(
