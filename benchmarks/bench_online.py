@@ -135,7 +135,14 @@ def main() -> None:
             return times
 
         eager = along_motions(pred.step, 2 if args.quick else 6)
-        print(f"full step inside a motion, eager:   {stats(eager)}")
+        print(f"full step inside a motion, eager:   {stats(eager)}   (no_grad)")
+
+        def inference_step(y, st):  # how a live controller runs it (LiveMotionPredictor)
+            with torch.inference_mode():
+                return pred.step(y, st)
+
+        print(f"full step inside a motion, eager:   {stats(along_motions(inference_step, 2 if args.quick else 6))}"
+              f"   (inference_mode)")
         idle = timed(lambda: pred.step(y, pred.initial_state(1)), n)
         print(f"full step idle (no onset check):    {stats(idle)}")
 

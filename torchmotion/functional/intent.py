@@ -39,10 +39,10 @@ def evenly_spread(first: Tensor, last: Tensor, n_max: int) -> tuple[Tensor, Tens
         first, last: (*B,) long -> index (*B, n_max) long, mask (*B, n_max) bool.
     """
     span = (last - first).clamp_min(0)
-    n = torch.minimum(span + 1, torch.full_like(span, n_max))
+    n = (span + 1).clamp_max(n_max)
     k = torch.arange(n_max, device=first.device)
     denom = (n - 1).clamp_min(1).unsqueeze(-1)
-    offset = torch.round(k * span.unsqueeze(-1).double() / denom.double()).long()
+    offset = torch.round(k * span.unsqueeze(-1).double() / denom).long()
     mask = k < n.unsqueeze(-1)
     index = torch.where(mask, first.unsqueeze(-1) + offset, last.unsqueeze(-1))
     return index, mask
@@ -79,17 +79,22 @@ def masked_residual_log_prob(r: Tensor, mask: Tensor, W: Tensor, noise: Tensor) 
         r: (*B, T, D); mask: (*B, T); W: (*B, T, D, m); noise: (*B, D) -> (*B,).
     """
     m = W.shape[-1]
-    maskf = mask.to(r.dtype).unsqueeze(-1)  # (*B, T, 1)
-    r = r * maskf
-    rinv = noise.reciprocal().unsqueeze(-2) * maskf  # zero where masked
-    Wr = W * rinv.unsqueeze(-1)
-    C = torch.einsum("...tda,...tdb->...ab", Wr, W) + torch.eye(m, dtype=W.dtype, device=W.device)
-    u = torch.einsum("...tda,...td->...a", Wr, r)
-    Lc = psd_safe_cholesky(C)
-    v = torch.linalg.solve_triangular(Lc, u.unsqueeze(-1), upper=False).squeeze(-1)
-    maha = (r * r * rinv).sum((-2, -1)) - (v * v).sum(-1)
-    n_obs = maskf.sum((-2, -1))
-    logdet = 2.0 * Lc.diagonal(dim1=-2, dim2=-1).log().sum(-1) + n_obs * noise.log().sum(-1)
+    maskf = mask.to(r.dtype)
+    rinv = noise.reciprocal().unsqueeze(-2) * maskf.unsqueeze(-1)  # (*B, T, D), zero where masked
+    # One Cholesky factor of the Gram matrix of [W | r] under R^-1, plus I (as in conditioning's information form):
+    # [[C, u], [u^T, r^T R^-1 r + 1]] = Lg Lg^T gives Lc, and the last pivot l^2 = r^T R^-1 r - |Lc^-1 u|^2 + 1.
+    shape = W.shape[:-1]
+    if r.shape != shape or rinv.shape != shape:
+        shape = torch.broadcast_shapes(shape, r.shape, rinv.shape)
+        W, r, rinv = W.expand(*shape, m), r.expand(shape), rinv.expand(shape)
+    A = torch.cat([W, r.unsqueeze(-1)], -1)
+    lead, n = shape[:-2], shape[-2] * shape[-1]
+    A = A.reshape(-1, n, m + 1)  # (prod B, T*D, m + 1): bmm, not the broadcasting matmul (fewer ops)
+    G = torch.baddbmm(torch.eye(m + 1, dtype=W.dtype, device=W.device), (A * rinv.reshape(-1, n, 1)).mT, A)
+    diag = psd_safe_cholesky(G).diagonal(dim1=-2, dim2=-1).reshape(*lead, m + 1)
+    maha = diag[..., m] * diag[..., m] - 1.0
+    n_obs = maskf.sum(-1)
+    logdet = 2.0 * diag[..., :m].log().sum(-1) + n_obs * noise.log().sum(-1)
     return -0.5 * (maha + logdet + n_obs * r.shape[-1] * math.log(2.0 * math.pi))
 
 

@@ -85,9 +85,8 @@ def estimate_intent(
     index, mask = evenly_spread(first, last, config.max_intent_obs)
     obs, clk = read_buffer(buffer, buffer_clock, index)
     t = ((clk.to(speed.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)  # (B, L)
-    s = (speed.unsqueeze(-1) * t.unsqueeze(-2) / tables.duration[:, None]).clamp(0.0, 1.0)  # (B, M, L)
-    models = torch.arange(tables.n_models, device=s.device)[:, None]
-    mean, W = tables.interp_prior_factor(s, models)
+    s = (speed.unsqueeze(-1) * t.unsqueeze(-2) / tables.duration_column).clamp(0.0, 1.0)  # (B, M, L)
+    mean, W = tables.interp_prior_factor(s, tables.model_column)
     ll = masked_residual_log_prob(obs.unsqueeze(1) - mean, mask.unsqueeze(1), W, tables.noise)
     return intent_log_posterior(ll, tables.log_prior)
 

@@ -118,7 +118,10 @@ class ModelTables(nn.Module):
         self.register_buffer("noise", noise)
         self.register_buffer("duration", duration)
         self.register_buffer("sigma_avg", sigma_avg)
-        self.register_buffer("sigma_avg_sq", sigma_avg**2, persistent=False)  # R = sigma_avg^2 I (per step: one op less)
+        self.register_buffer("sigma_avg_sq", sigma_avg**2, persistent=False)
+        # per-call constants of the intent, made once
+        self.register_buffer("duration_column", duration[:, None], persistent=False)
+        self.register_buffer("model_column", torch.arange(M)[:, None], persistent=False)  # R = sigma_avg^2 I (per step: one op less)
         self.register_buffer("log_prior", log_prior.to(dtype))
         # DTW references: each model's prior mean sampled at the stream rate over its nominal duration.
         lengths = [int(round(float(T) * self.rate)) + 1 for T in duration]
