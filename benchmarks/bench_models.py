@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_models.py [--quick]
 
 Prints median and inter-quartile range (p25-p75) of each timing, and the ratio to movement-primitives where it
-has the same operation. Data: 80 demonstrations of 200 samples x 2 joints; 3 ProMPs (K = 20 per joint, m = 40)
+has the same operation. Rows run in PyTorch's default (grad) mode; the conditioning target rows are repeated
+under ``torch.no_grad`` and ``torch.inference_mode`` (how a controller runs them), the peer alongside. Data: 80 demonstrations of 200 samples x 2 joints; 3 ProMPs (K = 20 per joint, m = 40)
 or PPCAs (m = 5) in the database. Targets (issue 3): conditioning 3 models on the 20 observations of a motion
 >= 3x faster than movement-primitives conditions one; one single-observation update no slower than its
 ``condition_position``; ``log_prob`` of 30 observations against 3 models < 0.5 ms.
@@ -180,17 +181,33 @@ def main(quick: bool = False) -> None:
         t20 = times["20x3"]
         row("20 observations, 3 models, one update: stacked.condition (peer: 1 model, 20 chained)", *t20)
         row("20 observations, 3 models, 20 chained updates (peer: 1 model, 20 chained)", *times["chain"])
+        # The same target rows as a controller runs them: without autograd (torch.no_grad) and under
+        # torch.inference_mode, the peer timed alongside in the same context (NumPy: no difference to it).
+        modes = {"grad mode (as above)": (t1, times["1x3"], t20)}
+        if mp is not None:
+            for mode, ctx in (("no_grad", torch.no_grad), ("inference_mode", torch.inference_mode)):
+                with ctx():
+                    got = (timepair(ours["1x3"], peers["1"], repeat=R), timepair(ours["1x3"], peers["1x3"], repeat=R),
+                           timepair(ours["20x3"], peers["20x3"], repeat=R))
+                row(f"[{mode}] 1 observation, 3 models (peer: 1 model)", *got[0])
+                row(f"[{mode}] 1 observation, 3 models (peer: 3 models)", *got[1])
+                row(f"[{mode}] 20 observations, 3 models, one update (peer: 1 model, 20 chained)", *got[2])
+                modes[mode] = got
         row(f"predicted mean + per-sample variance, {N} phases (peer: via full covariance)", *times["pred"])
         s30 = torch.linspace(0, 0.6, 30, dtype=torch.float64).expand(3, 30)
         y30 = Yt[7, :30 * 4:4]
         lp = row("log_prob, 30 observations x 3 models (stacked)", timeit(lambda: st.log_prob(y30, s30), repeat=R))
-        if t1[1] is not None:  # the issue's targets, from this run's medians
-            r20 = statistics.median(t20[1]) / statistics.median(t20[0])
-            r1 = statistics.median(t1[1]) / statistics.median(t1[0])
-            print(f"  targets: 20 obs x 3 models x{r20:.1f} faster than the peer's 20 chained (>= 3: "
-                  f"{'met' if r20 >= 3 else 'NOT met'}); 1 obs x 3 models x{r1:.2f} of the peer's one update "
-                  f"(>= 1: {'met' if r1 >= 1 else 'NOT met'}); log_prob {lp * 1e3:.3f} ms (< 0.5: "
-                  f"{'met' if lp < 5e-4 else 'NOT met'})")
+        if t1[1] is not None:  # the issue's targets, from this run's medians (speed-up = peer time / ours)
+            def ratio(pair):
+                return statistics.median(pair[1]) / statistics.median(pair[0])
+
+            for mode, (p1, p3, p20) in modes.items():
+                r20, r1, r3 = ratio(p20), ratio(p1), ratio(p3)
+                print(f"  targets, {mode}: 20 obs x 3 models x{r20:.2f} faster than the peer's 20 chained for one "
+                      f"model (>= 3: {'met' if r20 >= 3 else 'NOT met'}); 1 obs x 3 models x{r1:.2f} of the peer's "
+                      f"one-model update (>= 1: {'met' if r1 >= 1 else 'NOT met'}), x{r3:.2f} of its three-model "
+                      f"update (>= 1: {'met' if r3 >= 1 else 'NOT met'})")
+            print(f"  target: log_prob {lp * 1e3:.3f} ms (< 0.5: {'met' if lp < 5e-4 else 'NOT met'})")
         sB = torch.linspace(0, 0.6, 30, dtype=torch.float64).expand(64, 3, 30)
         yB = Yt[:64, :120:4]
         row("log_prob, 64 streams x 30 observations x 3 models", timeit(lambda: st.log_prob(yB, sB), repeat=R))

@@ -200,12 +200,13 @@ def _sequential_update(mu, P, Hf, R, nu):
 class KronTables(NamedTuple):
     """Constants of :func:`condition_kron` for one prior and noise (:func:`kron_tables`; reuse while they hold).
 
-    ``joint`` ``(*B, K, D*(m+1))``: ``[P | mu]`` regrouped by basis index, ``joint[k, d (m+1) + j] =
-    [P | mu][d K + k, j]``, so that ``phi_t^T`` times it is row ``(t, d)`` of ``[H P | H mu]`` for every joint at
-    once (one plain matrix product). ``pick`` ``(m+1,)``: the unit vector of the last column. ``noise_diag``
-    ``(*B, D, D)``: ``diag(noise)``. ``information`` (or None): ``[L | mu]`` regrouped likewise with joint
-    ``d``'s rows scaled by ``r_d^-1/2`` (``L`` the prior's Cholesky factor); ``pick_information``
-    ``(*B, 1, D, m+1)``: ``r_d^-1/2`` in the last column; ``scale_tril_t`` ``(*B, m+1, m)``: ``[L^T; 0]``.
+    ``joint`` ``(*B, K, D*w)``: ``[P | mu]`` (``w = m + 1``), or ``[P | mu | L]`` (``w = 2m + 1``, ``L`` the
+    prior's Cholesky factor) when it is known, regrouped by basis index: ``joint[k, d w + j] = [P | mu | L][d K + k,
+    j]``, so that ``phi_t^T`` times it is row ``(t, d)`` of ``[H P | H mu | H L]`` for every joint at once (one
+    plain matrix product). ``pick`` ``(m+1,)``: the unit vector of the last column. ``noise_diag`` ``(*B, D, D)``:
+    ``diag(noise)``. ``information`` (or None): ``[L | mu]`` regrouped likewise with joint ``d``'s rows scaled by
+    ``r_d^-1/2``; ``pick_information`` ``(*B, 1, D, m+1)``: ``r_d^-1/2`` in the last column; ``scale_tril_t``
+    ``(*B, m+1, m)``: ``[L^T; 0]``.
     """
 
     joint: torch.Tensor | None
@@ -216,13 +217,15 @@ class KronTables(NamedTuple):
     scale_tril_t: torch.Tensor | None = None
 
 
-def _regrouped(F: torch.Tensor, mu: torch.Tensor, D: int) -> torch.Tensor:
-    """``[F | mu]`` (*B, m, m + 1) as (*B, K, D, m + 1): row ``d K + k`` goes to ``[k, d]``."""
-    if F.shape[:-2] != mu.shape[:-1]:
-        batch = torch.broadcast_shapes(F.shape[:-2], mu.shape[:-1])
-        F, mu = F.expand(*batch, *F.shape[-2:]), mu.expand(*batch, mu.shape[-1])
-    m = F.shape[-1]
-    return torch.cat([F, mu.unsqueeze(-1)], -1).view(*F.shape[:-2], D, m // D, m + 1).transpose(-3, -2)
+def _regrouped(parts: list[torch.Tensor], D: int) -> torch.Tensor:
+    """``[F_1 | F_2 | ...]`` (*B, m, w) as (*B, K, D, w): row ``d K + k`` goes to ``[k, d]``."""
+    batch = parts[0].shape[:-2]
+    if any(p.shape[:-2] != batch for p in parts):
+        batch = torch.broadcast_shapes(*(p.shape[:-2] for p in parts))
+        parts = [p.expand(*batch, *p.shape[-2:]) for p in parts]
+    F = torch.cat(parts, -1)
+    m, w = F.shape[-2:]
+    return F.view(*batch, D, m // D, w).transpose(-3, -2)
 
 
 def kron_tables(
@@ -233,7 +236,8 @@ def kron_tables(
 ) -> KronTables:
     """The constants of :func:`condition_kron` for the prior ``N(mu, Sigma)`` and the noise (see :class:`KronTables`).
 
-    ``Sigma=None`` skips the joint-form table, ``scale_tril=None`` the information-form ones.
+    ``Sigma=None`` skips the joint-form table, ``scale_tril=None`` (the prior's Cholesky factor) the
+    information-form ones.
 
     Shape:
         ``mu`` ``(*B, m)``, ``Sigma``/``scale_tril`` ``(*B, m, m)``, ``noise`` ``(*B, D)``.
@@ -242,12 +246,15 @@ def kron_tables(
     m = mu.shape[-1]
     pick = torch.zeros(m + 1, dtype=mu.dtype, device=mu.device)
     pick[m] = 1.0
-    joint = None if Sigma is None else _regrouped(Sigma, mu, D).flatten(-2)
+    joint = None
+    if Sigma is not None:
+        parts = [Sigma, mu.unsqueeze(-1)] + ([] if scale_tril is None else [scale_tril])
+        joint = _regrouped(parts, D).flatten(-2)
     tables = KronTables(joint, pick, torch.diag_embed(noise))
     if scale_tril is None:
         return tables
     rs = noise.rsqrt()  # R^-1/2 per joint
-    information = (_regrouped(scale_tril, mu, D) * rs[..., None, :, None]).flatten(-2)
+    information = (_regrouped([scale_tril, mu.unsqueeze(-1)], D) * rs[..., None, :, None]).flatten(-2)
     scale_tril_t = torch.nn.functional.pad(scale_tril.mT, (0, 0, 0, 1))  # [L^T; 0]
     return tables._replace(information=information, pick_information=(rs[..., :, None] * pick).unsqueeze(-3),
                            scale_tril_t=scale_tril_t)
@@ -316,23 +323,46 @@ def condition_kron(
     return _kron_joint_update(mu, P, phi, noise, y, tables)
 
 
+def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b``, by ``torch.bmm`` when both are 3-D with the same batch (the hot shapes): matmul's broadcasting
+    logic costs more than the product of these small matrices, twice as much under autograd."""
+    if a.dim() == 3 and b.dim() == 3 and a.shape[0] == b.shape[0]:
+        return torch.bmm(a, b)
+    return a @ b
+
+
 def _kron_joint_update(mu, P, phi, noise, y, tables):
-    """:func:`_joint_update` with ``H = I_D (x) phi_t^T``, rows time-major. Shape: as :func:`condition_kron`."""
+    """:func:`_joint_update` with ``H = I_D (x) phi_t^T``, rows time-major. Shape: as :func:`condition_kron`.
+
+    ``S = H P H^T + R`` is ``(H L)(H L)^T + R`` where the table holds ``L`` (PSD by construction, one product),
+    else the contraction ``(H P)[(t, d), e K:(e + 1) K] phi_u``.
+    """
     T, K = phi.shape[-2:]
     D = y.shape[-1]
     m, n = D * K, T * D
-    E = (phi @ tables.joint).unflatten(-1, (D, m + 1))  # (*B, T, D, m + 1): rows (t, d) of [H P | H mu]
-    A = torch.addcmul(E, y.unsqueeze(-1), tables.pick, value=-1.0)  # [H P | -nu]
-    HPk = E[..., :m].unflatten(-1, (D, K))  # (*B, T, D, D, K): (H P)[(t, d), e K + k]
-    if T == 1:  # (H P H^T)[d, e] = (H P)[d, e K:(e + 1) K] . phi
-        S = (HPk * phi[..., None, None, :]).sum(-1).squeeze(-3) + tables.noise_diag
+    w = tables.joint.shape[-1] // D  # m + 1, or 2m + 1 with H L
+    E = _mm(phi, tables.joint)  # (*B, T, D w): rows (t, d) of [H P | H mu (| H L)]
+    if T == 1:  # one observation set (the hot path): fewer, plainer views
+        batch = E.shape[:-2]
+        E = E.view(*batch, D, w)
+        A = torch.addcmul(E[..., :m + 1], y.mT, tables.pick, value=-1.0)  # [H P | -nu]
+        R = tables.noise_diag
     else:
-        HPphi = HPk.flatten(-4, -3) @ phi.mT.unsqueeze(-3)  # (*B, n, D, T): [(t, d), e, u]
-        R = noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], n)
-        S = HPphi.transpose(-1, -2).reshape(*HPphi.shape[:-2], n) + torch.diag_embed(R)
+        batch = E.shape[:-2]
+        E = E.view(*batch, T, D, w)
+        A = torch.addcmul(E[..., :m + 1], y.unsqueeze(-1), tables.pick, value=-1.0).flatten(-3, -2)
+        R = torch.diag_embed(noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], n))
+    if w > m + 1:
+        HL = E[..., m + 1:].reshape(*batch, n, m)  # a view: (t, d) rows merge
+        S = _mm(HL, HL.mT) + R
+    elif T == 1:
+        S = _mm(E[..., :m].reshape(*batch, D * D, K), phi.mT).view(*batch, D, D) + R  # [d, e]
+    else:
+        HPphi = E[..., :m].unflatten(-1, (D, K)).flatten(-4, -3) @ phi.mT.unsqueeze(-3)  # [(t, d), e, u]
+        S = HPphi.transpose(-1, -2).reshape(*HPphi.shape[:-2], n) + R
     Ls = psd_safe_cholesky(S)
-    X = torch.linalg.solve_triangular(Ls, A.flatten(-3, -2), upper=False)  # Ls^-1 [H P | -nu]
-    G = X.mT @ X
+    X = torch.linalg.solve_triangular(Ls, A, upper=False)  # Ls^-1 [H P | -nu]
+    G = _mm(X.mT, X)
     return mu - G[..., :m, m], P - G[..., :m, :m], G[..., m, m]
 
 
@@ -344,12 +374,12 @@ def _kron_information_update(mu, phi, y, tables):
     T, K = phi.shape[-2:]
     D = y.shape[-1]
     m = D * K
-    E = (phi @ tables.information).unflatten(-1, (D, m + 1))  # R^-1/2 [H L | H mu], (*B, T, D, m + 1)
+    E = _mm(phi, tables.information).unflatten(-1, (D, m + 1))  # R^-1/2 [H L | H mu], (*B, T, D, m + 1)
     A = torch.addcmul(E, y.unsqueeze(-1), tables.pick_information, value=-1.0).flatten(-3, -2)  # R^-1/2 [W | -nu]
-    G = A.mT @ A
+    G = _mm(A.mT, A)
     G.diagonal(dim1=-2, dim2=-1).add_(1.0)  # + I, in place on a fresh product (its backward does not need it)
     Lg = psd_safe_cholesky(G)  # [[Lc, 0], [v^T, l]], v = -(the v of _information_update): the innovation's sign
     # Lg^-1 [L^T; 0] = [[Vt], [-v^T Vt / l]]: the factor V^T and the mean step from one triangular solve
     Y = torch.linalg.solve_triangular(Lg, tables.scale_tril_t, upper=False)
     Vt, last = Y[..., :m, :], Lg[..., m, m]
-    return torch.addcmul(mu, last.unsqueeze(-1), Y[..., m, :]), Vt.mT @ Vt, last * last - 1.0
+    return torch.addcmul(mu, last.unsqueeze(-1), Y[..., m, :]), _mm(Vt.mT, Vt), last * last - 1.0

@@ -128,6 +128,9 @@ class StackedModels:
             lo, hi = torch.aminmax(diff)  # diff is contiguous: no copy, unlike s (often an expanded view)
             if not (lo.item() >= -1.0 and hi.item() <= 1.0):
                 diff = check_phase(s).unsqueeze(-1) - centers
+        if s.shape[-1] == 1:  # one phase per model: torch.softmax is one op for the four of the hand-written
+            # form (faster here; slower from ~10 rows on), the same normalised exponentials to round-off
+            return torch.softmax(diff * diff * (-0.5 / width), -1)
         return basis_from_differences(diff, width, False, shift)[0]
 
     def _basis(self, s: torch.Tensor, derivative: bool):
