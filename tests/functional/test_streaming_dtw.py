@@ -122,3 +122,78 @@ def test_spring_row_is_unwindowed_subsequence_dtw():
         ref_row, ref_start = window_dtw(stream[: t + 1].numpy(), reference[0].numpy())  # window = whole stream
         np.testing.assert_allclose(row[0, 0].numpy(), ref_row, rtol=1e-12)
         np.testing.assert_array_equal(start[0, 0].numpy(), ref_start)
+
+
+def _generic_staggered(rows, start, sample, reference, mask, index, X, every, valid):
+    """K SPRING rows restarted in turn with the generic spring_update (the reference for the fused update)."""
+    from torchmotion.functional.streaming_dtw import spring_update
+
+    K = rows.shape[-2]
+    hit = torch.arange(K) * every == torch.remainder(index, X)[:, None]
+    if valid is not None:  # a skipped sample restarts nothing
+        hit = hit & valid[:, None]
+    rows = torch.where(hit[:, None, :, None], BIG, rows)
+    return spring_update(rows, start, sample, reference, index, mask, valid)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_staggered_update_and_match_equal_generic_spring_rows(dtype):
+    from torchmotion.functional.streaming_dtw import (
+        spring_match,
+        staggered_match,
+        staggered_tables,
+        staggered_update,
+    )
+
+    g = torch.Generator().manual_seed(11)
+    M, N, D, X, every, B = 3, 40, 2, 12, 4, 7
+    lengths = [40, 31, 22]
+    reference = torch.cumsum(torch.randn(M, N, D, generator=g, dtype=torch.float64), 1).to(dtype)
+    reference[2] = reference[2].round()  # integer costs: exact ties between paths
+    reference[0, 5:12] = reference[0, 5]  # a plateau: equal diagonal and vertical arrivals
+    reference[1, 4:9] = reference[1, 4]  # plateaus: equal neighbours at the first admissible end and later
+    reference[1, 20:25] = reference[1, 20]
+    mask = torch.arange(N) < torch.tensor(lengths)[:, None]
+    reference = torch.where(mask[..., None], reference, torch.zeros_like(reference))
+    # streams that rest on a reference sample (exact ties), replay a reference, and wander
+    T = 70
+    walk = torch.cumsum(0.5 * torch.randn(B, T, D, generator=g, dtype=torch.float64), 1).to(dtype)
+    walk[0, :15] = reference[0, 0]
+    walk[0, 15:55] = reference[0]
+    walk[1, 10:41] = reference[1, :31] + 0.1
+    walk[2] = walk[2].round()
+    walk[3, 5:40] = reference[2, :35] + torch.randint(-1, 2, (35, D), generator=g).to(dtype)
+    for b, last in ((5, 4), (6, 20)):  # replay reference 1 (two samples a step) onto a plateau and hold it
+        walk[b, :20] = reference[1, 0]
+        walk[b, 20 : 20 + last // 2 + 1] = reference[1, : last + 1 : 2]
+        walk[b, 20 + last // 2 + 1 :] = reference[1, last]
+    r1, r2, r3 = 2 * X / 3, 0.4 * X, 1e3
+    fused = staggered_tables(reference, mask, X, every, r1, r2)
+    K = X // every
+    rows, start = torch.full((B, M, K, N + 1), BIG, dtype=dtype), torch.zeros(B, M, K, N + 1, dtype=torch.long)
+    g_rows, g_start = rows[..., :N].clone(), start[..., :N].clone()
+    min_start = torch.tensor([0, 0, 20, 35, 0, 0, 0])
+    found = 0
+    for t in range(T):
+        index = torch.full((B,), t)
+        valid = None if t % 4 else torch.tensor([True, False, True, True, t % 8 == 0, True, True])
+        rows, start = staggered_update(rows, start, walk[:, t], index, fused, valid)
+        g_rows, g_start = _generic_staggered(g_rows, g_start, walk[:, t], reference, mask, index, X, every, valid)
+        for m, n in enumerate(lengths):  # identical on every real reference sample (padding holds no path)
+            assert torch.equal(rows[:, m, :, :n], g_rows[:, m, :, :n])
+            assert torch.equal(start[:, m, :, :n], g_start[:, m, :, :n])
+        assert torch.all(rows[..., N] == BIG)
+        count = index + 1
+        k = torch.div(torch.remainder(count, X), every, rounding_mode="floor")
+        pick = k.view(-1, 1, 1, 1).expand(B, M, 1, N)
+        ref = spring_match(g_rows.gather(2, pick)[:, :, 0], g_start.gather(2, pick)[:, :, 0], count - 1, X, r1, r2,
+                           r3, min_start)
+        cost, best_model = torch.where(ref.found, ref.cost, BIG).min(-1)
+        best, st, model = staggered_match(rows, start, count, min_start, fused)
+        hit = cost < r3
+        assert torch.equal(best < r3, hit)
+        assert torch.equal(best[hit], cost[hit])
+        assert torch.equal(model[hit], best_model[hit])
+        assert torch.equal(st[hit], ref.start.gather(-1, best_model[:, None])[:, 0][hit])
+        found += int(hit.sum())
+    assert found > 10

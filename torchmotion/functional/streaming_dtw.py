@@ -30,6 +30,7 @@ start in the window (see ``torchmotion.online.onset``, ``onset_rows="staggered"`
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -37,7 +38,8 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["BIG", "OnsetMatch", "streaming_dtw_update", "streaming_dtw_match", "soft_streaming_dtw_onset",
-           "slot_starts", "spring_update", "spring_match"]
+           "slot_starts", "spring_update", "spring_match", "StaggeredTables", "staggered_tables", "staggered_update",
+           "staggered_match"]
 
 #: Finite stand-in for +inf (keeps soft-min gradients finite); costs at or above it mean "no path".
 BIG = 1e10
@@ -277,3 +279,138 @@ def spring_match(
     cost = torch.where(valid, row, torch.full_like(row, BIG))
     best_cost, end = cost.min(dim=-1)
     return OnsetMatch(best_cost, torch.gather(start, -1, end[..., None])[..., 0], end, valid.any(-1))
+
+
+# ----- staggered SPRING rows, fused for the predictor's hot path --------------------------------------------
+
+
+class StaggeredTables(NamedTuple):
+    """Per-database constants of :func:`staggered_update` / :func:`staggered_match` (built once per database).
+
+    Attributes:
+        reference: the references laid out for one broadcast subtraction, ``(D, 1, M, 1, N + 1)`` (``N + 1``: a
+            trailing column that never holds a path, so the last real column has a right neighbour).
+        pad_cost: ``0`` on real reference samples, ``BIG`` on padding and the trailing column ``(M, 1, N + 1)``.
+        restart: ``restart[p, 0, k, 0]``: row ``k`` restarts before the sample with index ``i``, ``i % X = p``
+            ``(X, 1, K, 1)`` bool.
+        pick: the row read by the rule after ``c`` samples, ``c % X = p``: ``pick[p] = p // every`` ``(X, 1, 1, 1)``.
+        first_column: True on column 0 ``(N + 1,)``. big: ``BIG`` as a 0-dim tensor of the rows' dtype (a Python
+            scalar costs a conversion in every op).
+        window: ``X``. first_end: first admissible end column ``j2`` (0-based, ``j2 > r2``).
+        min_age: least admissible ``i2 - i1 + 1`` (``i2 - i1 > r1``).
+    """
+
+    reference: Tensor
+    pad_cost: Tensor
+    restart: Tensor
+    pick: Tensor
+    first_column: Tensor
+    big: Tensor
+    window: int
+    first_end: int
+    min_age: int
+
+
+def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: int, every: int, r1: float,
+                     r2: float) -> StaggeredTables:
+    """The constants of the staggered rows for one database (see :class:`StaggeredTables`).
+
+    The integer bounds reproduce the comparisons of :func:`spring_match` exactly: ``j > r2`` and ``i2 - i1 > r1``
+    compare integers with a float in torch's default dtype.
+
+    Shape:
+        reference: (M, N, D); reference_mask: (M, N).
+    """
+    M, N, D = reference.shape
+    K = window // every
+    device = reference.device
+    ref = torch.cat([reference, reference.new_zeros(M, 1, D)], 1).permute(2, 0, 1).reshape(D, 1, M, 1, N + 1)
+    real = torch.ones(M, N, dtype=torch.bool, device=device) if reference_mask is None else reference_mask
+    real = torch.cat([real, real.new_zeros(M, 1)], 1)
+    pad_cost = torch.where(real, 0.0, BIG).to(reference.dtype).view(M, 1, N + 1)
+    p = torch.arange(window, device=device)
+    k = torch.arange(K, device=device)
+    restart = ((p[:, None] % every == 0) & (p[:, None] // every == k)).view(window, 1, K, 1)
+    pick = (p // every).view(window, 1, 1, 1)
+    as_float = torch.get_default_dtype()
+    first_end = math.floor(float(torch.tensor(r2, dtype=as_float))) + 1
+    min_age = math.floor(float(torch.tensor(r1, dtype=as_float))) + 2
+    first_column = torch.arange(N + 1, device=device) == 0
+    big = torch.tensor(BIG, dtype=reference.dtype, device=device)
+    return StaggeredTables(ref.contiguous(), pad_cost, restart, pick, first_column, big, int(window), int(first_end),
+                           int(min_age))
+
+
+def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
+                     valid: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """:func:`spring_update` of ``K = X / every`` rows per model, row ``k`` restarted before each sample index
+    ``i`` with ``i % X = k every``; bit for bit the same rows (on real reference samples) in fewer ops.
+
+    The restart, the padding mask and the local-cost layout come from ``tables``; the recurrence is the one of
+    :func:`spring_update` (same operations in the same order, so the same rounding).
+
+    Args:
+        rows, start: the rows ``D(t-1, .)`` and the start of each cell's best path (``BIG`` / any when empty).
+        sample: the new sample. index: its index. tables: :func:`staggered_tables` of the database.
+        valid: False where the sample is skipped (rows returned unchanged).
+
+    Returns:
+        ``(rows, start)`` after the sample.
+
+    Shape:
+        rows, start: (B, M, K, N + 1) (start long); sample: (B, D); index: (B,) long; valid: (B,).
+    """
+    B, D = sample.shape
+    big = tables.big
+    restarted = torch.where(tables.restart.index_select(0, torch.remainder(index, tables.window)), big, rows)
+    diff = tables.reference - sample.t().view(D, B, 1, 1, 1)
+    d = (diff * diff).sum(0) + tables.pad_cost  # (B, M, 1, N + 1)
+    c = d.cumsum(-1)
+    # diagonal predecessors: the row shifted right (its trailing column, never on a path, wraps to column 0)
+    diag = restarted.roll(1, -1).add_(d, alpha=2)
+    vert = restarted + d
+    take_diag = diag <= vert
+    first = tables.first_column
+    # a new path starts at (t, 1) and wins there (rows >= 0): cost d(t, 1), start `index`
+    arrive = torch.where(first, d, torch.where(take_diag, diag, vert))
+    arrive_start = torch.where(first, index.view(B, 1, 1, 1), torch.where(take_diag, start.roll(1, -1), start))
+    best, arg = torch.cummin(arrive.sub_(c), dim=-1)
+    new_row = torch.minimum(best.add_(c), big)
+    new_start = arrive_start.gather(-1, arg)
+    if valid is not None:
+        keep = valid.view(B, 1, 1, 1)
+        new_row, new_start = torch.where(keep, new_row, rows), torch.where(keep, new_start, start)
+    return new_row, new_start
+
+
+def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
+                    ) -> tuple[Tensor, Tensor, Tensor]:
+    """The onset rule on the staggered row restarted ``X`` samples ago, the best match over all models at once.
+
+    The row read after ``count`` samples is the one restarted at sample index ``count - X``: it holds exactly
+    the windowed DTW's last row and the start of each cell's best path. The candidates are those of
+    :func:`spring_match` (local minima, ``j2 > r2``, ``i2 - i1 > r1``, the start in the window and not before
+    ``min_start``) except the cost condition: the lowest candidate over models and ends is returned, and it
+    satisfies ``cost < r3`` exactly when some candidate does, so the caller's ``cost < r3`` decides as
+    :func:`spring_match` would, with the same cost, start and model (ties: the first model, then the first end).
+
+    Returns:
+        ``(cost, start, model)`` of the lowest candidate (``BIG`` cost where there is none).
+
+    Shape:
+        rows, start: (B, M, K, N + 1); count, min_start: (B,) -> (B,), (B,) long, (B,) long.
+    """
+    B, M = rows.shape[:2]
+    N = rows.shape[-1] - 1
+    j0 = tables.first_end
+    n = N - j0
+    pick = tables.pick.index_select(0, torch.remainder(count, tables.window))
+    # columns j0 - 1 .. N of the picked row: each candidate end j0 .. N - 1 with both neighbours
+    row = rows[..., j0 - 1 :].gather(2, pick.expand(B, M, 1, n + 2))
+    cand_start = start[..., j0:N].gather(2, pick.expand(B, M, 1, n))
+    cand = row[..., 1:-1]
+    at = count.view(B, 1, 1, 1)
+    early = torch.maximum(at - tables.window, min_start.view(B, 1, 1, 1))
+    ok = (cand < row[..., :-2]) & (cand <= row[..., 2:]) & (cand_start >= early) & (cand_start <= at - tables.min_age)
+    best, flat = torch.where(ok, cand, tables.big).view(B, -1).min(-1)
+    return best, cand_start.view(B, -1).gather(1, flat[:, None])[:, 0], torch.div(flat, n, rounding_mode="floor")

@@ -17,9 +17,13 @@ from torch import Tensor
 
 from torchmotion.functional.streaming_dtw import (
     BIG,
+    StaggeredTables,
     soft_streaming_dtw_onset,
     spring_match,
     spring_update,
+    staggered_match,
+    staggered_tables,
+    staggered_update,
     streaming_dtw_match,
     streaming_dtw_update,
 )
@@ -38,23 +42,58 @@ class OnsetDecision(NamedTuple):
     cost: Tensor
 
 
+#: staggered-row constants per database and rule, built on first use (see :func:`_staggered`)
+_STAGGERED: dict[tuple, tuple[Tensor, int, StaggeredTables | None, Tensor]] = {}
+
+
+def _staggered(tables: ModelTables, config: OnlineConfig) -> tuple[StaggeredTables | None, Tensor]:
+    """The :class:`StaggeredTables` of ``tables`` under ``config`` (None where the fused rule does not apply), and
+    ``r3`` as a 0-dim tensor of the rows' dtype.
+
+    Cached: they depend only on the database's references and the window rule, and rebuilding them costs more
+    than the row update. The entry is rebuilt when the reference buffer is replaced or changed in place.
+    """
+    ref = tables.reference
+    r3 = config.r3(tables.n_joints)
+    key = (id(tables), config.window, config.every, config.r1, config.r2, r3, torch.get_default_dtype())
+    hit = _STAGGERED.get(key)
+    if hit is not None and hit[0] is ref and hit[1] == ref._version:
+        return hit[2], hit[3]
+    if len(_STAGGERED) > 64:
+        _STAGGERED.clear()
+    with torch.no_grad():
+        fused = staggered_tables(ref.detach(), tables.reference_mask, config.window, config.every, config.r1,
+                                 config.r2)
+    if not 1 <= fused.first_end < ref.shape[1]:
+        fused = None  # no admissible end (r2 >= N - 1) or every end admissible (r2 < 0): the generic rule
+    r3_tensor = torch.tensor(r3, dtype=ref.dtype, device=ref.device)
+    _STAGGERED[key] = (ref, ref._version, fused, r3_tensor)
+    return fused, r3_tensor
+
+
 def init_rows(tables: ModelTables, config: OnlineConfig, batch: int) -> tuple[Tensor, Tensor]:
-    """Empty DP rows (``BIG``) for ``batch`` streams: ``(rows, row_start)``."""
+    """Empty DP rows (``BIG``) for ``batch`` streams: ``(rows, row_start)``.
+
+    Staggered rows have one column more than the references, never on a path (the right neighbour of the
+    last reference sample for the local-minimum test).
+    """
     M, N = tables.reference.shape[:2]
     dtype, device = tables.reference.dtype, tables.reference.device
     if config.onset_rows == "window":
         rows = torch.full((batch, M, config.window, N), BIG, dtype=dtype, device=device)
         return rows, torch.zeros(batch, 0, dtype=torch.long, device=device)
-    shape = (batch, M, N) if config.onset_rows == "spring" else (batch, M, config.window // config.every, N)
+    shape = (batch, M, N) if config.onset_rows == "spring" else (batch, M, config.window // config.every, N + 1)
     return torch.full(shape, BIG, dtype=dtype, device=device), torch.zeros(shape, dtype=torch.long, device=device)
 
 
 def reset_rows(config: OnlineConfig, rows: Tensor, row_start: Tensor, which: Tensor) -> tuple[Tensor, Tensor]:
-    """Forget every path of the streams in ``which`` (at the end of a motion)."""
+    """Forget every path of the streams in ``which`` (at the end of a motion).
+
+    The starts need no reset: the next update gives every cell of an empty row the new sample's index.
+    """
     if config.onset_rows == "window":
         return rows, row_start  # masked by min_start instead
-    keep = which.view(-1, *([1] * (rows.dim() - 1)))
-    return torch.where(keep, torch.full_like(rows, BIG), rows), row_start
+    return torch.where(which.view(-1, *([1] * (rows.dim() - 1))), BIG, rows), row_start
 
 
 def update_rows(
@@ -67,7 +106,11 @@ def update_rows(
                                     tables.reference_mask, gamma if config.onset == "soft_dtw" else None, update)
         return rows, row_start
     if config.onset_rows == "staggered":
+        fused = _staggered(tables, config)[0]
+        if fused is not None:
+            return staggered_update(rows, row_start, sample, index, fused, update)
         # row k restarts before each sample index i with i % X == k * every
+        rows, row_start = rows[..., :-1], row_start[..., :-1]
         K = rows.shape[-2]
         phase = torch.remainder(index, config.window)
         restart = torch.remainder(phase, config.every) == 0
@@ -76,6 +119,9 @@ def update_rows(
         k = torch.div(phase, config.every, rounding_mode="floor")
         hit = (torch.arange(K, device=rows.device) == k[:, None]) & restart[:, None]  # (B, K)
         rows = torch.where(hit[:, None, :, None], BIG, rows)
+        rows, row_start = spring_update(rows, row_start, sample, tables.reference, index, tables.reference_mask,
+                                        update)
+        return torch.cat([rows, torch.full_like(rows[..., :1], BIG)], -1), torch.cat([row_start, row_start[..., :1]], -1)
     return spring_update(rows, row_start, sample, tables.reference, index, tables.reference_mask, update)
 
 
@@ -90,6 +136,12 @@ def detect_onset(
     elif config.onset_rows == "window":
         match = streaming_dtw_match(rows, count, config.r1, config.r2, r3, min_start)
     elif config.onset_rows == "staggered":
+        fused, r3_tensor = _staggered(tables, config)
+        if fused is not None:
+            best_cost, start, model = staggered_match(rows, row_start, count, min_start, fused)
+            found = best_cost < r3_tensor
+            return OnsetDecision(check & found, start.to(rows.dtype), model, torch.where(found, best_cost, fused.big))
+        rows, row_start = rows[..., :-1], row_start[..., :-1]
         # the row restarted at sample index count - X holds exactly the paths starting in the window
         k = torch.div(torch.remainder(count, config.window), config.every, rounding_mode="floor")
         pick = k.view(-1, 1, 1, 1).expand(rows.shape[0], rows.shape[1], 1, rows.shape[-1])
