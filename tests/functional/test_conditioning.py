@@ -362,3 +362,20 @@ def test_joint_square_root_update_float32_with_precise_observations():
     assert bool((torch.linalg.eigvalsh(S_c.double()) > -1e-5).all())
     for g_, w_ in zip((m_c, S_c, nis), want):
         torch.testing.assert_close(g_.double(), w_, rtol=1e-4, atol=1e-4)
+
+
+def test_cached_constants_made_under_inference_mode_serve_autograd():
+    """The cached eye / unit vector are made outside inference mode even when first asked for inside it."""
+    from torchmotion.functional import conditioning
+    from torchmotion.functional.conditioning import condition_kron
+
+    conditioning._CONSTANTS.clear()
+    mu, Sigma, H, b, noise, y = _problem((2,), 1, 2, 6, seed=29)
+    kron = _kron_problem((2,), 1, 2, 3, seed=29)[:5]
+    with torch.inference_mode():
+        condition(mu, Sigma, H, b, noise, y, process_noise=0.1)
+        condition_kron(*kron, process_noise=0.1)
+    q = torch.tensor([0.1, 0.2], dtype=torch.float64, requires_grad=True)
+    for out in (condition(mu, Sigma, H, b, noise, y, process_noise=q), condition_kron(*kron, process_noise=q)):
+        (grad,) = torch.autograd.grad(out[1].sum() + out[0].sum(), q)
+        assert grad.shape == (2,) and bool(torch.isfinite(grad).all()) and bool((grad != 0).all())

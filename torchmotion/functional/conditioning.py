@@ -78,8 +78,7 @@ def condition(
     T, D, m = H.shape[-3:]
     n = T * D
     if torch.is_tensor(process_noise) or process_noise != 0.0:
-        q = torch.as_tensor(process_noise, dtype=Sigma.dtype, device=Sigma.device)
-        P = Sigma + q[..., None, None] * torch.eye(m, dtype=Sigma.dtype, device=Sigma.device)
+        P = _predict(Sigma, process_noise)
         scale_tril = None  # the factor of Sigma is not one of P
     else:
         P = Sigma
@@ -99,6 +98,33 @@ def condition(
         if not bool(info.any()):  # a singular prior (no square root) keeps the joint form, no jitter needed
             return _information_update(mu, LP, Hf, R, nu)
     return _joint_update(mu, P, Hf, R, nu)
+
+
+_CONSTANTS: dict = {}
+
+
+def _constant(kind: str, m: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """A cached ``eye(m)`` (``kind="eye"``) or last unit vector ``e_m`` of length ``m + 1`` (``"pick"``); made
+    outside inference mode, so that they may be saved for backward."""
+    key = (kind, m, dtype, device)
+    value = _CONSTANTS.get(key)
+    if value is None:
+        with torch.inference_mode(False):
+            if kind == "eye":
+                value = torch.eye(m, dtype=dtype, device=device)
+            else:
+                value = torch.zeros(m + 1, dtype=dtype, device=device)
+                value[m] = 1.0
+        value = _CONSTANTS[key] = value
+    return value
+
+
+def _predict(Sigma: torch.Tensor, process_noise: float | torch.Tensor) -> torch.Tensor:
+    """``Sigma + q I`` (``q`` a number or ``(*B,)``)."""
+    eye = _constant("eye", Sigma.shape[-1], Sigma.dtype, Sigma.device)
+    if torch.is_tensor(process_noise):
+        return Sigma + process_noise.to(dtype=Sigma.dtype, device=Sigma.device)[..., None, None] * eye
+    return torch.add(Sigma, eye, alpha=float(process_noise))
 
 
 # Up to this many scalar observations the sequential update (no factorisation, ~11 small ops per scalar) is the
@@ -244,8 +270,7 @@ def kron_tables(
     """
     D = noise.shape[-1]
     m = mu.shape[-1]
-    pick = torch.zeros(m + 1, dtype=mu.dtype, device=mu.device)
-    pick[m] = 1.0
+    pick = _constant("pick", m, mu.dtype, mu.device)
     joint = None
     if Sigma is not None:
         parts = [Sigma, mu.unsqueeze(-1)] + ([] if scale_tril is None else [scale_tril])
@@ -304,9 +329,10 @@ def condition_kron(
             f"phi {tuple(phi.shape)} (*B, T, K), noise {tuple(noise.shape)} (*B, D), y {tuple(y.shape)} (*B, T, D)"
         )
     if torch.is_tensor(process_noise) or process_noise != 0.0:
-        q = torch.as_tensor(process_noise, dtype=Sigma.dtype, device=Sigma.device)
-        P = Sigma + q[..., None, None] * torch.eye(m, dtype=Sigma.dtype, device=Sigma.device)
-        scale_tril = tables = None
+        P = _predict(Sigma, process_noise)
+        scale_tril = None
+        if tables is not None:  # only the parts that depend on the noise alone still hold
+            tables = tables._replace(joint=None, information=None, scale_tril_t=None)
     else:
         P = Sigma
     if T * D >= m and not torch.jit.is_tracing():
@@ -318,8 +344,10 @@ def condition_kron(
                 tables = kron_tables(mu, None, noise, scale_tril)
         if tables is not None and tables.information is not None:
             return _kron_information_update(mu, phi, y, tables)
-    if tables is None or tables.joint is None:
+    if tables is None:
         tables = kron_tables(mu, P, noise)
+    elif tables.joint is None:  # the noise's parts given, the prior's made here
+        tables = tables._replace(joint=_regrouped([P, mu.unsqueeze(-1)], D).flatten(-2))
     return _kron_joint_update(mu, P, phi, noise, y, tables)
 
 

@@ -97,6 +97,7 @@ class StackedModels:
                 # constants of the prior's Kronecker-basis conditioning (functional.conditioning.KronTables)
                 self._kron = kron_tables(self.prior_mean, self.prior_covariance, self.noise_covariance,
                                          self.prior_scale_tril)
+                self._kron_noise = self._kron._replace(joint=None, information=None, scale_tril_t=None)  # any prior
                 return "promp"
         return "loop"
 
@@ -216,13 +217,15 @@ class StackedModels:
             returns ``mu`` ``(*B, M, m)``, ``Sigma`` ``(*B, M, m, m)``, ``nis`` ``(*B, M)``.
         """
         self._check_obs(y_obs)
-        own_prior = prior_mean is None and prior_covariance is None and noise is None
+        own_noise = noise is None
+        own_prior = own_noise and prior_mean is None and prior_covariance is None
         mu = self.prior_mean if prior_mean is None else prior_mean
         Sigma = self.prior_covariance if prior_covariance is None else prior_covariance
         noise = self.noise_covariance if noise is None else noise
         tril = self.prior_scale_tril if prior_covariance is None else None  # cached factor of the prior
         if self._mode == "promp":  # H = I_D (x) phi^T: contractions with phi, no block-diagonal H
-            tables = self._kron if own_prior else None  # cached constants of the database's own prior
+            # cached constants of the database's own prior and noise, or of its noise alone
+            tables = self._kron if own_prior else self._kron_noise if own_noise else None
             return condition_kron(mu, Sigma, self._promp_phi(s_obs), noise, y_obs.unsqueeze(-3), process_noise,
                                   scale_tril=tril, tables=tables)
         H, b = self.basis(s_obs)
