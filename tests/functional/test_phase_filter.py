@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchmotion.functional.phase_filter import DEFAULT_P0, iekf_phase_update
+from torchmotion.functional.phase_filter import DEFAULT_P0, iekf_phase_update, iekf_phase_update_table
 
 AMPL = np.array([[30.0, 20.0], [25.0, 35.0]])  # (M, D): two toy models of D=2 joints
 
@@ -252,3 +252,48 @@ def test_newton_steps_reach_the_gauss_newton_fixed_point_with_the_implicit_gradi
     h = 1e-6
     numeric = (solve(1e-3 + h, fn, False).speed.sum() - solve(1e-3 - h, fn, False).speed.sum()) / (2 * h)
     assert float(grad) == pytest.approx(float(numeric), rel=1e-4)
+
+
+def mean_table(G: int = 101):
+    """``toy_mean`` of both models as ``ModelTables.mean`` lays it out: rows ``[m | m' | dm | dm']`` per grid
+    point (increments to the next point, zero at the last), model a's rows a G ... a G + G - 1."""
+    grid = torch.linspace(0, 1, G, dtype=torch.float64)
+    m, dm = toy_mean(grid[:, None].expand(G, 2))  # (G, M, D)
+    values = torch.cat([m, dm], -1).transpose(0, 1)  # (M, G, 2D)
+    inc = torch.cat([values[:, 1:] - values[:, :-1], torch.zeros_like(values[:, :1])], 1)
+    return torch.cat([values, inc], -1).reshape(2 * G, -1), torch.arange(2) * G
+
+
+@pytest.mark.parametrize("window", [1, 8])
+def test_table_update_is_the_exact_fixed_point_with_the_implicit_gradient(window):
+    """The direct search on the table gives the plain Gauss-Newton fixed point on the same piecewise-linear table
+    (1e-10; window 1 forces several passes), clipped fixed points at s = 1 and s = 0 exactly, the same covariance,
+    and the implicit gradient."""
+    dtype = torch.float64
+    g = torch.Generator().manual_seed(3)
+    n = 40
+    v = 0.8 + 0.4 * torch.rand(n, 2, generator=g, dtype=dtype)
+    P = 0.002 + 0.02 * torch.rand(n, 2, generator=g, dtype=dtype)
+    t = 0.2 + 1.0 * torch.rand(n, generator=g, dtype=dtype)
+    z = toy_mean((1.1 * t / 1.5).clamp(max=1.0)[:, None].expand(n, 2))[0][:, 0] \
+        + 2 * torch.randn(n, 2, generator=g, dtype=dtype)
+    v[-2], t[-2], z[-2] = 1.3, 1.4, torch.tensor([-10.0, 5.0], dtype=dtype)  # pushed past s = 1
+    v[-1], t[-1], z[-1] = 0.02, 0.3, torch.tensor([-30.0, -30.0], dtype=dtype)  # pulled below s = 0
+    T, r = torch.tensor([1.5, 2.0], dtype=dtype), torch.tensor([4.0, 9.0], dtype=dtype)
+    table, offset = mean_table()
+    fn = table_mean()
+
+    def direct(Q):
+        return iekf_phase_update_table(v, P, t, z, table, offset, T, r, Q, window=window)
+
+    plain, fast = iekf_phase_update(v, P, t, z, fn, T, r, 1e-3, tol=1e-13, safeguard=False), direct(1e-3)
+    assert plain.iterations < 200 and fast.iterations < 20
+    torch.testing.assert_close(fast.speed, plain.speed, atol=1e-10, rtol=0)
+    torch.testing.assert_close(fast.variance, plain.variance, atol=1e-10, rtol=1e-8)
+    v_max = 1.0 / (t[-2] / T)  # as the filter computes it
+    assert float(fast.speed[-2, 0]) == float(v_max[0]) and float(fast.speed[-1, 0]) == 0.0  # the clipped ends
+    Q = torch.tensor(1e-3, dtype=dtype, requires_grad=True)
+    (grad,) = torch.autograd.grad(direct(Q).speed[:-2].sum(), Q)
+    h = 1e-6
+    numeric = (direct(1e-3 + h).speed[:-2].sum() - direct(1e-3 - h).speed[:-2].sum()) / (2 * h)
+    assert float(grad) == pytest.approx(float(numeric), rel=1e-5)

@@ -30,7 +30,7 @@ from typing import Callable, NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["PhaseFilterResult", "iekf_phase_update", "DEFAULT_P0", "DEFAULT_V0"]
+__all__ = ["PhaseFilterResult", "iekf_phase_update", "iekf_phase_update_table", "DEFAULT_P0", "DEFAULT_V0"]
 
 #: Initial variance of the phase speed in the paper, from the spread of execution times.
 DEFAULT_P0 = 0.0038691
@@ -260,3 +260,137 @@ def _newton_iterations(v_prior, p_prior, ratio, v_max, obs, r, mean_fn, first, t
     # a bisection of the widened bracket may land within one ulp outside [0, v_max]
     v_i = torch.minimum(torch.maximum(v_i, zero), v_max)
     return v_i, v_prior - v_i, iterations
+
+
+def iekf_phase_update_table(
+    speed: Tensor,
+    variance: Tensor,
+    elapsed: Tensor,
+    observation: Tensor,
+    table: Tensor,
+    grid_offset: Tensor,
+    duration: Tensor,
+    noise_variance: Tensor,
+    process_noise: Tensor | float,
+    *,
+    window: int = 8,
+    max_iter: int = 200,
+) -> PhaseFilterResult:
+    """:func:`iekf_phase_update` for mean trajectories given as piecewise-linear tables: the fixed point exactly.
+
+    With ``m`` and ``m'`` interpolated linearly on ``G`` grid points, the stationarity condition of the IEKF's
+    MAP objective, ``F(v) = r (v^- - v) + P c m'(s) . (z - m(s))`` (``s = c v``, ``c = t_n / T_nom``; the fixed
+    points of the Gauss-Newton map are its roots), is a quadratic in ``w`` inside each grid cell ``k``
+    (``s = (k + w) / (G - 1)``): ``F = a0 + a1 w + a2 w^2`` with
+
+        a0 = r (v^- - k h) + P c m'_k . e_k,  a1 = -r h + P c (dm'_k . e_k - m'_k . dm_k),  a2 = -P c dm'_k . dm_k,
+
+    ``h = 1 / ((G - 1) c)``, ``e_k = z - m_k`` and ``dm_k``, ``dm'_k`` the cell's increments. So no iteration
+    is needed once the cell is known: ``F`` at the grid nodes of ``2 window + 1`` cells around the prior's cell
+    shows at once a cell where ``F`` crosses from + to - (the stable fixed point the iteration converges to; the
+    one nearest the centre when several), or the clipped fixed points ``s = 0`` (``F(0) <= 0``) and ``s = 1``
+    (``F(1) >= 0``), and its root is ``w = 2 a0 / (sqrt(a1^2 - 4 a0 a2) - a1)``, the root where ``F`` decreases. Without one in the window (a
+    phase that jumped, a badly fitting model), the next window is centred on the secant root through the
+    window's ends inside a bracket of the root (else its midpoint); every window excludes itself from the
+    bracket, so this ends. Each filter stops at its own root. The root is computed with its graph, so gradients
+    are the implicit ones (``dv/dtheta = -(dF/dtheta) / F'``). Same covariance update as :func:`iekf_phase_update`.
+
+    Args:
+        speed, variance, elapsed, observation, duration, noise_variance, process_noise: as
+            :func:`iekf_phase_update`.
+        table: per grid point of every model ``[m | m' | m_{k+1} - m_k | m'_{k+1} - m'_k]``, model ``a``'s rows
+            ``a G ... a G + G - 1`` (``ModelTables.mean``).
+        grid_offset: first row of each model, ``a G``.
+        window: cells searched on each side of the centre per pass.
+        max_iter: at most this many passes (the result of the last one otherwise).
+
+    Returns:
+        :class:`PhaseFilterResult` (``iterations``: the passes that ran).
+
+    Shape:
+        speed, variance: (*B, M); elapsed: (*B,) or (*B, M); observation: (*B, D); table: (M*G, 4D);
+        grid_offset: (M,).
+    """
+    if elapsed.dim() == speed.dim() - 1:
+        elapsed = elapsed.unsqueeze(-1)
+    M, D = grid_offset.shape[0], observation.shape[-1]
+    G = table.shape[0] // M
+    ahead, one, zero, minus_one, last, first_node = _search_constants(2 * window + 1, G, speed.dtype, speed.device)
+    ratio = elapsed / duration
+    tiny = torch.finfo(speed.dtype).tiny
+    v_max = torch.where(ratio > 0, 1.0 / ratio.clamp_min(tiny), torch.full_like(ratio, 1e6))
+    v_prior, p_prior, r = speed, variance + process_noise, noise_variance
+    obs = observation.unsqueeze(-2)
+    h = 1.0 / ((G - 1) * ratio.clamp_min(tiny))  # v per grid cell
+    pc, rh = p_prior * ratio, r * h
+    # The search works on values only (the root in the final cell is recomputed with its graph). F(v^-) says
+    # which way the MAP objective descends from the prior; the fixed point is its first + to - crossing that way.
+    rv_, rh_, pc_ = (_value(x).unsqueeze(-1) for x in (r * v_prior, rh, pc))
+    z_ = _value(obs).unsqueeze(-2)  # (*B, 1, 1, D)
+    u0 = (_value(v_prior) * ratio).clamp(0.0, 1.0) * (G - 1)  # the prior in grid units
+    k0 = u0.long().clamp_(max=G - 2)
+    row = torch.nn.functional.embedding(k0 + grid_offset, table)
+    md = torch.addcmul(row[..., : 2 * D], (u0 - k0).unsqueeze(-1), row[..., 2 * D :])
+    right = pc_.squeeze(-1) * (md[..., D:] * (_value(obs) - md[..., :D])).sum(-1) > 0  # F(v^-) > 0: v grows
+    sign = torch.where(right, one, minus_one).unsqueeze(-1)
+    ahead = torch.where(right.unsqueeze(-1), ahead, 1 - ahead)  # the next nodes that way: k0+1.. or k0, k0-1..
+    edge = torch.where(right, last, first_node).unsqueeze(-1)  # past the last node the clipped end (s = 1 or 0)
+    rows0 = grid_offset.unsqueeze(-1)
+    base, cell, done = k0.unsqueeze(-1), None, None
+    iterations = 0
+    for iterations in range(1, max_iter + 1):
+        q = (base + ahead).clamp_(0, G - 1)  # (*B, M, W)
+        rows = torch.nn.functional.embedding(q + rows0, table)
+        qf = q.to(speed.dtype)
+        fq = rv_ - rh_ * qf + pc_ * (rows[..., D : 2 * D] * (z_ - rows[..., :D])).sum(-1)  # F at the nodes
+        crossed = (fq * sign <= 0) | (q == edge)
+        first = crossed.to(torch.uint8).argmax(-1, keepdim=True)  # the first node where F changed sign
+        found = q.gather(-1, first).squeeze(-1) - right.long()  # the cell before that node
+        hit = crossed.any(-1)
+        cell, done = (found, hit) if done is None else (torch.where(done, cell, found), done | hit)
+        if bool(done.all()):
+            break
+        base = q[..., -1:]  # on from the window's last node
+    cell = cell.clamp(0, G - 2)
+    # the root inside the cell found, with its graph
+    rows = torch.nn.functional.embedding(cell + grid_offset, table)
+    mk, dmk, inc, dinc = rows[..., :D], rows[..., D : 2 * D], rows[..., 2 * D : 3 * D], rows[..., 3 * D :]
+    e = obs - mk
+    kf = cell.to(speed.dtype)
+    a0 = r * v_prior - rh * kf + pc * (dmk * e).sum(-1)
+    a1 = pc * ((dinc * e).sum(-1) - (dmk * inc).sum(-1)) - rh
+    a2 = pc * (dinc * inc).sum(-1)  # minus the quadratic coefficient
+    denom = (a1 * a1 + 4.0 * a0 * a2).clamp_min(0.0).sqrt() - a1
+    positive = denom > 0
+    w = torch.where(positive, 2.0 * a0 / torch.where(positive, denom, one), zero).clamp(0.0, 1.0)
+    w = torch.where((cell == G - 2) & (a0 + a1 > a2), one, w)  # clipped at s = 1: F(1) > 0
+    v_i = torch.where(ratio > 0, (kf + w) / (G - 1) * v_max, v_prior)  # s v_max: exactly v_max at s = 1
+
+    # Covariance with the Jacobian at the final estimate (m, m' of the same cell), as in iekf_phase_update.
+    md = torch.addcmul(rows[..., : 2 * D], w.unsqueeze(-1), rows[..., 2 * D :])
+    jac = md[..., D:] * ratio.unsqueeze(-1)
+    innovation = obs - md[..., :D] - jac * (v_prior - v_i).unsqueeze(-1)
+    jj = (jac * jac).sum(-1)
+    jnu = (jac * innovation).sum(-1)
+    denom = r + p_prior * jj
+    p_post = p_prior * r / denom
+    v_unc = v_prior + p_prior * jnu / denom
+    excess = torch.minimum(torch.maximum(v_unc, zero), v_max) - v_unc
+    if bool((excess != 0).any()):  # a clipped estimate: the projected gain's extra variance
+        nu_s_nu = ((innovation * innovation).sum(-1) - p_prior * jnu**2 / denom) / r
+        clipped = (excess != 0) & (nu_s_nu > tiny)
+        p_post = p_post + torch.where(clipped, excess**2 / torch.where(clipped, nu_s_nu, one), zero)
+    return PhaseFilterResult(v_i, p_post, (v_i * ratio).clamp(0.0, 1.0), iterations)
+
+
+_SEARCH: dict = {}
+
+
+def _search_constants(width: int, G: int, dtype: torch.dtype, device: torch.device):
+    """Per-call constants of :func:`iekf_phase_update_table`, made once per (width, G, dtype, device)."""
+    key = (width, G, dtype, device)
+    if key not in _SEARCH:
+        f, i = dict(dtype=dtype, device=device), dict(dtype=torch.long, device=device)
+        _SEARCH[key] = (torch.arange(1, width + 1, device=device), torch.ones((), **f), torch.zeros((), **f),
+                        torch.full((), -1.0, **f), torch.full((), G - 1, **i), torch.zeros((), **i))
+    return _SEARCH[key]

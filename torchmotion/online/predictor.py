@@ -263,7 +263,7 @@ class MotionPredictor(nn.Module):
         tb, cfg = self.tables, self.config
         noise_var = tb.sigma_avg_sq * self.noise_scale
         fn = mean_function(tb, selected, self._selected(mu, Sigma, selected)[0]) \
-            if cfg.phase_uses_conditioned_mean else mean_function(tb)
+            if cfg.phase_uses_conditioned_mean else None  # None: the prior means, from the tables
         v_new, p_new = estimate_phase(tb, cfg, speed, variance, elapsed, y, fn, self.process_noise, noise_var,
                                       buffer, buffer_clock, count, onset, onset_clock)
         if run is None:

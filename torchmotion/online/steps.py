@@ -12,7 +12,7 @@ from torch import Tensor
 from torchmotion.functional.conditioning import condition
 from torchmotion.functional.intent import evenly_spread, intent_log_posterior, masked_residual_log_prob
 from torchmotion.functional.mhe import mhe_phase_speed
-from torchmotion.functional.phase_filter import iekf_phase_update
+from torchmotion.functional.phase_filter import iekf_phase_update, iekf_phase_update_table
 from torchmotion.online.config import OnlineConfig
 from torchmotion.online.tables import ModelTables
 
@@ -55,11 +55,20 @@ def estimate_phase(
     mean_fn, process_noise: Tensor, noise_var: Tensor, buffer: Tensor, buffer_clock: Tensor, count: Tensor,
     onset: Tensor, onset_clock: Tensor,
 ) -> tuple[Tensor, Tensor]:
-    """New ``(speed, variance)`` per model: one IEKF update, or the MHE over the last ``mhe_horizon`` samples."""
+    """New ``(speed, variance)`` per model: one IEKF update, or the MHE over the last ``mhe_horizon`` samples.
+
+    ``mean_fn`` None: the models' prior means from the tables (the IEKF then finds its fixed point directly in
+    the piecewise-linear table, :func:`iekf_phase_update_table`).
+    """
     if config.phase == "iekf":
-        out = iekf_phase_update(speed, variance, elapsed, y, mean_fn, tables.duration, noise_var, process_noise,
-                                tol=config.iekf_tol, max_iter=config.iekf_max_iter)
+        if mean_fn is None:
+            out = iekf_phase_update_table(speed, variance, elapsed, y, tables.mean, tables.grid_offset,
+                                          tables.duration, noise_var, process_noise, max_iter=config.iekf_max_iter)
+        else:
+            out = iekf_phase_update(speed, variance, elapsed, y, mean_fn, tables.duration, noise_var, process_noise,
+                                    tol=config.iekf_tol, max_iter=config.iekf_max_iter)
         return out.speed, out.variance
+    mean_fn = mean_function(tables) if mean_fn is None else mean_fn
     L = config.mhe_horizon
     index = (count - 1).unsqueeze(-1) - torch.arange(L - 1, -1, -1, device=count.device)
     mask = index >= torch.ceil(onset).long().unsqueeze(-1)
