@@ -131,3 +131,53 @@ def test_shape_errors_are_clear():
         linear_gaussian_log_prob(y[:, :1], H, b, mu, Sigma, noise)
     with pytest.raises(ValueError, match="shapes do not fit"):
         linear_gaussian_log_prob(y, H, b, mu[:2], Sigma, noise)
+
+
+def _kron_case(batch, T, D, K, dtype=torch.float64, seed=0):
+    """A random Kronecker-basis problem (``H(s_t) = I_D (x) phi_t^T``, ``b = 0``) and its dense ``H``."""
+    _, _, mu, Sigma, noise, y = _problem(batch, T, D, D * K, dtype, seed)
+    g = torch.Generator().manual_seed(seed + 1)
+    phi = torch.rand(*batch, T, K, generator=g, dtype=dtype) + 0.1
+    phi = phi / phi.sum(-1, keepdim=True)
+    H = torch.zeros(*batch, T, D, D * K, dtype=dtype)
+    for d in range(D):
+        H[..., d, d * K:(d + 1) * K] = phi
+    return mu, Sigma, noise, y, phi, H
+
+
+def _kron_log_prob(y, phi, mu, L, noise):
+    from torchmotion.functional.conditioning import kron_tables
+    from torchmotion.functional.gaussian import kron_log_prob
+
+    t = kron_tables(mu, None, noise, L)
+    return kron_log_prob(y, phi, t.information, t.pick_information, noise.log().sum(-1))
+
+
+@pytest.mark.parametrize("batch", BATCH_SHAPES)
+@pytest.mark.parametrize("T,D,K", [(5, 2, 3), (4, 3, 2), (9, 1, 4)])  # T*D > m
+def test_kron_log_prob_matches_numpy(batch, T, D, K):
+    mu, Sigma, noise, y, phi, H = _kron_case(batch, T, D, K, seed=T + D + K)
+    got = _kron_log_prob(y, phi, mu, torch.linalg.cholesky(Sigma), noise)
+    flat = [a.reshape(-1, *a.shape[len(batch):]).numpy() for a in (y, H, torch.zeros_like(y), mu, Sigma, noise)]
+    want = np.array([_numpy_log_prob(*(f[i] for f in flat)) for i in range(flat[0].shape[0])])
+    np.testing.assert_allclose(got.reshape(-1).numpy(), want, rtol=1e-10, atol=1e-9)
+
+
+def test_kron_log_prob_broadcasts_float32_and_gradcheck():
+    mu, Sigma, noise, y, phi, H = _kron_case((4, 3), 6, 2, 2, seed=5)
+    L = torch.linalg.cholesky(Sigma)
+    # M = 3 models against (4, 3) phases and 4 observation sets (B, 1, T, D), as StackedModels.log_prob does
+    got = _kron_log_prob(y[:, :1], phi, mu[0], L[0], noise[0])
+    want = linear_gaussian_log_prob(y[:, :1], H, torch.zeros_like(y), mu[0], None, noise[0], scale_tril=L[0])
+    torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-10)
+    got32 = _kron_log_prob(*(t.float() for t in (y, phi, mu, L, noise)))
+    assert got32.dtype == torch.float32
+    torch.testing.assert_close(got32.double(), _kron_log_prob(y, phi, mu, L, noise), rtol=1e-4, atol=1e-3)
+    inputs = tuple(t[0, 0].clone().requires_grad_() for t in (y, phi, mu, L, noise))
+    assert torch.autograd.gradcheck(_kron_log_prob, inputs)
+
+
+def test_kron_log_prob_shape_errors():
+    mu, Sigma, noise, y, phi, _ = _kron_case((), 5, 2, 3)
+    with pytest.raises(ValueError, match="do not fit"):
+        _kron_log_prob(y[:4], phi, mu, torch.linalg.cholesky(Sigma), noise)

@@ -81,3 +81,22 @@ def test_promp_fast_path_float32():
     assert all(t.dtype == torch.float32 for t in got)
     for g_, w_ in zip(got, want):
         torch.testing.assert_close(g_.double(), w_, rtol=1e-3, atol=1e-3)
+
+
+def test_promp_log_prob_fast_path_equals_the_general_path():
+    """StackedModels.log_prob of ProMPs with more scalars than latents (Kronecker Woodbury form) against
+    functional.linear_gaussian_log_prob on the dense basis; fewer scalars and a noise override keep the latter."""
+    from torchmotion.functional.gaussian import linear_gaussian_log_prob
+
+    st = _stacked()
+    g = torch.Generator().manual_seed(3)
+    for B, T in ((5, 8), (2, 4)):  # T*D = 16 > m = 12; 8 <= 12
+        s = torch.rand(B, 3, T, generator=g, dtype=torch.float64)
+        y = torch.randn(B, T, 2, generator=g, dtype=torch.float64) * 5 + 20
+        H, b = st.basis(s)
+        for noise in (None, 2 * st.noise_covariance):
+            want = linear_gaussian_log_prob(y.unsqueeze(-3), H, b, st.prior_mean, st.prior_covariance,
+                                            st.noise_covariance if noise is None else noise)
+            torch.testing.assert_close(st.log_prob(y, s, noise), want, rtol=1e-10, atol=1e-8)
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        st.log_prob(y, s + 1.0)

@@ -34,6 +34,7 @@ __all__ = [
     "linear_gaussian_moments",
     "linear_gaussian_mean_var",
     "linear_gaussian_log_prob",
+    "kron_log_prob",
     "marginal",
 ]
 
@@ -216,6 +217,41 @@ def linear_gaussian_log_prob(
     maha = d[..., m] * d[..., m] - 1.0
     logdet = 2.0 * d[..., :m].log().sum(-1) + T * noise.log().sum(-1)
     return -0.5 * (maha + logdet + T * D * math.log(2.0 * math.pi))
+
+
+def kron_log_prob(
+    y: torch.Tensor, phi: torch.Tensor, information: torch.Tensor, pick: torch.Tensor, log_det_noise: torch.Tensor
+) -> torch.Tensor:
+    """:func:`linear_gaussian_log_prob` for a Kronecker basis ``H(s_t) = I_D (x) phi_t^T``, ``b = 0`` (a ProMP),
+    by the same Woodbury form, from the constants of
+    :func:`torchmotion.functional.conditioning.kron_tables` (``H`` never built).
+
+    ``phi`` times the table is ``R^-1/2 [H L | H mu]`` row by row, so ``A = R^-1/2 [W | H mu - y]`` is one product
+    and one fused subtraction; the Cholesky factor of ``A^T A + I`` holds ``log|C|`` and the Mahalanobis term as
+    in :func:`linear_gaussian_log_prob`. Meant for ``T*D > m`` (where that function takes this form too).
+
+    Args:
+        y: observations. phi: basis values at their phases.
+        information: ``KronTables.information`` ``(*B, K, D (m + 1))``; pick: ``KronTables.pick_information``
+            ``(*B, 1, D, m + 1)``. log_det_noise: ``sum_d log r_d``.
+
+    Shape:
+        ``y`` ``(*B, T, D)``, ``phi`` ``(*B, T, K)``, ``log_det_noise`` ``(*B,)``; returns ``(*B,)`` (broadcast).
+    """
+    T, D = y.shape[-2:]
+    m = pick.shape[-1] - 1
+    if phi.shape[-2] != T or information.shape[-1] != D * (m + 1) or phi.shape[-1] != information.shape[-2]:
+        raise ValueError(f"kron_log_prob: y {tuple(y.shape)} (*B, T, D), phi {tuple(phi.shape)} (*B, T, K) and the "
+                         f"table {tuple(information.shape)} (*B, K, D (m + 1)) do not fit")
+    E = phi @ information
+    E = E.view(*E.shape[:-1], D, m + 1)  # R^-1/2 [H L | H mu], rows (t, d)
+    A = torch.addcmul(E, y.unsqueeze(-1), pick, value=-1.0).flatten(-3, -2)  # R^-1/2 [W | -r], (*B, TD, m + 1)
+    G = A.mT @ A
+    G.diagonal(dim1=-2, dim2=-1).add_(1.0)
+    d = psd_safe_cholesky(G).diagonal(dim1=-2, dim2=-1)  # (*B, m + 1)
+    last = d[..., m]
+    logdet = 2.0 * d[..., :m].log().sum(-1) + T * log_det_noise
+    return -0.5 * (last * last - 1.0 + logdet + T * D * math.log(2.0 * math.pi))
 
 
 def _broadcast_pair(W: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

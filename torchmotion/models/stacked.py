@@ -15,7 +15,12 @@ import torch
 
 from torchmotion.functional.conditioning import condition as _condition
 from torchmotion.functional.conditioning import condition_kron, kron_tables
-from torchmotion.functional.gaussian import linear_gaussian_log_prob, linear_gaussian_mean_var, psd_safe_cholesky
+from torchmotion.functional.gaussian import (
+    kron_log_prob,
+    linear_gaussian_log_prob,
+    linear_gaussian_mean_var,
+    psd_safe_cholesky,
+)
 from torchmotion.functional.interpolation import cubic_spline_evaluate, linear_interpolate
 from torchmotion.models._ppoly import SplineTable
 from torchmotion.models.base import TrajectoryModel, check_phase
@@ -98,6 +103,7 @@ class StackedModels:
                 self._kron = kron_tables(self.prior_mean, self.prior_covariance, self.noise_covariance,
                                          self.prior_scale_tril)
                 self._kron_noise = self._kron._replace(joint=None, information=None, scale_tril_t=None)  # any prior
+                self._log_det_noise = self.noise_covariance.log().sum(-1)
                 return "promp"
         return "loop"
 
@@ -195,6 +201,10 @@ class StackedModels:
             ``y`` ``(*B, T, D)``, ``s`` ``(*B, M, T)``, ``noise`` ``(M, D)``; returns ``(*B, M)``.
         """
         self._check_obs(y)
+        if self._mode == "promp" and noise is None and y.shape[-2] * y.shape[-1] > self.n_latent:
+            t = self._kron  # the Woodbury form without H, from the cached tables of the prior and the noise
+            return kron_log_prob(y.unsqueeze(-3), self._promp_phi(s), t.information, t.pick_information,
+                                 self._log_det_noise)
         H, b = self.basis(s)
         noise = self.noise_covariance if noise is None else noise
         return linear_gaussian_log_prob(
