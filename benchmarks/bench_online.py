@@ -28,7 +28,7 @@ from torchmotion.models import MotionDatabase  # noqa: E402
 from torchmotion.online import MotionPredictor, OnlineConfig  # noqa: E402
 from torchmotion.online.onset import detect_onset, update_rows  # noqa: E402
 from torchmotion.online.steps import condition_on, estimate_intent, mean_function  # noqa: E402
-from torchmotion.functional.phase_filter import iekf_phase_update  # noqa: E402
+from torchmotion.functional.phase_filter import iekf_phase_update, iekf_phase_update_table  # noqa: E402
 
 
 def stats(times: list[float]) -> str:
@@ -45,6 +45,64 @@ def timed(fn, n: int) -> list[float]:
         fn()
         out.append(time.perf_counter() - t0)
     return out
+
+
+def op_counts(pred, db, play) -> str:
+    """Median aten ops (as dispatched, views included) of one in-motion step and of its stages, along 3 motions."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    import torchmotion.online.predictor as P
+
+    stage = ["other"]
+
+    class Count(TorchDispatchMode):
+        def __init__(self):
+            super().__init__()
+            self.n = {}
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            self.n[stage[-1]] = self.n.get(stage[-1], 0) + 1
+            return func(*args, **(kwargs or {}))
+
+    def labelled(owner, name, label):
+        f = getattr(owner, name)
+
+        def g(*a, **k):
+            stage.append(label)
+            try:
+                return f(*a, **k)
+            finally:
+                stage.pop()
+        return f, g
+
+    stages = [(P, "estimate_phase", "iekf"), (P, "estimate_intent", "intent"),
+              (P.MotionPredictor, "_conditioning", "conditioning"), (P.MotionPredictor, "_output", "output")]
+    saved = []
+    for owner, name, label in stages:
+        f, g = labelled(owner, name, label)
+        saved.append((owner, name, f))
+        setattr(owner, name, g)
+    counts: dict[str, list[int]] = {}
+    try:
+        for r in range(3):
+            Ys = play(db[db.names[r % 3]], (0.9, 1.0, 1.2)[r % 3])
+            st = pred.initial_state(1)
+            for t in range(len(Ys)):
+                if bool(st.active[0]):
+                    with Count() as c:
+                        _, st = pred.step(Ys[t : t + 1], st)
+                    for key in ("iekf", "intent", "conditioning", "output", "other"):
+                        counts.setdefault(key, []).append(c.n.get(key, 0))
+                    counts.setdefault("total", []).append(sum(c.n.values()))
+                else:
+                    _, st = pred.step(Ys[t : t + 1], st)
+    finally:
+        for owner, name, f in saved:
+            setattr(owner, name, f)
+    med = {k: statistics.median(v) for k, v in counts.items()}
+    return (f"median {med['total']:.0f} (max {max(counts['total'])}): IEKF {med['iekf']:.0f}, intent "
+            f"{med['intent']:.0f}, conditioning {med['conditioning']:.0f} (mean "
+            f"{statistics.mean(counts['conditioning']):.0f}), output {med['output']:.0f}, rest {med['other']:.0f}")
 
 
 def database(dtype: torch.dtype) -> MotionDatabase:
@@ -101,8 +159,12 @@ def main() -> None:
     fn = mean_function(tb)
     noise_var = tb.sigma_avg**2
 
-    def iekf():
+    def iekf_generic():  # any mean function with its slopes (Newton steps)
         iekf_phase_update(state.speed, state.variance, elapsed, y, fn, tb.duration, noise_var, pred.process_noise)
+
+    def iekf():  # what the predictor runs: the fixed point found in the tables
+        iekf_phase_update_table(state.speed, state.variance, elapsed, y, tb.mean, tb.grid_offset, tb.duration,
+                                noise_var, pred.process_noise)
 
     def intent():
         estimate_intent(tb, cfg, state.speed, state.buffer, state.buffer_clock, state.count, state.onset,
@@ -118,6 +180,7 @@ def main() -> None:
         print(f"onset rows update + rule (1 sample): {stats(timed(onset_sample, n))}")
         print(f"onset rows update only  (1 sample): {stats(timed(rows_only, n))}")
         print(f"IEKF update (3 models):             {stats(timed(iekf, n))}")
+        print(f"IEKF update (3 models, generic fn): {stats(timed(iekf_generic, n))}")
         print(f"intent (<= 30 obs, 3 models):       {stats(timed(intent, n))}")
         print(f"conditioning (1 obs, 3 models):     {stats(timed(conditioning, n))}")
 
@@ -134,6 +197,7 @@ def main() -> None:
                         times.append(dt)
             return times
 
+        print(f"aten ops per step inside a motion:  {op_counts(pred, db, played)}")
         eager = along_motions(pred.step, 2 if args.quick else 6)
         print(f"full step inside a motion, eager:   {stats(eager)}   (no_grad)")
 
