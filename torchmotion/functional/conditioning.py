@@ -153,8 +153,21 @@ def _joint_update(mu, P, Hf, R, nu):
     if HP.shape[:-1] != nu.shape[:-1]:
         HP, nu = _broadcast_pair(HP, nu)
     X = torch.linalg.solve_triangular(Ls, torch.cat([HP, nu], -1), upper=False)  # Ls^-1 [H P | nu]
-    G = X.mT @ X  # (*B, m + 1, m + 1)
-    return mu + G[..., :m, m], P - G[..., :m, :m], G[..., m, m]
+    WW, Ww, ww = _gram_corners(X)
+    return mu + Ww, P - WW, ww
+
+
+def _gram_corners(X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``W^T W``, ``W^T w`` and ``|w|^2`` of ``X = [W | w]`` (*B, n, m + 1): the corners of one Gram product, read
+    as strided views (one view op each instead of two indexing ops)."""
+    G = _mm(X.mT, X)
+    m = G.shape[-1] - 1
+    batch, strides = G.shape[:-2], G.stride()[:-2]
+    sr, sc = G.stride()[-2:]
+    off = G.storage_offset()
+    return (G.as_strided((*batch, m, m), (*strides, sr, sc), off),
+            G.as_strided((*batch, m), (*strides, sr), off + m * sc),
+            G.as_strided(batch, strides, off + m * (sr + sc)))
 
 
 def _information_update(mu, LP, Hf, R, nu):
@@ -381,8 +394,10 @@ def _kron_joint_update(mu, P, phi, noise, y, tables):
         A = torch.addcmul(E[..., :m + 1], y.unsqueeze(-1), tables.pick, value=-1.0).flatten(-3, -2)
         R = torch.diag_embed(noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], n))
     if w > m + 1:
-        HL = E[..., m + 1:].reshape(*batch, n, m)  # a view: (t, d) rows merge
-        S = _mm(HL, HL.mT) + R
+        HL = E[..., m + 1:]
+        if T > 1:
+            HL = HL.reshape(*batch, n, m)  # a view: (t, d) rows merge
+        S = torch.baddbmm(R, HL, HL.mT) if HL.dim() == 3 and R.shape == (HL.shape[0], n, n) else HL @ HL.mT + R
     elif T == 1:
         S = _mm(E[..., :m].reshape(*batch, D * D, K), phi.mT).view(*batch, D, D) + R  # [d, e]
     else:
@@ -390,8 +405,8 @@ def _kron_joint_update(mu, P, phi, noise, y, tables):
         S = HPphi.transpose(-1, -2).reshape(*HPphi.shape[:-2], n) + R
     Ls = psd_safe_cholesky(S)
     X = torch.linalg.solve_triangular(Ls, A, upper=False)  # Ls^-1 [H P | -nu]
-    G = _mm(X.mT, X)
-    return mu - G[..., :m, m], P - G[..., :m, :m], G[..., m, m]
+    WW, Ww, ww = _gram_corners(X)
+    return mu - Ww, P - WW, ww
 
 
 def _kron_information_update(mu, phi, y, tables):
