@@ -136,8 +136,10 @@ def _generic_staggered(rows, start, sample, reference, mask, index, X, every, va
     return spring_update(rows, start, sample, reference, index, mask, valid)
 
 
+@pytest.mark.parametrize("many_cells", [False, True])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_staggered_update_and_match_equal_generic_spring_rows(dtype):
+def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells, monkeypatch):
+    import torchmotion.functional.streaming_dtw as module
     from torchmotion.functional.streaming_dtw import (
         spring_match,
         staggered_match,
@@ -145,6 +147,8 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype):
         staggered_update,
     )
 
+    if many_cells:  # the update's path for large batches (fewest passes over memory)
+        monkeypatch.setattr(module, "_MANY_CELLS", 0)
     g = torch.Generator().manual_seed(11)
     M, N, D, X, every, B = 3, 40, 2, 12, 4, 7
     lengths = [40, 31, 22]

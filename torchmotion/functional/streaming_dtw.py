@@ -283,6 +283,9 @@ def spring_match(
 
 # ----- staggered SPRING rows, fused for the predictor's hot path --------------------------------------------
 
+#: from this many cells (B M K (N + 1)) on the update is bound by passes over memory rather than by op count
+_MANY_CELLS = 1 << 16
+
 
 class StaggeredTables(NamedTuple):
     """Per-database constants of :func:`staggered_update` / :func:`staggered_match` (built once per database).
@@ -293,6 +296,7 @@ class StaggeredTables(NamedTuple):
         pad_cost: ``0`` on real reference samples, ``BIG`` on padding and the trailing column ``(M, 1, N + 1)``.
         restart: ``restart[p, 0, k, 0]``: row ``k`` restarts before the sample with index ``i``, ``i % X = p``
             ``(X, 1, K, 1)`` bool.
+        restart_rows: the same as ``(X, K)``.
         pick: the row read by the rule after ``c`` samples, ``c % X = p``: ``pick[p] = p // every`` ``(X, 1, 1, 1)``.
         first_column: True on column 0 ``(N + 1,)``. big: ``BIG`` as a 0-dim tensor of the rows' dtype (a Python
             scalar costs a conversion in every op).
@@ -303,6 +307,7 @@ class StaggeredTables(NamedTuple):
     reference: Tensor
     pad_cost: Tensor
     restart: Tensor
+    restart_rows: Tensor
     pick: Tensor
     first_column: Tensor
     big: Tensor
@@ -337,7 +342,7 @@ def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: i
     min_age = math.floor(float(torch.tensor(r1, dtype=as_float))) + 2
     first_column = torch.arange(N + 1, device=device) == 0
     big = torch.tensor(BIG, dtype=reference.dtype, device=device)
-    return StaggeredTables(ref.contiguous(), pad_cost, restart, pick, first_column, big, int(window), int(first_end),
+    return StaggeredTables(ref.contiguous(), pad_cost, restart, restart.view(window, K), pick, first_column, big, int(window), int(first_end),
                            int(min_age))
 
 
@@ -362,21 +367,43 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
     """
     B, D = sample.shape
     big = tables.big
-    restarted = torch.where(tables.restart.index_select(0, torch.remainder(index, tables.window)), big, rows)
+    phase = torch.remainder(index, tables.window)
     diff = tables.reference - sample.t().view(D, B, 1, 1, 1)
     d = (diff * diff).sum(0) + tables.pad_cost  # (B, M, 1, N + 1)
     c = d.cumsum(-1)
-    # diagonal predecessors: the row shifted right (its trailing column, never on a path, wraps to column 0)
-    diag = restarted.roll(1, -1).add_(d, alpha=2)
-    vert = restarted + d
-    take_diag = diag <= vert
-    first = tables.first_column
-    # a new path starts at (t, 1) and wins there (rows >= 0): cost d(t, 1), start `index`
-    arrive = torch.where(first, d, torch.where(take_diag, diag, vert))
-    arrive_start = torch.where(first, index.view(B, 1, 1, 1), torch.where(take_diag, start.roll(1, -1), start))
-    best, arg = torch.cummin(arrive.sub_(c), dim=-1)
-    new_row = torch.minimum(best.add_(c), big)
-    new_start = arrive_start.gather(-1, arg)
+    if rows.numel() < _MANY_CELLS:  # few cells: fewest ops
+        restarted = torch.where(tables.restart.index_select(0, phase), big, rows)
+        # diagonal predecessors: the row shifted right (its trailing column, never on a path, wraps to column 0)
+        diag = restarted.roll(1, -1).add_(d, alpha=2)
+        vert = restarted + d
+        take_diag = diag <= vert
+        first = tables.first_column
+        # a new path starts at (t, 1) and wins there (rows >= 0): cost d(t, 1), start `index`
+        arrive = torch.where(first, d, torch.where(take_diag, diag, vert))
+        arrive_start = torch.where(first, index.view(B, 1, 1, 1), torch.where(take_diag, start.roll(1, -1), start))
+        best, arg = torch.cummin(arrive.sub_(c), dim=-1)
+        new_row = torch.minimum(best.add_(c), big)
+        new_start = arrive_start.gather(-1, arg)
+    else:  # many cells: fewest passes over them
+        lead = rows.shape[:-1]
+        # the diagonal predecessor of column 1 is -d(t, 1): a new path starts there (see spring_update)
+        diag = torch.cat([d[..., :1].neg().expand(*lead, 1), rows[..., :-1]], -1).add_(d, alpha=2)
+        vert = rows + d
+        take_diag = diag <= vert
+        diag_start = torch.cat([index.view(B, 1, 1, 1).expand(*lead, 1), start[..., :-1]], -1)
+        arrive_start = torch.where(take_diag, diag_start, start, out=diag_start)
+        arrive = torch.where(take_diag, diag, vert, out=diag)
+        best, arg = torch.cummin(arrive.sub_(c), dim=-1)
+        new_row = torch.minimum(best.add_(c), big, out=best)
+        new_start = arrive_start.gather(-1, arg)
+        # a restarted row holds only the new paths: cost c(t, j) (horizontal from (t, 1)), start `index`
+        # (what the recurrence gives an empty row, bit for bit) -- written into the few rows that restart
+        hit = tables.restart_rows.index_select(0, phase)
+        if valid is not None:
+            hit = hit & valid[:, None]
+        b, k = hit.nonzero(as_tuple=True)
+        new_row[b, :, k] = torch.minimum(c[b, :, 0], big)
+        new_start[b, :, k] = index[b].view(-1, 1, 1)
     if valid is not None:
         keep = valid.view(B, 1, 1, 1)
         new_row, new_start = torch.where(keep, new_row, rows), torch.where(keep, new_start, start)
