@@ -46,3 +46,18 @@ def test_reference_is_the_mean_at_the_stream_rate():
         assert n == int(round(float(model.duration) * model.rate)) + 1
         s = torch.linspace(0, 1, n, dtype=torch.float64)
         torch.testing.assert_close(tables.reference[i, :n], model.mean(s), atol=1e-3, rtol=0)
+
+
+def test_spread_table_is_evenly_spread_by_span():
+    """The predictor's per-span table of the intent's samples gives exactly evenly_spread's indices and mask."""
+    from torchmotion.functional.intent import evenly_spread
+    from torchmotion.online.steps import spread_table
+
+    C, L = 97, 30
+    table = spread_table(C, L)
+    first = torch.randint(0, 1000, (C,), generator=torch.Generator().manual_seed(0))
+    last = first + torch.arange(C)
+    index, mask = evenly_spread(first, last, L)
+    rows = table[last - first]
+    assert torch.equal(first[:, None] + rows[:, :L], index) and torch.equal(rows[:, L:].bool(), mask)
+    assert int(mask.sum(-1)[0]) == 1 and int(mask.sum(-1)[-1]) == L  # one sample at span 0, L at the longest

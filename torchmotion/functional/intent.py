@@ -70,17 +70,24 @@ def masked_linear_gaussian_log_prob(
     return masked_residual_log_prob(r, mask, W, noise)
 
 
-def masked_residual_log_prob(r: Tensor, mask: Tensor, W: Tensor, noise: Tensor) -> Tensor:
+def masked_residual_log_prob(r: Tensor, mask: Tensor, W: Tensor, noise: Tensor,
+                             noise_terms: tuple[Tensor, Tensor] | None = None) -> Tensor:
     """:func:`masked_linear_gaussian_log_prob` from the residuals ``r = y - H mu - b`` and factors ``W = H L``.
 
     (The predictor interpolates ``H mu + b`` and ``H L`` from tables, saving two matrix products per call.)
 
+    Args:
+        noise_terms: optional precomputed ``(1 / noise, sum(log noise) + D log 2 pi)`` (hot paths).
+
     Shape:
         r: (*B, T, D); mask: (*B, T); W: (*B, T, D, m); noise: (*B, D) -> (*B,).
     """
-    m = W.shape[-1]
+    m, D = W.shape[-1], r.shape[-1]
+    if noise_terms is None:
+        noise_terms = noise.reciprocal(), noise.log().sum(-1) + D * math.log(2.0 * math.pi)
+    noise_inv, log_norm = noise_terms
     maskf = mask.to(r.dtype)
-    rinv = noise.reciprocal().unsqueeze(-2) * maskf.unsqueeze(-1)  # (*B, T, D), zero where masked
+    rinv = noise_inv.unsqueeze(-2) * maskf.unsqueeze(-1)  # (*B, T, D), zero where masked
     # One Cholesky factor of the Gram matrix of [W | r] under R^-1, plus I (as in conditioning's information form):
     # [[C, u], [u^T, r^T R^-1 r + 1]] = Lg Lg^T gives Lc, and the last pivot l^2 = r^T R^-1 r - |Lc^-1 u|^2 + 1.
     shape = W.shape[:-1]
@@ -90,12 +97,21 @@ def masked_residual_log_prob(r: Tensor, mask: Tensor, W: Tensor, noise: Tensor) 
     A = torch.cat([W, r.unsqueeze(-1)], -1)
     lead, n = shape[:-2], shape[-2] * shape[-1]
     A = A.reshape(-1, n, m + 1)  # (prod B, T*D, m + 1): bmm, not the broadcasting matmul (fewer ops)
-    G = torch.baddbmm(torch.eye(m + 1, dtype=W.dtype, device=W.device), (A * rinv.reshape(-1, n, 1)).mT, A)
+    G = torch.baddbmm(_eye(m + 1, W.dtype, W.device), (A * rinv.reshape(-1, n, 1)).mT, A)
     diag = psd_safe_cholesky(G).diagonal(dim1=-2, dim2=-1).reshape(*lead, m + 1)
-    maha = diag[..., m] * diag[..., m] - 1.0
-    n_obs = maskf.sum(-1)
-    logdet = 2.0 * diag[..., :m].log().sum(-1) + n_obs * noise.log().sum(-1)
-    return -0.5 * (maha + logdet + n_obs * r.shape[-1] * math.log(2.0 * math.pi))
+    # log p = -(maha + log|C| + n_obs (sum log noise + D log 2 pi)) / 2 with maha = l^2 - 1
+    last = diag[..., m]
+    return -0.5 * (last * last + 2.0 * diag[..., :m].log().sum(-1) + maskf.sum(-1) * log_norm - 1.0)
+
+
+_EYE: dict = {}
+
+
+def _eye(n: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    key = (n, dtype, device)
+    if key not in _EYE:
+        _EYE[key] = torch.eye(n, dtype=dtype, device=device)
+    return _EYE[key]
 
 
 def intent_log_posterior(log_likelihood: Tensor, log_prior: Tensor) -> Tensor:

@@ -39,6 +39,7 @@ from torchmotion.online.steps import (
     mean_function,
     predict_at,
     read_buffer,
+    spread_table,
 )
 from torchmotion.online.tables import ModelTables
 
@@ -78,6 +79,8 @@ class MotionPredictor(nn.Module):
         T = self.tables.duration
         self.capacity = int(math.ceil(cfg.max_duration_factor * float(T.max()) * self.rate)) + cfg.window + 2
         self.register_buffer("_slots", torch.arange(self.capacity), persistent=False)  # ring-buffer slot numbers
+        # the intent's evenly spread samples for every span of the buffer (one gather per step)
+        self.register_buffer("_spread", spread_table(self.capacity, cfg.max_intent_obs), persistent=False)
 
     # ----- parameters (positive through exp) -------------------------------------------------------------
     @property
@@ -271,7 +274,7 @@ class MotionPredictor(nn.Module):
         else:
             r1 = run[:, None]
             speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
-        lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock)
+        lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock, self._spread)
         if run is None:
             log_post, selected = lp, lp.argmax(-1)
         else:

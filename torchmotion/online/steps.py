@@ -16,7 +16,8 @@ from torchmotion.functional.phase_filter import iekf_phase_update, iekf_phase_up
 from torchmotion.online.config import OnlineConfig
 from torchmotion.online.tables import ModelTables
 
-__all__ = ["mean_function", "estimate_phase", "estimate_intent", "read_buffer", "condition_on", "predict_at"]
+__all__ = ["mean_function", "estimate_phase", "estimate_intent", "spread_table", "read_buffer", "condition_on",
+           "predict_at"]
 
 
 def mean_function(tables: ModelTables, selected: Tensor | None = None, mu: Tensor | None = None):
@@ -85,19 +86,36 @@ def estimate_phase(
 
 def estimate_intent(
     tables: ModelTables, config: OnlineConfig, speed: Tensor, buffer: Tensor, buffer_clock: Tensor,
-    count: Tensor, onset: Tensor, onset_clock: Tensor,
+    count: Tensor, onset: Tensor, onset_clock: Tensor, spread: Tensor | None = None,
 ) -> Tensor:
-    """``log p(a | y_obs)`` from at most ``max_intent_obs`` samples spread evenly since the onset."""
+    """``log p(a | y_obs)`` from at most ``max_intent_obs`` samples spread evenly since the onset.
+
+    ``spread``: optional table of :func:`evenly_spread` by span, ``[index - first | mask]`` (C, 2L) (see
+    :func:`spread_table`; one gather instead of ~20 ops).
+    """
     C = buffer.shape[1]
     last = count - 1
     first = torch.maximum(torch.ceil(onset).long(), last - C + 1).clamp_max(last)
-    index, mask = evenly_spread(first, last, config.max_intent_obs)
+    if spread is None:
+        index, mask = evenly_spread(first, last, config.max_intent_obs)
+    else:
+        L = spread.shape[-1] // 2
+        rows = torch.nn.functional.embedding(last - first, spread)
+        index, mask = first.unsqueeze(-1) + rows[..., :L], rows[..., L:].bool()
     obs, clk = read_buffer(buffer, buffer_clock, index)
     t = ((clk.to(speed.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)  # (B, L)
-    s = (speed.unsqueeze(-1) * t.unsqueeze(-2) / tables.duration_column).clamp(0.0, 1.0)  # (B, M, L)
+    # (the interpolation clamps s to [0, 1])
+    s = speed.unsqueeze(-1) * t.unsqueeze(-2) / tables.duration_column  # (B, M, L)
     mean, W = tables.interp_prior_factor(s, tables.model_column)
-    ll = masked_residual_log_prob(obs.unsqueeze(1) - mean, mask.unsqueeze(1), W, tables.noise)
+    ll = masked_residual_log_prob(obs.unsqueeze(1) - mean, mask.unsqueeze(1), W, tables.noise, tables.noise_terms)
     return intent_log_posterior(ll, tables.log_prior)
+
+
+def spread_table(capacity: int, n_max: int, device=None) -> Tensor:
+    """:func:`evenly_spread` of ``[0, span]`` for every span below ``capacity``: ``[index | mask]`` (C, 2 n_max) long."""
+    span = torch.arange(capacity, device=device)
+    index, mask = evenly_spread(torch.zeros_like(span), span, n_max)
+    return torch.cat([index, mask.long()], -1)
 
 
 def condition_on(
@@ -126,10 +144,10 @@ def predict_at(tables: ModelTables, mu: Tensor, Sigma: Tensor, selected: Tensor,
         ``(mean, var)`` (B, *S, D).
     """
     sel = selected.view(-1, *([1] * (phase.dim() - 1)))
-    H, b = tables.interp_basis(phase, sel)
-    extra = phase.dim() - 1
-    mu_ = mu.view(mu.shape[0], *([1] * extra), -1, 1)
-    S_ = Sigma.view(Sigma.shape[0], *([1] * extra), *Sigma.shape[-2:])
-    mean = (H @ mu_)[..., 0] + b
-    var = ((H @ S_) * H).sum(-1) + tables.noise[selected].view(-1, *([1] * extra), tables.n_joints)
+    H, b = tables.interp_basis(phase, sel)  # (B, *S, D, m), (B, *S, D)
+    B, m = mu.shape
+    Hf = H.reshape(B, -1, m)  # (B, S*D, m): batched matrix products without broadcasting
+    mean = torch.bmm(Hf, mu.unsqueeze(-1)).view(b.shape) + b
+    var = (torch.bmm(Hf, Sigma) * Hf).sum(-1).view(b.shape) \
+        + tables.noise[selected].view(-1, *([1] * (phase.dim() - 1)), tables.n_joints)
     return mean, var

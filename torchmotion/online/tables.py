@@ -12,6 +12,7 @@ padding: it never couples to an observation).
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import torch
@@ -116,12 +117,15 @@ class ModelTables(nn.Module):
         self.register_buffer("prior_covariance", cov)
         self.register_buffer("prior_scale_tril", scale_tril)
         self.register_buffer("noise", noise)
+        self.register_buffer("noise_inv", noise.reciprocal(), persistent=False)
+        self.register_buffer("noise_log_norm", noise.log().sum(-1) + D * math.log(2.0 * math.pi), persistent=False)
         self.register_buffer("duration", duration)
         self.register_buffer("sigma_avg", sigma_avg)
         self.register_buffer("sigma_avg_sq", sigma_avg**2, persistent=False)
         # per-call constants of the intent, made once
         self.register_buffer("duration_column", duration[:, None], persistent=False)
-        self.register_buffer("model_column", torch.arange(M)[:, None], persistent=False)  # R = sigma_avg^2 I (per step: one op less)
+        self.register_buffer("model_column", torch.arange(M)[:, None], persistent=False)
+        self._noise_log_norm = noise.log().sum(-1) + D * math.log(2.0 * math.pi)  # R = sigma_avg^2 I (per step: one op less)
         self.register_buffer("log_prior", log_prior.to(dtype))
         # DTW references: each model's prior mean sampled at the stream rate over its nominal duration.
         lengths = [int(round(float(T) * self.rate)) + 1 for T in duration]
@@ -166,6 +170,11 @@ class ModelTables(nn.Module):
         rows = torch.nn.functional.embedding(i0 + self.grid_offset, self.mean_slopes)
         md = torch.addcmul(rows[..., : 2 * D], (x - i0).unsqueeze(-1), rows[..., 2 * D : 4 * D])
         return md[..., :D], md[..., D:], rows[..., 4 * D : 5 * D], rows[..., 5 * D :]
+
+    @property
+    def noise_terms(self) -> tuple[Tensor, Tensor]:
+        """``(1 / noise, sum(log noise) + D log 2 pi)`` per model (the intent's log-density)."""
+        return self.noise_inv, self.noise_log_norm
 
     def interp_mean(self, s: Tensor) -> Tensor:
         """Prior mean ``m(s)`` and ``m'(s)`` of every model at its own phase.
