@@ -95,7 +95,7 @@ def condition(
         if scale_tril is not None:
             return _information_update(mu, scale_tril, Hf, R, nu)
         LP, info = torch.linalg.cholesky_ex(P)
-        if not bool(info.any()):  # a singular prior (no square root) keeps the joint form, no jitter needed
+        if not info.count_nonzero().item():  # a singular prior (no square root) keeps the joint form, no jitter
             return _information_update(mu, LP, Hf, R, nu)
     return _joint_update(mu, P, Hf, R, nu)
 
@@ -190,7 +190,7 @@ def _information_update(mu, LP, Hf, R, nu):
     if W.shape[:-1] != nu.shape[:-1]:
         W, nu = _broadcast_pair(W, nu)
     A = torch.cat([W, nu], -1)  # (*B, n, m + 1)
-    G = (A / R.unsqueeze(-1)).mT @ A + torch.eye(m + 1, dtype=A.dtype, device=A.device)
+    G = (A / R.unsqueeze(-1)).mT @ A + _constant("eye", m + 1, A.dtype, A.device)
     Lg = psd_safe_cholesky(G)
     Lc, v = Lg[..., :m, :m], Lg[..., m:, :m]  # v: (*B, 1, m), the row u^T Lc^-T
     Vt = torch.linalg.solve_triangular(Lc, LP.mT, upper=False)  # V^T = Lc^-1 LP^T

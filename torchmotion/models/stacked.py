@@ -4,7 +4,10 @@ Models are padded to a common latent size ``m``: the padding gets zero columns i
 prior independent of the rest, so it never couples to an observation and every density, conditional and
 prediction is exactly that of the unpadded model. Homogeneous databases take one fused path: PPCA models on
 the same grid stack their spline tables (one gather for all models), ProMPs with the same bases share one
-basis evaluation (``H`` does not depend on the weights). Mixed databases fall back to a loop over models.
+basis evaluation (``H`` does not depend on the weights), and their conditioning and ``log_prob`` never build the
+block-diagonal ``H = I_D (x) phi^T`` (:func:`~torchmotion.functional.conditioning.condition_kron`,
+:func:`~torchmotion.functional.gaussian.kron_log_prob`, with the prior's tables cached here). Mixed databases fall
+back to a loop over models.
 """
 
 from __future__ import annotations
