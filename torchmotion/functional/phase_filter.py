@@ -325,32 +325,31 @@ def iekf_phase_update_table(
     pc, rh = p_prior * ratio, r * h
     # The search works on values only (the root in the final cell is recomputed with its graph). F(v^-) says
     # which way the MAP objective descends from the prior; the fixed point is its first + to - crossing that way.
-    rv_, rh_, pc_ = (_value(x).unsqueeze(-1) for x in (r * v_prior, rh, pc))
-    z_ = _value(obs).unsqueeze(-2)  # (*B, 1, 1, D)
+    rv, rhv, pcv, zv = (_value(x) for x in (r * v_prior, rh, pc, obs))
     u0 = (_value(v_prior) * ratio).clamp(0.0, 1.0) * (G - 1)  # the prior in grid units
     k0 = u0.long().clamp_(max=G - 2)
     row = torch.nn.functional.embedding(k0 + grid_offset, table)
     md = torch.addcmul(row[..., : 2 * D], (u0 - k0).unsqueeze(-1), row[..., 2 * D :])
-    right = pc_.squeeze(-1) * (md[..., D:] * (_value(obs) - md[..., :D])).sum(-1) > 0  # F(v^-) > 0: v grows
-    sign = torch.where(right, one, minus_one).unsqueeze(-1)
-    ahead = torch.where(right.unsqueeze(-1), ahead, 1 - ahead)  # the next nodes that way: k0+1.. or k0, k0-1..
-    edge = torch.where(right, last, first_node).unsqueeze(-1)  # past the last node the clipped end (s = 1 or 0)
-    rows0 = grid_offset.unsqueeze(-1)
-    base, cell, done = k0.unsqueeze(-1), None, None
-    iterations = 0
-    for iterations in range(1, max_iter + 1):
-        q = (base + ahead).clamp_(0, G - 1)  # (*B, M, W)
-        rows = torch.nn.functional.embedding(q + rows0, table)
-        qf = q.to(speed.dtype)
-        fq = rv_ - rh_ * qf + pc_ * (rows[..., D : 2 * D] * (z_ - rows[..., :D])).sum(-1)  # F at the nodes
-        crossed = (fq * sign <= 0) | (q == edge)
-        first = crossed.to(torch.uint8).argmax(-1, keepdim=True)  # the first node where F changed sign
-        found = q.gather(-1, first).squeeze(-1) - right.long()  # the cell before that node
-        hit = crossed.any(-1)
-        cell, done = (found, hit) if done is None else (torch.where(done, cell, found), done | hit)
-        if bool(done.all()):
-            break
-        base = q[..., -1:]  # on from the window's last node
+    right = pcv * (md[..., D:] * (zv - md[..., :D])).sum(-1) > 0  # F(v^-) > 0: v grows
+    sign = torch.where(right, one, minus_one)
+    edge = torch.where(right, last, first_node)  # past the last node, the clipped end (s = 1 or s = 0)
+    # F at the window's next nodes that way (k0+1, k0+2, ... or k0, k0-1, ...); each node's value once, so no
+    # crossing is lost to round-off
+    scan = (rv, rhv, pcv, zv.expand(*right.shape, D), sign, edge, grid_offset.expand_as(k0))
+    cell, hit, end = _first_crossing(table, G, k0, right, ahead, *scan)
+    iterations = 1
+    if max_iter > 1 and not bool(hit.all()):
+        # not within the window: scan every node on from its end (the few filters left, gathered; all when
+        # tracing), so that the search takes at most two passes
+        iterations = 2
+        every = torch.arange(1, G + 1, device=k0.device)
+        if torch.jit.is_tracing():
+            cell = torch.where(hit, cell, _first_crossing(table, G, end, right, every, *scan)[0])
+        else:
+            left = torch.nonzero(~hit.reshape(-1)).squeeze(-1)
+            take = [x.reshape(-1, *x.shape[right.dim():]).index_select(0, left) for x in (end, right, *scan)]
+            far = _first_crossing(table, G, take[0], take[1], every, *take[2:])[0]
+            cell = cell.reshape(-1).index_copy(0, left, far).view_as(cell)
     cell = cell.clamp(0, G - 2)
     # the root inside the cell found, with its graph
     rows = torch.nn.functional.embedding(cell + grid_offset, table)
@@ -381,6 +380,22 @@ def iekf_phase_update_table(
         clipped = (excess != 0) & (nu_s_nu > tiny)
         p_post = p_post + torch.where(clipped, excess**2 / torch.where(clipped, nu_s_nu, one), zero)
     return PhaseFilterResult(v_i, p_post, (v_i * ratio).clamp(0.0, 1.0), iterations)
+
+
+def _first_crossing(table, G, k0, right, ahead, rv, rh, pc, z, sign, edge, offset):
+    """The cell before the first grid node ``ahead`` of ``k0`` (upwards where ``right``, else downwards) where ``F``
+    has lost the sign it has at the prior, or reached the clipped end ``edge``. Returns ``(cell, hit, last node)``.
+
+    Shape: every argument (*L) (``z`` (*L, D)) but ``ahead`` (W,) -> three (*L).
+    """
+    D = z.shape[-1]
+    q = (k0.unsqueeze(-1) + torch.where(right.unsqueeze(-1), ahead, 1 - ahead)).clamp_(0, G - 1)  # (*L, W)
+    rows = torch.nn.functional.embedding(q + offset.unsqueeze(-1), table)
+    fq = rv.unsqueeze(-1) - rh.unsqueeze(-1) * q.to(rv.dtype) \
+        + pc.unsqueeze(-1) * (rows[..., D : 2 * D] * (z.unsqueeze(-2) - rows[..., :D])).sum(-1)  # F at the nodes
+    crossed = (fq * sign.unsqueeze(-1) <= 0) | (q == edge.unsqueeze(-1))
+    first = crossed.to(torch.uint8).argmax(-1, keepdim=True)
+    return q.gather(-1, first).squeeze(-1) - right.long(), crossed.any(-1), q[..., -1]
 
 
 _SEARCH: dict = {}
