@@ -362,20 +362,22 @@ def iekf_phase_update_table(
     denom = (a1 * a1 + 4.0 * a0 * a2).clamp_min(0.0).sqrt() - a1
     positive = denom > 0
     w = torch.where(positive, 2.0 * a0 / torch.where(positive, denom, one), zero).clamp(0.0, 1.0)
-    w = torch.where((cell == G - 2) & (a0 + a1 > a2), one, w)  # clipped at s = 1: F(1) > 0
+    clipped_end = (cell == G - 2) & (a0 + a1 > a2)  # F(1) > 0: clipped at s = 1
+    w = torch.where(clipped_end, one, w)
     v_i = torch.where(ratio > 0, (kf + w) / (G - 1) * v_max, v_prior)  # s v_max: exactly v_max at s = 1
 
     # Covariance with the Jacobian at the final estimate (m, m' of the same cell), as in iekf_phase_update.
     md = torch.addcmul(rows[..., : 2 * D], w.unsqueeze(-1), rows[..., 2 * D :])
     jac = md[..., D:] * ratio.unsqueeze(-1)
-    innovation = obs - md[..., :D] - jac * (v_prior - v_i).unsqueeze(-1)
-    jj = (jac * jac).sum(-1)
-    jnu = (jac * innovation).sum(-1)
-    denom = r + p_prior * jj
+    denom = r + p_prior * (jac * jac).sum(-1)
     p_post = p_prior * r / denom
-    v_unc = v_prior + p_prior * jnu / denom
-    excess = torch.minimum(torch.maximum(v_unc, zero), v_max) - v_unc
-    if bool((excess != 0).any()):  # a clipped estimate: the projected gain's extra variance
+    # The projected gain's extra variance where the estimate is clipped. At an interior fixed point the
+    # unconstrained update returns it (v_unc = v), so there is none: only the clipped ends compute it.
+    if bool((clipped_end | (cell == 0) & (a0 < 0)).any()):
+        innovation = obs - md[..., :D] - jac * (v_prior - v_i).unsqueeze(-1)
+        jnu = (jac * innovation).sum(-1)
+        v_unc = v_prior + p_prior * jnu / denom
+        excess = torch.minimum(torch.maximum(v_unc, zero), v_max) - v_unc
         nu_s_nu = ((innovation * innovation).sum(-1) - p_prior * jnu**2 / denom) / r
         clipped = (excess != 0) & (nu_s_nu > tiny)
         p_post = p_post + torch.where(clipped, excess**2 / torch.where(clipped, nu_s_nu, one), zero)

@@ -79,6 +79,7 @@ class MotionPredictor(nn.Module):
         T = self.tables.duration
         self.capacity = int(math.ceil(cfg.max_duration_factor * float(T.max()) * self.rate)) + cfg.window + 2
         self.register_buffer("_slots", torch.arange(self.capacity), persistent=False)  # ring-buffer slot numbers
+        self.register_buffer("_max_duration", cfg.max_duration_factor * T, persistent=False)  # motion timeout (s)
         # the intent's evenly spread samples for every span of the buffer (one gather per step)
         self.register_buffer("_spread", spread_table(self.capacity, cfg.max_intent_obs), persistent=False)
 
@@ -163,7 +164,7 @@ class MotionPredictor(nn.Module):
             raise ValueError(f"batch of {y.shape[0]} samples for a state of {state.clock.shape[0]} streams")
         tb, cfg = self.tables, self.config
         B, C = y.shape[0], self.capacity
-        valid = torch.isfinite(y).all(-1)
+        valid = ((y - y) == 0).all(-1)  # finite: y - y is NaN for NaN and inf (2 ops where isfinite takes 4)
         index = state.count  # count index of this sample (when valid)
         every_valid = bool(valid.all())
         if every_valid:  # the usual case: one out-of-place write per buffer, no masks
@@ -186,7 +187,7 @@ class MotionPredictor(nn.Module):
         active, onset, onset_clock = state.active, state.onset, state.onset_clock
         speed, variance, log_post, selected = state.speed, state.variance, state.log_posterior, state.selected
         mu, Sigma, n_cond, nis = state.mu, state.Sigma, state.n_cond, state.nis
-        detected = torch.zeros_like(valid)
+        detected = none = torch.zeros_like(valid)
         if bool(idle.any()):
             sub = self._compact(idle)
             if sub is None:
@@ -220,7 +221,7 @@ class MotionPredictor(nn.Module):
 
         # --- inside a motion ---
         run = active & valid
-        ended = torch.zeros_like(valid)
+        ended = none
         elapsed = ((state.clock.to(y.dtype) - onset_clock) / tb.rate).clamp_min(0.0)
         phase = None
         if bool(run.any()):
@@ -239,10 +240,12 @@ class MotionPredictor(nn.Module):
             speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended = carried
         out = self._output(valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu,
                            Sigma, nis, phase)
-        min_start = torch.where(ended, count, state.min_start)
+        min_start = state.min_start
         if bool(ended.any()):  # later matches must start after this motion
+            min_start = torch.where(ended, count, min_start)
             rows, row_start = reset_rows(cfg, rows, row_start, ended)
-        new_state = PredictorState(clock, count, buffer, buffer_clock, rows, row_start, min_start, active & ~ended,
+            active = active & ~ended
+        new_state = PredictorState(clock, count, buffer, buffer_clock, rows, row_start, min_start, active,
                                    onset, onset_clock, speed, variance, log_post, selected, mu, Sigma, n_cond,
                                    nis)
         return out, new_state
@@ -284,7 +287,7 @@ class MotionPredictor(nn.Module):
         mu, Sigma, n_cond, nis = self._conditioning(run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
                                                     buffer_clock, count, onset, onset_clock)
         phase_sel = phase.gather(-1, selected[:, None])[:, 0]
-        timeout = elapsed > cfg.max_duration_factor * tb.duration[selected]
+        timeout = elapsed > self._max_duration[selected]
         ended = (phase_sel >= cfg.end_phase - 1e-6) | timeout
         if run is not None:
             ended = run & ended
