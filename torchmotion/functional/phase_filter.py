@@ -315,13 +315,15 @@ def iekf_phase_update_table(
         elapsed = elapsed.unsqueeze(-1)
     M, D = grid_offset.shape[0], observation.shape[-1]
     G = table.shape[0] // M
-    ahead, one, zero, minus_one, last, first_node = _search_constants(2 * window + 1, G, speed.dtype, speed.device)
+    ahead, one, zero, minus_one, last, first_node, far = _search_constants(2 * window + 1, G, speed.dtype,
+                                                                          speed.device)
     ratio = elapsed / duration
     tiny = torch.finfo(speed.dtype).tiny
-    v_max = torch.where(ratio > 0, 1.0 / ratio.clamp_min(tiny), torch.full_like(ratio, 1e6))
+    moving, safe = ratio > 0, ratio.clamp_min(tiny)
+    v_max = torch.where(moving, safe.reciprocal(), far)  # as iekf_phase_update: 1e6 before any time has elapsed
     v_prior, p_prior, r = speed, variance + process_noise, noise_variance
     obs = observation.unsqueeze(-2)
-    h = 1.0 / ((G - 1) * ratio.clamp_min(tiny))  # v per grid cell
+    h = ((G - 1) * safe).reciprocal()  # v per grid cell
     pc, rh = p_prior * ratio, r * h
     # The search works on values only (the root in the final cell is recomputed with its graph). F(v^-) says
     # which way the MAP objective descends from the prior; the fixed point is its first + to - crossing that way.
@@ -336,13 +338,13 @@ def iekf_phase_update_table(
     # F at the window's next nodes that way (k0+1, k0+2, ... or k0, k0-1, ...); each node's value once, so no
     # crossing is lost to round-off
     scan = (rv, rhv, pcv, zv.expand(*right.shape, D), sign, edge, grid_offset.expand_as(k0))
-    cell, hit, end = _first_crossing(table, G, k0, right, ahead, *scan)
+    cell, hit, scanned = _first_crossing(table, G, k0, right, ahead, *scan)
     iterations = 1
     if max_iter > 1 and not bool(hit.all()):
         # not within the window: scan every node on from its end (the few filters left, gathered; all when
         # tracing), so that the search takes at most two passes
         iterations = 2
-        every = torch.arange(1, G + 1, device=k0.device)
+        every, end = torch.arange(1, G + 1, device=k0.device), scanned[..., -1]
         if torch.jit.is_tracing():
             cell = torch.where(hit, cell, _first_crossing(table, G, end, right, every, *scan)[0])
         else:
@@ -364,7 +366,7 @@ def iekf_phase_update_table(
     w = torch.where(positive, 2.0 * a0 / torch.where(positive, denom, one), zero).clamp(0.0, 1.0)
     clipped_end = (cell == G - 2) & (a0 + a1 > a2)  # F(1) > 0: clipped at s = 1
     w = torch.where(clipped_end, one, w)
-    v_i = torch.where(ratio > 0, (kf + w) / (G - 1) * v_max, v_prior)  # s v_max: exactly v_max at s = 1
+    v_i = torch.where(moving, (kf + w) / (G - 1) * v_max, v_prior)  # s v_max: exactly v_max at s = 1
 
     # Covariance with the Jacobian at the final estimate (m, m' of the same cell), as in iekf_phase_update.
     md = torch.addcmul(rows[..., : 2 * D], w.unsqueeze(-1), rows[..., 2 * D :])
@@ -388,7 +390,7 @@ def _first_crossing(table, G, k0, right, ahead, rv, rh, pc, z, sign, edge, offse
     """The cell before the first grid node ``ahead`` of ``k0`` (upwards where ``right``, else downwards) where ``F``
     has lost the sign it has at the prior, or reached the clipped end ``edge``. Returns ``(cell, hit, last node)``.
 
-    Shape: every argument (*L) (``z`` (*L, D)) but ``ahead`` (W,) -> three (*L).
+    Shape: every argument (*L) (``z`` (*L, D)) but ``ahead`` (W,) -> (*L), (*L), nodes (*L, W).
     """
     D = z.shape[-1]
     q = (k0.unsqueeze(-1) + torch.where(right.unsqueeze(-1), ahead, 1 - ahead)).clamp_(0, G - 1)  # (*L, W)
@@ -396,8 +398,8 @@ def _first_crossing(table, G, k0, right, ahead, rv, rh, pc, z, sign, edge, offse
     fq = rv.unsqueeze(-1) - rh.unsqueeze(-1) * q.to(rv.dtype) \
         + pc.unsqueeze(-1) * (rows[..., D : 2 * D] * (z.unsqueeze(-2) - rows[..., :D])).sum(-1)  # F at the nodes
     crossed = (fq * sign.unsqueeze(-1) <= 0) | (q == edge.unsqueeze(-1))
-    first = crossed.to(torch.uint8).argmax(-1, keepdim=True)
-    return q.gather(-1, first).squeeze(-1) - right.long(), crossed.any(-1), q[..., -1]
+    hit, first = crossed.max(-1, keepdim=True)  # the first True (max returns the first maximum), and any
+    return q.gather(-1, first).squeeze(-1) - right.long(), hit.squeeze(-1), q
 
 
 _SEARCH: dict = {}
@@ -409,5 +411,6 @@ def _search_constants(width: int, G: int, dtype: torch.dtype, device: torch.devi
     if key not in _SEARCH:
         f, i = dict(dtype=dtype, device=device), dict(dtype=torch.long, device=device)
         _SEARCH[key] = (torch.arange(1, width + 1, device=device), torch.ones((), **f), torch.zeros((), **f),
-                        torch.full((), -1.0, **f), torch.full((), G - 1, **i), torch.zeros((), **i))
+                        torch.full((), -1.0, **f), torch.full((), G - 1, **i), torch.zeros((), **i),
+                        torch.full((), 1e6, **f))
     return _SEARCH[key]

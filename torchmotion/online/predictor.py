@@ -301,7 +301,8 @@ class MotionPredictor(nn.Module):
         """Condition every model on each multiple of 5 % of its own progress crossed since the last step."""
         tb, cfg = self.tables, self.config
         T = tb.duration
-        k_target = torch.floor(phase.detach() / cfg.conditioning_every + 1e-9).long().clamp(max=cfg.n_conditioning)
+        reached = (phase.detach() if phase.requires_grad else phase) / cfg.conditioning_every + 1e-9
+        k_target = torch.floor(reached).long().clamp(max=cfg.n_conditioning)
         need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
         while bool(need.any()):  # about one step in ten: the bounds below are only computed then
             rho_sq = self.conditioning_noise

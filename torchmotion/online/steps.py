@@ -95,7 +95,7 @@ def estimate_intent(
     """
     C = buffer.shape[1]
     last = count - 1
-    first = torch.maximum(torch.ceil(onset).long(), last - C + 1).clamp_max(last)
+    first = torch.maximum(torch.ceil(onset).long(), count - C).clamp_max(last)  # count - C = last - C + 1
     if spread is None:
         index, mask = evenly_spread(first, last, config.max_intent_obs)
     else:

@@ -125,6 +125,7 @@ class ModelTables(nn.Module):
         # per-call constants of the intent, made once
         self.register_buffer("duration_column", duration[:, None], persistent=False)
         self.register_buffer("model_column", torch.arange(M)[:, None], persistent=False)
+        self.register_buffer("grid_offset_column", torch.arange(M)[:, None] * G, persistent=False)
         self._noise_log_norm = noise.log().sum(-1) + D * math.log(2.0 * math.pi)  # R = sigma_avg^2 I (per step: one op less)
         self.register_buffer("log_prior", log_prior.to(dtype))
         # DTW references: each model's prior mean sampled at the stream rate over its nominal duration.
@@ -146,14 +147,16 @@ class ModelTables(nn.Module):
         slope = torch.cat([values[:, 1:] - values[:, :-1], torch.zeros_like(values[:, :1])], 1)
         return torch.cat([values, slope], -1).reshape(M * G, 2 * Fv)
 
-    def _interp(self, table: Tensor, s: Tensor, model: Tensor | None) -> Tensor:
+    def _interp(self, table: Tensor, s: Tensor, model: Tensor | None, offset: Tensor | None = None) -> Tensor:
         """Linear interpolation of ``table`` at ``s`` for model ``model`` (every model along the last axis
         of ``s`` when None): one ``index_select`` of both ends and one ``addcmul`` (few ops: hot path)."""
         G = self.grid_size
         x = s.clamp(0.0, 1.0) * (G - 1)
         i0 = x.long().clamp_(max=G - 2)  # floor: x >= 0
         w = (x - i0).unsqueeze(-1)
-        rows = torch.nn.functional.embedding(i0 + (self.grid_offset if model is None else model * G), table)
+        if offset is None:  # first row of each model (a precomputed offset saves the product)
+            offset = self.grid_offset if model is None else model * G
+        rows = torch.nn.functional.embedding(i0 + offset, table)
         half = table.shape[-1] // 2
         return torch.addcmul(rows[..., :half], w, rows[..., half:])
 
@@ -191,7 +194,7 @@ class ModelTables(nn.Module):
             s: (*S); model: broadcastable to (*S), long -> mean (*S, D), W (*S, D, m).
         """
         D = self.n_joints
-        out = self._interp(self.prior_factor, s, model)
+        out = self._interp(self.prior_factor, s, model, self.grid_offset_column if model is self.model_column else None)
         return out[..., :D], out[..., D:].unflatten(-1, (D, self.n_latent))
 
     def interp_basis(self, s: Tensor, model: Tensor, derivative: bool = False):
