@@ -339,19 +339,24 @@ def iekf_phase_update_table(
     # crossing is lost to round-off
     scan = (rv, rhv, pcv, zv.expand(*right.shape, D), sign, edge, grid_offset.expand_as(k0))
     cell, hit, scanned = _first_crossing(table, G, k0, right, ahead, *scan)
-    iterations = 1
-    if max_iter > 1 and not bool(hit.all()):
-        # not within the window: scan every node on from its end (the few filters left, gathered; all when
-        # tracing), so that the search takes at most two passes
-        iterations = 2
-        every, end = torch.arange(1, G + 1, device=k0.device), scanned[..., -1]
+    end, iterations = scanned[..., -1], 1
+    # Not within the window: scan on from its end, wider (8 windows, then every node: at most three passes), only
+    # the few filters left (gathered; the whole batch when tracing).
+    for width in (8 * ahead.shape[0], G):
+        if iterations >= max_iter or bool(hit.all()):
+            break
+        iterations += 1
+        wider = _search_constants(width, G, speed.dtype, speed.device)[0]
         if torch.jit.is_tracing():
-            cell = torch.where(hit, cell, _first_crossing(table, G, end, right, every, *scan)[0])
-        else:
-            left = torch.nonzero(~hit.reshape(-1)).squeeze(-1)
-            take = [x.reshape(-1, *x.shape[right.dim():]).index_select(0, left) for x in (end, right, *scan)]
-            far = _first_crossing(table, G, take[0], take[1], every, *take[2:])[0]
-            cell = cell.reshape(-1).index_copy(0, left, far).view_as(cell)
+            far, far_hit, far_nodes = _first_crossing(table, G, end, right, wider, *scan)
+            cell, end, hit = torch.where(hit, cell, far), torch.where(hit, end, far_nodes[..., -1]), hit | far_hit
+            continue
+        left = torch.nonzero(~hit.reshape(-1)).squeeze(-1)
+        take = [x.reshape(-1, *x.shape[right.dim():]).index_select(0, left) for x in (end, right, *scan)]
+        far, far_hit, far_nodes = _first_crossing(table, G, take[0], take[1], wider, *take[2:])
+        cell = cell.reshape(-1).index_copy(0, left, far).view_as(cell)
+        end = end.reshape(-1).index_copy(0, left, far_nodes[..., -1]).view_as(end)
+        hit = hit.reshape(-1).index_copy(0, left, far_hit).view_as(hit)
     cell = cell.clamp(0, G - 2)
     # the root inside the cell found, with its graph
     rows = torch.nn.functional.embedding(cell + grid_offset, table)
