@@ -227,7 +227,8 @@ class MotionPredictor(nn.Module):
         if bool(run.any()):
             carried = (speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)
             inputs = (y, elapsed, buffer, buffer_clock, count, onset, onset_clock)
-            every_run = bool(run.all())
+            # one stream: any is all (not when tracing: the traced step must keep the masks for idle streams)
+            every_run = (B == 1 and not torch.jit.is_tracing()) or bool(run.all())
             sub = None if every_run else self._compact(run)
             if every_run:  # no stream to leave untouched: no masks (exactly what the masks would select)
                 *carried, phase = self._motion(None, *carried[:-1], *inputs)
@@ -286,7 +287,7 @@ class MotionPredictor(nn.Module):
         phase = self._phase(speed, elapsed)
         mu, Sigma, n_cond, nis = self._conditioning(run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
                                                     buffer_clock, count, onset, onset_clock)
-        phase_sel = phase.gather(-1, selected[:, None])[:, 0]
+        phase_sel = phase.take(self._flat(selected, phase.shape[-1]))
         timeout = elapsed > self._max_duration[selected]
         ended = (phase_sel >= cfg.end_phase - 1e-6) | timeout
         if run is not None:
@@ -338,11 +339,12 @@ class MotionPredictor(nn.Module):
                 valid_sample=valid,
             )
         phase = self._phase(speed, elapsed) if phase is None else phase
-        v_sel = speed.gather(-1, selected[:, None])[:, 0]
-        s_f = (v_sel * (elapsed + self.config.horizon) / tb.duration[selected]).clamp(0.0, 1.0)
-        mu_sel, Sigma_sel = self._selected(mu, Sigma, selected)
+        flat = self._flat(selected, M)
+        v_sel = speed.take(flat)
+        s_f = v_sel * (elapsed + self.config.horizon) / tb.duration[selected]  # (the interpolation clamps it)
+        mu_sel, Sigma_sel = self._selected(mu, Sigma, selected, flat)
         mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f[:, None])
-        nis = nis.gather(-1, selected[:, None])[:, 0]
+        nis = nis.take(flat)
         onset = torch.round(onset_clock).long()
         std = var[:, 0].clamp_min(0).sqrt()
         if bool(active.all()):  # every stream inside a motion: the masks below would select everything
@@ -367,10 +369,16 @@ class MotionPredictor(nn.Module):
         )
 
     @staticmethod
-    def _selected(mu: Tensor, Sigma: Tensor, selected: Tensor) -> tuple[Tensor, Tensor]:
+    def _flat(selected: Tensor, M: int) -> Tensor:
+        """Index of each stream's selected model in a flattened (B, M) tensor (``take``: one op per field)."""
+        B = selected.shape[0]
+        return selected if B == 1 else selected + torch.arange(B, device=selected.device) * M
+
+    @staticmethod
+    def _selected(mu: Tensor, Sigma: Tensor, selected: Tensor, flat: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """``mu``, ``Sigma`` of each stream's selected model (one row gather each)."""
         B, M, m = mu.shape
-        flat = selected if B == 1 else selected + torch.arange(B, device=selected.device) * M
+        flat = MotionPredictor._flat(selected, M) if flat is None else flat
         mu_sel = torch.nn.functional.embedding(flat, mu.reshape(B * M, m))
         Sigma_sel = torch.nn.functional.embedding(flat, Sigma.reshape(B * M, m * m)).view(B, m, m)
         return mu_sel, Sigma_sel
