@@ -147,8 +147,11 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
         staggered_update,
     )
 
-    if many_cells:  # the update's path for large batches (fewest passes over memory)
+    widths = []
+    if many_cells:  # the update's path for large batches (fewest passes over memory, only live columns)
         monkeypatch.setattr(module, "_MANY_CELLS", 0)
+        live_width = module._live_width
+        monkeypatch.setattr(module, "_live_width", lambda *a: widths.append(live_width(*a)) or widths[-1])
     g = torch.Generator().manual_seed(11)
     M, N, D, X, every, B = 3, 40, 2, 12, 4, 7
     lengths = [40, 31, 22]
@@ -172,7 +175,8 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
         walk[b, 20 : 20 + last // 2 + 1] = reference[1, : last + 1 : 2]
         walk[b, 20 + last // 2 + 1 :] = reference[1, last]
     r1, r2, r3 = 2 * X / 3, 0.4 * X, 1e3
-    fused = staggered_tables(reference, mask, X, every, r1, r2)
+    # large batches skip the columns where every path costs at least dead = 1.1 r3: cells below r3 are exact
+    fused = staggered_tables(reference, mask, X, every, r1, r2, r3 if many_cells else None)
     K = X // every
     rows, start = torch.full((B, M, K, N + 1), BIG, dtype=dtype), torch.zeros(B, M, K, N + 1, dtype=torch.long)
     g_rows, g_start = rows[..., :N].clone(), start[..., :N].clone()
@@ -184,8 +188,10 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
         rows, start = staggered_update(rows, start, walk[:, t], index, fused, valid)
         g_rows, g_start = _generic_staggered(g_rows, g_start, walk[:, t], reference, mask, index, X, every, valid)
         for m, n in enumerate(lengths):  # identical on every real reference sample (padding holds no path)
-            assert torch.equal(rows[:, m, :, :n], g_rows[:, m, :, :n])
-            assert torch.equal(start[:, m, :, :n], g_start[:, m, :, :n])
+            live = g_rows[:, m, :, :n] < (r3 if many_cells else float("inf"))
+            assert torch.equal(rows[:, m, :, :n][live], g_rows[:, m, :, :n][live])
+            assert torch.equal(start[:, m, :, :n][live], g_start[:, m, :, :n][live])
+            assert torch.all(rows[:, m, :, :n][~live] >= r3)
         assert torch.all(rows[..., N] == BIG)
         count = index + 1
         k = torch.div(torch.remainder(count, X), every, rounding_mode="floor")
@@ -201,3 +207,55 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
         assert torch.equal(st[hit], ref.start.gather(-1, best_model[:, None])[:, 0][hit])
         found += int(hit.sum())
     assert found > 10
+    if many_cells:  # the skipped columns were exercised
+        assert min(widths) < N - 5 and max(widths) <= N + 1
+
+
+def test_staggered_live_columns_follow_a_replayed_reference(monkeypatch):
+    """Streams that replay a steep reference: the cheap paths form a narrow band that moves one column a sample,
+    so the large-batch update's live columns grow at their frontier every sample."""
+    import torchmotion.functional.streaming_dtw as module
+    from torchmotion.functional.streaming_dtw import spring_match, staggered_match, staggered_tables, staggered_update
+
+    monkeypatch.setattr(module, "_MANY_CELLS", 0)
+    widths = []
+    live_width = module._live_width
+    monkeypatch.setattr(module, "_live_width", lambda *a: widths.append(live_width(*a)) or widths[-1])
+    g = torch.Generator().manual_seed(2)
+    N, D, X, every, T = 60, 2, 12, 4, 90
+    s = torch.arange(N, dtype=torch.float64)
+    reference = torch.stack([torch.stack([8 * s, 3 * s], -1), torch.stack([-6 * s, 5 * s], -1)])  # (2, N, D)
+    mask = torch.ones(2, N, dtype=torch.bool)
+    steps = [1.0, 0.5, 1.5, 1.0]
+    # each stream plays the first 24 reference samples over and over
+    walk = torch.stack([reference[b % 2, (torch.arange(T) * v).long() % 24] for b, v in enumerate(steps)])
+    walk = walk + 0.5 * torch.randn(walk.shape, generator=g, dtype=torch.float64)
+    B = len(steps)
+    r1, r2, r3 = 2 * X / 3, 0.4 * X, 5e2
+    fused = staggered_tables(reference, mask, X, every, r1, r2, r3)
+    K = X // every
+    rows, start = torch.full((B, 2, K, N + 1), BIG, dtype=torch.float64), torch.zeros(B, 2, K, N + 1, dtype=torch.long)
+    start[..., -1] = -1
+    g_rows, g_start = rows[..., :N].clone(), start[..., :N].clone()
+    never = torch.zeros(B, dtype=torch.long)
+    found = 0
+    for t in range(T):
+        index = torch.full((B,), t)
+        rows, start = staggered_update(rows, start, walk[:, t], index, fused)
+        g_rows, g_start = _generic_staggered(g_rows, g_start, walk[:, t], reference, mask, index, X, every, None)
+        live = g_rows < r3
+        assert torch.equal(rows[..., :N][live], g_rows[live]) and torch.equal(start[..., :N][live], g_start[live])
+        assert torch.all(rows[..., :N][~live] >= r3)
+        count = index + 1
+        k = torch.div(torch.remainder(count, X), every, rounding_mode="floor")
+        pick = k.view(-1, 1, 1, 1).expand(B, 2, 1, N)
+        ref = spring_match(g_rows.gather(2, pick)[:, :, 0], g_start.gather(2, pick)[:, :, 0], count - 1, X, r1, r2,
+                           r3, never)
+        cost, best_model = torch.where(ref.found, ref.cost, BIG).min(-1)
+        best, st, model = staggered_match(rows, start, count, never, fused)
+        hit = cost < r3
+        assert torch.equal(best < r3, hit) and torch.equal(best[hit], cost[hit])
+        assert torch.equal(st[hit], ref.start.gather(-1, best_model[:, None])[:, 0][hit])
+        found += int(hit.sum())
+    assert found > 10
+    assert max(widths) < N // 2 and len(set(widths)) > 10  # a band that moves with the replay, not the whole row

@@ -14,9 +14,11 @@ r1/r2/r3 rule to its last row. Here the same rule runs on the streaming rows:
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from tests.online.helpers import motion_recordings, paper_like_database
+from torchmotion.functional import streaming_dtw
 from torchmotion.functional.dtw import dtw, local_minima
 from torchmotion.functional.streaming_dtw import BIG
 from torchmotion.online import MotionPredictor, OnlineConfig
@@ -43,7 +45,10 @@ def recompute(tables, window_values, cfg):
     return best < r3, start, best
 
 
-def test_streaming_onsets_equal_recomputed_window():
+@pytest.mark.parametrize("many_cells", [False, True])
+def test_streaming_onsets_equal_recomputed_window(many_cells, monkeypatch):
+    if many_cells:  # the staggered update's large-batch path (only the columns where a path costs < 1.1 r3)
+        monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
     data, database = paper_like_database("ppca")
     recs = motion_recordings(data)[::12][:4]
     T = min(min(r.values.shape[0] for r in recs), 700)

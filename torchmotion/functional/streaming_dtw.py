@@ -302,6 +302,8 @@ class StaggeredTables(NamedTuple):
             scalar costs a conversion in every op).
         window: ``X``. first_end: first admissible end column ``j2`` (0-based, ``j2 > r2``).
         min_age: least admissible ``i2 - i1 + 1`` (``i2 - i1 > r1``).
+        dead: ``2 r3`` (None: no ``r3`` given): for large batches the update skips the columns where no path
+            can cost less (see :func:`staggered_update`).
     """
 
     reference: Tensor
@@ -314,10 +316,11 @@ class StaggeredTables(NamedTuple):
     window: int
     first_end: int
     min_age: int
+    dead: float | None
 
 
 def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: int, every: int, r1: float,
-                     r2: float) -> StaggeredTables:
+                     r2: float, r3: float | None = None) -> StaggeredTables:
     """The constants of the staggered rows for one database (see :class:`StaggeredTables`).
 
     The integer bounds reproduce the comparisons of :func:`spring_match` exactly: ``j > r2`` and ``i2 - i1 > r1``
@@ -342,8 +345,8 @@ def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: i
     min_age = math.floor(float(torch.tensor(r1, dtype=as_float))) + 2
     first_column = torch.arange(N + 1, device=device) == 0
     big = torch.tensor(BIG, dtype=reference.dtype, device=device)
-    return StaggeredTables(ref.contiguous(), pad_cost, restart, restart.view(window, K), pick, first_column, big, int(window), int(first_end),
-                           int(min_age))
+    return StaggeredTables(ref.contiguous(), pad_cost, restart, restart.view(window, K), pick, first_column, big,
+                           int(window), int(first_end), int(min_age), None if r3 is None else 1.1 * float(r3))
 
 
 def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
@@ -352,7 +355,10 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
     ``i`` with ``i % X = k every``; bit for bit the same rows (on real reference samples) in fewer ops.
 
     The restart, the padding mask and the local-cost layout come from ``tables``; the recurrence is the one of
-    :func:`spring_update` (same operations in the same order, so the same rounding).
+    :func:`spring_update` (same operations in the same order, so the same rounding). For large batches (from
+    ``_MANY_CELLS`` cells) with ``tables.dead`` set, the recurrence runs only on the columns where a path may
+    cost less than ``dead``: every cell that costs less than ``r3`` is still bit for bit the same (value and
+    start), the others cost at least ``r3`` (see :func:`_many_cells_update`), so the onset rule decides alike.
 
     Args:
         rows, start: the rows ``D(t-1, .)`` and the start of each cell's best path (``BIG`` / any when empty).
@@ -371,7 +377,8 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
     diff = tables.reference - sample.t().view(D, B, 1, 1, 1)
     d = (diff * diff).sum(0) + tables.pad_cost  # (B, M, 1, N + 1)
     c = d.cumsum(-1)
-    if rows.numel() < _MANY_CELLS:  # few cells: fewest ops
+    # few cells: fewest ops (and no data-dependent sizes, which a trace would freeze)
+    if rows.numel() < _MANY_CELLS or torch.jit.is_tracing():
         restarted = torch.where(tables.restart.index_select(0, phase), big, rows)
         # diagonal predecessors: the row shifted right (its trailing column, never on a path, wraps to column 0)
         diag = restarted.roll(1, -1).add_(d, alpha=2)
@@ -384,31 +391,71 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
         best, arg = torch.cummin(arrive.sub_(c), dim=-1)
         new_row = torch.minimum(best.add_(c), big)
         new_start = arrive_start.gather(-1, arg)
-    else:  # many cells: fewest passes over them
-        lead = rows.shape[:-1]
-        # the diagonal predecessor of column 1 is -d(t, 1): a new path starts there (see spring_update)
-        diag = torch.cat([d[..., :1].neg().expand(*lead, 1), rows[..., :-1]], -1).add_(d, alpha=2)
-        vert = rows + d
-        take_diag = diag <= vert
-        diag_start = torch.cat([index.view(B, 1, 1, 1).expand(*lead, 1), start[..., :-1]], -1)
-        arrive_start = torch.where(take_diag, diag_start, start, out=diag_start)
-        arrive = torch.where(take_diag, diag, vert, out=diag)
-        best, arg = torch.cummin(arrive.sub_(c), dim=-1)
-        new_row = torch.minimum(best.add_(c), big, out=best)
-        new_start = arrive_start.gather(-1, arg)
-        # a restarted row holds only the new paths: cost c(t, j) (horizontal from (t, 1)), start `index`
-        # (what the recurrence gives an empty row, bit for bit) -- written into the few rows that restart
-        hit = tables.restart_rows.index_select(0, phase)
-        if valid is not None:
-            hit = hit & valid[:, None]
-        b, k = hit.nonzero(as_tuple=True)
-        new_row[b, :, k] = torch.minimum(c[b, :, 0], big)
-        new_start[b, :, k] = index[b].view(-1, 1, 1)
+    else:  # many cells: fewest passes over them, and only over the columns that may hold a live path
+        new_row, new_start = _many_cells_update(rows, start, d, c, index, phase, tables, valid)
     if valid is not None:
         keep = valid.view(B, 1, 1, 1)
         new_row, new_start = torch.where(keep, new_row, rows), torch.where(keep, new_start, start)
     return new_row, new_start
 
+
+def _live_width(start: Tensor, dead: float | None) -> int:
+    """``W + 1``: the rows' columns ``>= W`` cost at least ``dead`` (every row of the batch; ``N + 1``: unknown).
+
+    ``start[..., N]`` (the trailing column's start, never read otherwise) holds ``-(W + 1)`` when every cell of
+    the row at columns ``>= W`` costs at least ``dead`` (written by :func:`_many_cells_update`; any other value:
+    unknown).
+    """
+    N1 = start.shape[-1]
+    if dead is None:
+        return N1
+    meta = start[..., -1]
+    return min(int(torch.where(meta < 0, -meta, N1).max()), N1)
+
+
+def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables, valid):
+    """The staggered update by fewest passes, the recurrence only on the columns where a live path may arrive.
+
+    With every cell at columns ``>= W`` costing at least ``dead`` (``2 r3`` or so, see :func:`_live_width`), every
+    arrival ``A_k = min(D(t-1, k-1) + 2 d_k, D(t-1, k) + d_k)`` with ``k > W`` costs at least ``dead`` too, so a
+    cell ``j > W`` that costs less than ``r3`` is reached horizontally from the best cell ``<= W``: its cost
+    ``c_j + min_{k <= W}(A_k - c_k)`` is the cummin's value at ``W`` plus ``c_j``, bit for bit the full
+    recurrence, and its start that cell's. Cells that cost at least ``r3`` may cost more than with the full
+    recurrence (they are never part of a match, never cheaper than one, and stay at least ``r3``): the onset
+    rule decides exactly as with the full recurrence (tests/online/test_onset.py).
+    """
+    B, N1 = rows.shape[0], rows.shape[-1]
+    big = tables.big
+    w = _live_width(start, tables.dead)
+    dw, cw = d[..., :w], c[..., :w]
+    lead = rows.shape[:-1]
+    # the diagonal predecessor of column 1 is -d(t, 1): a new path starts there (see spring_update)
+    diag = torch.cat([dw[..., :1].neg().expand(*lead, 1), rows[..., : w - 1]], -1).add_(dw, alpha=2)
+    vert = rows[..., :w] + dw
+    take_diag = diag <= vert
+    diag_start = torch.cat([index.view(B, 1, 1, 1).expand(*lead, 1), start[..., : w - 1]], -1)
+    arrive_start = torch.where(take_diag, diag_start, start[..., :w], out=diag_start)
+    best, arg = torch.cummin(torch.minimum(diag, vert, out=diag).sub_(cw), dim=-1)
+    new_row = torch.empty_like(rows)
+    new_start = torch.empty_like(start)
+    if w < N1:  # beyond column W: the horizontal continuation of the best path into column W
+        torch.minimum(c[..., w:] + best[..., w - 1 : w], big, out=new_row[..., w:])
+    torch.minimum(best.add_(cw), big, out=new_row[..., :w])
+    torch.gather(arrive_start, -1, arg, out=new_start[..., :w])
+    if w < N1:
+        new_start[..., w:] = new_start[..., w - 1 : w]
+    # a restarted row holds only the new paths: cost c(t, j) (horizontal from (t, 1)), start `index`
+    # (what the recurrence gives an empty row, bit for bit) -- written into the few rows that restart
+    hit = tables.restart_rows.index_select(0, phase)
+    if valid is not None:
+        hit = hit & valid[:, None]
+    b, k = hit.nonzero(as_tuple=True)
+    new_row[b, :, k] = torch.minimum(c[b, :, 0], big)
+    new_start[b, :, k] = index[b].view(-1, 1, 1)
+    if tables.dead is not None:  # the next update's W + 1
+        live = (new_row.amin((0, 1, 2)) < tables.dead).nonzero()
+        new_start[..., -1] = -(int(live.max()) + 2 if live.numel() else 1)
+    return new_row, new_start
 
 def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
                     ) -> tuple[Tensor, Tensor, Tensor]:

@@ -63,7 +63,7 @@ def _staggered(tables: ModelTables, config: OnlineConfig) -> tuple[StaggeredTabl
         _STAGGERED.clear()
     with torch.no_grad():
         fused = staggered_tables(ref.detach(), tables.reference_mask, config.window, config.every, config.r1,
-                                 config.r2)
+                                 config.r2, r3)
     if not 1 <= fused.first_end < ref.shape[1]:
         fused = None  # no admissible end (r2 >= N - 1) or every end admissible (r2 < 0): the generic rule
     r3_tensor = torch.tensor(r3, dtype=ref.dtype, device=ref.device)
@@ -82,8 +82,13 @@ def init_rows(tables: ModelTables, config: OnlineConfig, batch: int) -> tuple[Te
     if config.onset_rows == "window":
         rows = torch.full((batch, M, config.window, N), BIG, dtype=dtype, device=device)
         return rows, torch.zeros(batch, 0, dtype=torch.long, device=device)
-    shape = (batch, M, N) if config.onset_rows == "spring" else (batch, M, config.window // config.every, N + 1)
-    return torch.full(shape, BIG, dtype=dtype, device=device), torch.zeros(shape, dtype=torch.long, device=device)
+    if config.onset_rows == "spring":
+        shape = (batch, M, N)
+        return torch.full(shape, BIG, dtype=dtype, device=device), torch.zeros(shape, dtype=torch.long, device=device)
+    shape = (batch, M, config.window // config.every, N + 1)
+    start = torch.zeros(shape, dtype=torch.long, device=device)
+    start[..., -1] = -1  # no live column yet (see torchmotion.functional.streaming_dtw._live_width)
+    return torch.full(shape, BIG, dtype=dtype, device=device), start
 
 
 def reset_rows(config: OnlineConfig, rows: Tensor, row_start: Tensor, which: Tensor) -> tuple[Tensor, Tensor]:
