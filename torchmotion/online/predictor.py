@@ -234,9 +234,12 @@ class MotionPredictor(nn.Module):
                 *carried, phase = self._motion(None, *carried[:-1], *inputs)
             elif sub is None:
                 carried = self._motion(run, *carried[:-1], *inputs)[:-1]
-            else:  # only the streams inside a motion (identical results, work in proportion)
-                new = self._motion(None, *(x.index_select(0, sub) for x in carried[:-1]),
-                                   *(x.index_select(0, sub) for x in inputs))
+            else:  # only the streams inside a motion (identical results, work in proportion; the ring buffers
+                # are read in place)
+                y_, elapsed_, count_, onset_, onset_clock_ = (x.index_select(0, sub) for x in
+                                                              (y, elapsed, count, onset, onset_clock))
+                new = self._motion(None, *(x.index_select(0, sub) for x in carried[:-1]), y_, elapsed_, buffer,
+                                   buffer_clock, count_, onset_, onset_clock_, sub)
                 carried = tuple(x.index_copy(0, sub, n) for x, n in zip(carried, new))
             speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended = carried
         out = self._output(valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu,
@@ -262,8 +265,10 @@ class MotionPredictor(nn.Module):
         return torch.nonzero(mask).flatten()
 
     def _motion(self, run, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, y, elapsed, buffer,
-                buffer_clock, count, onset, onset_clock):
+                buffer_clock, count, onset, onset_clock, streams=None):
         """Phase speed, intent, conditioning and the end test of the streams in ``run`` (all when None).
+
+        ``streams``: the ring-buffer row of each stream when the others were left out (see ``read_buffer``).
 
         Returns the new ``(speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)`` and the phase.
         """
@@ -272,13 +277,13 @@ class MotionPredictor(nn.Module):
         fn = mean_function(tb, selected, self._selected(mu, Sigma, selected)[0]) \
             if cfg.phase_uses_conditioned_mean else None  # None: the prior means, from the tables
         v_new, p_new = estimate_phase(tb, cfg, speed, variance, elapsed, y, fn, self.process_noise, noise_var,
-                                      buffer, buffer_clock, count, onset, onset_clock)
+                                      buffer, buffer_clock, count, onset, onset_clock, streams)
         if run is None:
             speed, variance = v_new, p_new
         else:
             r1 = run[:, None]
             speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
-        lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock, self._spread)
+        lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock, self._spread, streams)
         if run is None:
             log_post, selected = lp, lp.argmax(-1)
         else:
@@ -286,7 +291,7 @@ class MotionPredictor(nn.Module):
             selected = torch.where(run, log_post.argmax(-1), selected)
         phase = self._phase(speed, elapsed)
         mu, Sigma, n_cond, nis = self._conditioning(run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
-                                                    buffer_clock, count, onset, onset_clock)
+                                                    buffer_clock, count, onset, onset_clock, streams)
         phase_sel = phase.take(self._flat(selected, phase.shape[-1]))
         timeout = elapsed > self._max_duration[selected]
         ended = (phase_sel >= cfg.end_phase - 1e-6) | timeout
@@ -298,7 +303,7 @@ class MotionPredictor(nn.Module):
         return (speed * elapsed[:, None] / self.tables.duration).clamp(0.0, 1.0)
 
     def _conditioning(self, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer, buffer_clock, count, onset,
-                      onset_clock):
+                      onset_clock, streams=None):
         """Condition every model on each multiple of 5 % of its own progress crossed since the last step."""
         tb, cfg = self.tables, self.config
         T = tb.duration
@@ -312,7 +317,7 @@ class MotionPredictor(nn.Module):
             # the sample where model a's phase crossed (k * 5 %) under its current speed estimate
             t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / speed.detach().clamp_min(1e-6)
             at = torch.minimum(torch.maximum(onset.detach()[:, None] + (t_k * tb.rate).clamp(max=1e9), first), last)
-            y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long())  # (B, M, D), (B, M)
+            y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long(), streams)  # (B, M, D), (B, M)
             t_obs = ((clk.to(speed.dtype) - onset_clock[:, None]) / tb.rate).clamp_min(0.0)
             s_k = (speed * t_obs / T).clamp(0.0, 1.0)
             mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)

@@ -43,18 +43,26 @@ def mean_function(tables: ModelTables, selected: Tensor | None = None, mu: Tenso
     return fn
 
 
-def read_buffer(buffer: Tensor, buffer_clock: Tensor, index: Tensor) -> tuple[Tensor, Tensor]:
-    """Samples and their input indices at count indices ``index`` (B, L) -> (B, L, D), (B, L)."""
-    C = buffer.shape[1]
+def read_buffer(buffer: Tensor, buffer_clock: Tensor, index: Tensor,
+                streams: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Samples and their input indices at count indices ``index`` (B, L) -> (B, L, D), (B, L).
+
+    ``streams``: the buffer row of each of the B rows of ``index`` (a subset of the streams read from the whole
+    buffer, without gathering it first).
+    """
+    C, D = buffer.shape[1], buffer.shape[-1]
     slot = torch.remainder(index, C)
-    y = buffer.gather(1, slot.unsqueeze(-1).expand(*slot.shape, buffer.shape[-1]))
-    return y, buffer_clock.gather(1, slot)
+    if streams is None and buffer.shape[0] > 1:
+        return buffer.gather(1, slot.unsqueeze(-1).expand(*slot.shape, D)), buffer_clock.gather(1, slot)
+    if streams is not None:  # rows of the flattened (B * C) buffer
+        slot = slot + (streams * C).view(-1, *([1] * (slot.dim() - 1)))
+    return torch.nn.functional.embedding(slot, buffer.view(-1, D)), buffer_clock.take(slot)
 
 
 def estimate_phase(
     tables: ModelTables, config: OnlineConfig, speed: Tensor, variance: Tensor, elapsed: Tensor, y: Tensor,
     mean_fn, process_noise: Tensor, noise_var: Tensor, buffer: Tensor, buffer_clock: Tensor, count: Tensor,
-    onset: Tensor, onset_clock: Tensor,
+    onset: Tensor, onset_clock: Tensor, streams: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """New ``(speed, variance)`` per model: one IEKF update, or the MHE over the last ``mhe_horizon`` samples.
 
@@ -73,7 +81,7 @@ def estimate_phase(
     L = config.mhe_horizon
     index = (count - 1).unsqueeze(-1) - torch.arange(L - 1, -1, -1, device=count.device)
     mask = index >= torch.ceil(onset).long().unsqueeze(-1)
-    obs, clk = read_buffer(buffer, buffer_clock, index.clamp_min(0))
+    obs, clk = read_buffer(buffer, buffer_clock, index.clamp_min(0), streams)
     t = ((clk.to(y.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)
     # MHE wants (L, B, M) phases: move the horizon to the front as an extra batch axis.
     def fn(s: Tensor):  # s (B, L, M)
@@ -86,12 +94,12 @@ def estimate_phase(
 
 def estimate_intent(
     tables: ModelTables, config: OnlineConfig, speed: Tensor, buffer: Tensor, buffer_clock: Tensor,
-    count: Tensor, onset: Tensor, onset_clock: Tensor, spread: Tensor | None = None,
+    count: Tensor, onset: Tensor, onset_clock: Tensor, spread: Tensor | None = None, streams: Tensor | None = None,
 ) -> Tensor:
     """``log p(a | y_obs)`` from at most ``max_intent_obs`` samples spread evenly since the onset.
 
     ``spread``: optional table of :func:`evenly_spread` by span, ``[index - first | mask]`` (C, 2L) (see
-    :func:`spread_table`; one gather instead of ~20 ops).
+    :func:`spread_table`; one gather instead of ~20 ops). ``streams``: see :func:`read_buffer`.
     """
     C = buffer.shape[1]
     last = count - 1
@@ -102,7 +110,7 @@ def estimate_intent(
         L = spread.shape[-1] // 2
         rows = torch.nn.functional.embedding(last - first, spread)
         index, mask = first.unsqueeze(-1) + rows[..., :L], rows[..., L:].bool()
-    obs, clk = read_buffer(buffer, buffer_clock, index)
+    obs, clk = read_buffer(buffer, buffer_clock, index, streams)
     t = ((clk.to(speed.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)  # (B, L)
     # (the interpolation clamps s to [0, 1])
     s = speed.unsqueeze(-1) * t.unsqueeze(-2) / tables.duration_column  # (B, M, L)
