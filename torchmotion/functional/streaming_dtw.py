@@ -302,7 +302,7 @@ class StaggeredTables(NamedTuple):
             scalar costs a conversion in every op).
         window: ``X``. first_end: first admissible end column ``j2`` (0-based, ``j2 > r2``).
         min_age: least admissible ``i2 - i1 + 1`` (``i2 - i1 > r1``).
-        dead: ``2 r3`` (None: no ``r3`` given): for large batches the update skips the columns where no path
+        dead: ``1.1 r3`` (None: no ``r3`` given): for large batches the update skips the columns where no path
             can cost less (see :func:`staggered_update`).
     """
 
@@ -416,7 +416,7 @@ def _live_width(start: Tensor, dead: float | None) -> int:
 def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables, valid):
     """The staggered update by fewest passes, the recurrence only on the columns where a live path may arrive.
 
-    With every cell at columns ``>= W`` costing at least ``dead`` (``2 r3`` or so, see :func:`_live_width`), every
+    With every cell at columns ``>= W`` costing at least ``dead`` (``1.1 r3``, see :func:`_live_width`), every
     arrival ``A_k = min(D(t-1, k-1) + 2 d_k, D(t-1, k) + d_k)`` with ``k > W`` costs at least ``dead`` too, so a
     cell ``j > W`` that costs less than ``r3`` is reached horizontally from the best cell ``<= W``: its cost
     ``c_j + min_{k <= W}(A_k - c_k)`` is the cummin's value at ``W`` plus ``c_j``, bit for bit the full

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from torchmotion.functional import streaming_dtw
 from torchmotion.functional.streaming_dtw import (
     BIG,
     StaggeredTables,
@@ -126,15 +127,36 @@ def update_rows(
         rows = torch.where(hit[:, None, :, None], BIG, rows)
         rows, row_start = spring_update(rows, row_start, sample, tables.reference, index, tables.reference_mask,
                                         update)
-        return torch.cat([rows, torch.full_like(rows[..., :1], BIG)], -1), torch.cat([row_start, row_start[..., :1]], -1)
+        trailing = torch.full_like(rows[..., :1], BIG)  # the fused rows' layout (one never-on-a-path column)
+        return torch.cat([rows, trailing], -1), torch.cat([row_start, row_start[..., :1]], -1)
     return spring_update(rows, row_start, sample, tables.reference, index, tables.reference_mask, update)
+
+
+def _detect_few(rows: Tensor, row_start: Tensor, count: Tensor, min_start: Tensor, few: Tensor,
+                fused: StaggeredTables, r3: Tensor) -> OnsetDecision:
+    """The staggered rule on the streams ``few`` only; the others are not detected (cost ``BIG``)."""
+    B = count.shape[0]
+    best, start, model = staggered_match(rows.index_select(0, few), row_start.index_select(0, few),
+                                         count.index_select(0, few), min_start.index_select(0, few), fused)
+    found = best < r3
+    detected = torch.zeros(B, dtype=torch.bool, device=count.device).index_copy_(0, few, found)
+    real = {"dtype": rows.dtype, "device": rows.device}
+    cost = torch.full((B,), BIG, **real).index_copy_(0, few, torch.where(found, best, fused.big))
+    start_all = torch.zeros(B, **real).index_copy_(0, few, start.to(rows.dtype))
+    model_all = torch.zeros(B, dtype=torch.long, device=count.device).index_copy_(0, few, model)
+    return OnsetDecision(detected, start_all, model_all, cost)
 
 
 def detect_onset(
     tables: ModelTables, config: OnlineConfig, rows: Tensor, row_start: Tensor, count: Tensor,
     min_start: Tensor, check: Tensor, gamma: Tensor | None,
 ) -> OnsetDecision:
-    """Apply the onset rule to the streams in ``check`` (``count`` valid samples consumed)."""
+    """Apply the onset rule to the streams in ``check`` (``count`` valid samples consumed).
+
+    ``start``, ``model`` and ``cost`` are those of the best candidate where ``detected``; elsewhere the cost is
+    ``BIG`` when no candidate passes the rule (with many staggered streams, also for the streams outside
+    ``check``: only those in ``check`` are evaluated).
+    """
     r3 = config.r3(tables.n_joints)
     if config.onset == "soft_dtw":
         match = soft_streaming_dtw_onset(rows, count, gamma, config.r1, config.r2, min_start)
@@ -143,6 +165,10 @@ def detect_onset(
     elif config.onset_rows == "staggered":
         fused, r3_tensor = _staggered(tables, config)
         if fused is not None:
+            if rows.numel() >= streaming_dtw._MANY_CELLS and not torch.jit.is_tracing():
+                few = check.nonzero()[:, 0]
+                if 2 * few.numel() < check.numel():  # many streams, few of them due: evaluate only those
+                    return _detect_few(rows, row_start, count, min_start, few, fused, r3_tensor)
             best_cost, start, model = staggered_match(rows, row_start, count, min_start, fused)
             found = best_cost < r3_tensor
             return OnsetDecision(check & found, start.to(rows.dtype), model, torch.where(found, best_cost, fused.big))
