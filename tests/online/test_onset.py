@@ -88,3 +88,32 @@ def test_streaming_onsets_equal_recomputed_window(many_cells, monkeypatch):
     assert n_found > 10  # the comparison saw real matches
     assert spring_diff == spring_explained
     print(f"evaluations {n_eval}, matches {n_found}, SPRING differences {spring_diff} (all starting before the window)")
+
+
+def test_few_due_streams_of_a_large_batch_decide_as_the_whole_batch(monkeypatch):
+    """With many streams and few of them due (``check``), only those are evaluated: same decisions, starts,
+    models and costs as evaluating the whole batch."""
+    monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
+    data, database = paper_like_database("ppca")
+    recs = motion_recordings(data)[:6]
+    T = min(min(r.values.shape[0] for r in recs), 400)
+    Y = torch.stack([r.values[:T] for r in recs]).double()
+    B = Y.shape[0]
+    cfg = OnlineConfig()
+    tables = MotionPredictor(database).tables
+    rows = init_rows(tables, cfg, B)
+    g = torch.Generator().manual_seed(0)
+    min_start = torch.tensor([0, 0, 50, 0, 120, 0])
+    n_found = 0
+    for t in range(T):
+        rows = update_rows(tables, cfg, *rows, Y[:, t], torch.full((B,), t), None, None)
+        count = torch.full((B,), t + 1)
+        due = torch.rand(B, generator=g) < 0.4
+        few = detect_onset(tables, cfg, *rows, count, min_start, due, None)
+        every = detect_onset(tables, cfg, *rows, count, min_start, torch.ones(B, dtype=torch.bool), None)
+        assert torch.equal(few.detected, every.detected & due)
+        hit = few.detected
+        assert torch.equal(few.start[hit], every.start[hit]) and torch.equal(few.model[hit], every.model[hit])
+        assert torch.equal(few.cost[due], every.cost[due])
+        n_found += int(hit.sum())
+    assert n_found > 3

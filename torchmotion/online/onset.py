@@ -136,11 +136,14 @@ def _detect_few(rows: Tensor, row_start: Tensor, count: Tensor, min_start: Tenso
                 fused: StaggeredTables, r3: Tensor) -> OnsetDecision:
     """The staggered rule on the streams ``few`` only; the others are not detected (cost ``BIG``)."""
     B = count.shape[0]
+    real = {"dtype": rows.dtype, "device": rows.device}
+    if few.numel() == 0:
+        return OnsetDecision(torch.zeros(B, dtype=torch.bool, device=count.device), torch.zeros(B, **real),
+                             torch.zeros(B, dtype=torch.long, device=count.device), torch.full((B,), BIG, **real))
     best, start, model = staggered_match(rows.index_select(0, few), row_start.index_select(0, few),
                                          count.index_select(0, few), min_start.index_select(0, few), fused)
     found = best < r3
     detected = torch.zeros(B, dtype=torch.bool, device=count.device).index_copy_(0, few, found)
-    real = {"dtype": rows.dtype, "device": rows.device}
     cost = torch.full((B,), BIG, **real).index_copy_(0, few, torch.where(found, best, fused.big))
     start_all = torch.zeros(B, **real).index_copy_(0, few, start.to(rows.dtype))
     model_all = torch.zeros(B, dtype=torch.long, device=count.device).index_copy_(0, few, model)
