@@ -247,3 +247,27 @@ def test_state_memory_is_constant_on_a_long_stream(db):
             assert [x.numel() for x in state] == sizes
     assert n_motions >= 3
     assert isinstance(state, PredictorState)
+
+
+def test_large_batch_conditions_only_the_pairs_that_need_it(db, monkeypatch):
+    """In a batch of 36 streams moving together the conditioning takes the (stream, model) pairs that need it
+    (gathered) instead of the masked batch; every stream still gets exactly its single-stream outputs."""
+    import torchmotion.online.predictor as module
+
+    _, database = db
+    Y1, _, _ = played(database["squat"], 1.0, rest_before=40, rest_after=0, seed=1)
+    Y2, _, _ = played(database["stoop"], 0.9, rest_before=40, rest_after=0, seed=2)
+    T = min(len(Y1), len(Y2)) - 10
+    Y = torch.stack([(Y1 if b % 2 else Y2)[5 - b % 6 : 5 - b % 6 + T] for b in range(36)])
+    calls = []
+    original = module.condition_pairs
+    monkeypatch.setattr(module, "condition_pairs", lambda *a: calls.append(a[-1].numel()) or original(*a))
+    pred = MotionPredictor(database)
+    with torch.no_grad():
+        batched = pred.run(Y)
+        assert calls and min(calls) < 36 * len(database.names)  # often only a few pairs
+        for b in (0, 7, 35):
+            single = pred.run(Y[b : b + 1])
+            for field, x, y in zip(batched._fields, batched, single):
+                nan_equal(x[b : b + 1], y, msg=lambda m, f=field: f"{f}: {m}")
+    assert bool(batched.active.any(1).all())  # every stream followed a motion

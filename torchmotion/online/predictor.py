@@ -34,6 +34,7 @@ from torchmotion.online.onset import detect_onset, init_rows, reset_rows, update
 from torchmotion.online.state import PredictorState, StepOutput, stack_outputs
 from torchmotion.online.steps import (
     condition_on,
+    condition_pairs,
     estimate_intent,
     estimate_phase,
     mean_function,
@@ -310,6 +311,7 @@ class MotionPredictor(nn.Module):
         reached = (phase.detach() if phase.requires_grad else phase) / cfg.conditioning_every + 1e-9
         k_target = torch.floor(reached).long().clamp(max=cfg.n_conditioning)
         need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
+        pairs = need.numel() >= 64 and not torch.jit.is_tracing()
         while bool(need.any()):  # about one step in ten: the bounds below are only computed then
             rho_sq = self.conditioning_noise
             last = (count - 1).to(speed.dtype)[:, None]
@@ -320,8 +322,19 @@ class MotionPredictor(nn.Module):
             y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long(), streams)  # (B, M, D), (B, M)
             t_obs = ((clk.to(speed.dtype) - onset_clock[:, None]) / tb.rate).clamp_min(0.0)
             s_k = (speed * t_obs / T).clamp(0.0, 1.0)
-            mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
-            nis = torch.where(need, nis_k, nis)
+            if pairs:  # a large batch: only the (stream, model) pairs that need it (identical results)
+                B, M, m = mu.shape
+                idx = torch.nonzero(need.reshape(-1)).squeeze(-1)
+                mu_p, Sigma_p, nis_p = condition_pairs(
+                    tb, mu.reshape(-1, m).index_select(0, idx), Sigma.reshape(-1, m, m).index_select(0, idx),
+                    s_k.reshape(-1).index_select(0, idx), y_k.reshape(B * M, -1).index_select(0, idx), rho_sq,
+                    torch.remainder(idx, M))
+                mu = mu.reshape(-1, m).index_copy(0, idx, mu_p).view(B, M, m)
+                Sigma = Sigma.reshape(-1, m, m).index_copy(0, idx, Sigma_p).view(B, M, m, m)
+                nis = nis.reshape(-1).index_copy(0, idx, nis_p).view(B, M)
+            else:
+                mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
+                nis = torch.where(need, nis_k, nis)
             n_cond = n_cond + need.long()
             need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
         return mu, Sigma, n_cond, nis

@@ -17,7 +17,7 @@ from torchmotion.online.config import OnlineConfig
 from torchmotion.online.tables import ModelTables
 
 __all__ = ["mean_function", "estimate_phase", "estimate_intent", "spread_table", "read_buffer", "condition_on",
-           "predict_at"]
+           "condition_pairs", "predict_at"]
 
 
 def mean_function(tables: ModelTables, selected: Tensor | None = None, mu: Tensor | None = None):
@@ -143,6 +143,19 @@ def condition_on(
     mu_n, Sigma_n, nis = condition(mu, Sigma, H.unsqueeze(-3), b.unsqueeze(-2), tables.noise, y.unsqueeze(-2), q)
     return (torch.where(mask[..., None], mu_n, mu), torch.where(mask[..., None, None], Sigma_n, Sigma),
             torch.where(mask, nis, torch.full_like(nis, float("nan"))))
+
+
+def condition_pairs(
+    tables: ModelTables, mu: Tensor, Sigma: Tensor, phase: Tensor, y: Tensor, rho_sq: Tensor, model: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`condition_on` for a list of (stream, model) pairs (the few that need it in a large batch).
+
+    Shape:
+        mu: (n, m); Sigma: (n, m, m); phase: (n,); y: (n, D); model: (n,) long -> (n, m), (n, m, m), (n,).
+    """
+    H, b = tables.interp_basis(phase, model)  # (n, D, m), (n, D)
+    q = rho_sq.reshape(1) if torch.is_tensor(rho_sq) else rho_sq
+    return condition(mu, Sigma, H.unsqueeze(-3), b.unsqueeze(-2), tables.noise[model], y.unsqueeze(-2), q)
 
 
 def predict_at(tables: ModelTables, mu: Tensor, Sigma: Tensor, selected: Tensor, phase: Tensor):
