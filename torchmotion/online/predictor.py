@@ -184,12 +184,19 @@ class MotionPredictor(nn.Module):
 
         # --- onset (idle streams only; rows of active streams are not needed: see min_start) ---
         rows, row_start = state.rows, state.row_start
-        idle = valid & ~state.active
         active, onset, onset_clock = state.active, state.onset, state.onset_clock
         speed, variance, log_post, selected = state.speed, state.variance, state.log_posterior, state.selected
         mu, Sigma, n_cond, nis = state.mu, state.Sigma, state.n_cond, state.nis
         detected = none = torch.zeros_like(valid)
-        if bool(idle.any()):
+        # one stream (eager): its two flags decide every test below (the traced step keeps the masked tests)
+        one = B == 1 and not torch.jit.is_tracing()
+        if one:
+            was_active = bool(state.active.any())
+            idle, any_idle = valid, every_valid and not was_active
+        else:
+            idle = valid & ~state.active
+            any_idle = bool(idle.any())
+        if any_idle:
             sub = self._compact(idle)
             if sub is None:
                 rows, row_start = update_rows(tb, cfg, rows, row_start, y, index,
@@ -221,15 +228,19 @@ class MotionPredictor(nn.Module):
                     nis = torch.where(d1, torch.full_like(nis, float("nan")), nis)
 
         # --- inside a motion ---
-        run = active & valid
         ended = none
         elapsed = ((state.clock.to(y.dtype) - onset_clock) / tb.rate).clamp_min(0.0)
         phase = None
-        if bool(run.any()):
+        if one:
+            run, now_active = active, was_active or bool(detected.any())
+            any_run = every_valid and now_active
+        else:
+            run = active & valid
+            any_run = bool(run.any())
+        if any_run:
             carried = (speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)
             inputs = (y, elapsed, buffer, buffer_clock, count, onset, onset_clock)
-            # one stream: any is all (not when tracing: the traced step must keep the masks for idle streams)
-            every_run = (B == 1 and not torch.jit.is_tracing()) or bool(run.all())
+            every_run = one or bool(run.all())
             sub = None if every_run else self._compact(run)
             if every_run:  # no stream to leave untouched: no masks (exactly what the masks would select)
                 *carried, phase = self._motion(None, *carried[:-1], *inputs)
@@ -244,7 +255,7 @@ class MotionPredictor(nn.Module):
                 carried = tuple(x.index_copy(0, sub, n) for x, n in zip(carried, new))
             speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended = carried
         out = self._output(valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu,
-                           Sigma, nis, phase)
+                           Sigma, nis, phase, now_active if one else None)
         min_start = state.min_start
         if bool(ended.any()):  # later matches must start after this motion
             min_start = torch.where(ended, count, min_start)
@@ -340,12 +351,13 @@ class MotionPredictor(nn.Module):
         return mu, Sigma, n_cond, nis
 
     def _output(self, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu, Sigma,
-                nis, phase=None) -> StepOutput:
-        """The step's output; ``phase`` is the per-model phase when the motion stage computed it for all streams."""
+                nis, phase=None, one_active: bool | None = None) -> StepOutput:
+        """The step's output; ``phase`` is the per-model phase when the motion stage computed it for all streams;
+        ``one_active``: whether the only stream is in a motion (eager, one stream), else tested here."""
         tb = self.tables
         nan = float("nan")
         B, M, D = active.shape[0], tb.n_models, tb.n_joints
-        if not bool(active.any()):  # every stream idle: nothing to predict
+        if not (bool(active.any()) if one_active is None else one_active):  # every stream idle: nothing to predict
             f = dict(dtype=speed.dtype, device=speed.device)
             return StepOutput(
                 active=active, detected=detected, ended=ended,
@@ -365,7 +377,7 @@ class MotionPredictor(nn.Module):
         nis = nis.take(flat)
         onset = torch.round(onset_clock).long()
         std = var[:, 0].clamp_min(0).sqrt()
-        if bool(active.all()):  # every stream inside a motion: the masks below would select everything
+        if one_active or bool(active.all()):  # every stream inside a motion: the masks would select everything
             return StepOutput(active, detected, ended, onset, onset_clock, phase, speed, log_post, selected,
                               mean[:, 0], std, nis, valid)
         a1 = active[:, None]
