@@ -117,3 +117,20 @@ def test_few_due_streams_of_a_large_batch_decide_as_the_whole_batch(monkeypatch)
         assert torch.equal(few.cost[due], every.cost[due])
         n_found += int(hit.sum())
     assert n_found > 3
+
+
+def test_reset_rows_forgets_exactly_the_ended_streams(monkeypatch):
+    from torchmotion.online.onset import reset_rows
+
+    _, database = paper_like_database("ppca")
+    tables = MotionPredictor(database).tables
+    cfg = OnlineConfig()
+    g = torch.Generator().manual_seed(0)
+    rows, start = init_rows(tables, cfg, 5)
+    rows = torch.rand(rows.shape, generator=g, dtype=rows.dtype)
+    ended = torch.tensor([False, True, False, False, True])
+    for many_cells in (False, True):
+        monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0 if many_cells else 1 << 30)
+        new, new_start = reset_rows(cfg, rows, start, ended)
+        assert torch.all(new[ended] == BIG) and torch.equal(new[~ended], rows[~ended])
+        assert new_start is start and not torch.equal(new, rows)

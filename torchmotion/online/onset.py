@@ -99,6 +99,8 @@ def reset_rows(config: OnlineConfig, rows: Tensor, row_start: Tensor, which: Ten
     """
     if config.onset_rows == "window":
         return rows, row_start  # masked by min_start instead
+    if rows.numel() >= streaming_dtw._MANY_CELLS and not torch.jit.is_tracing():  # a copy and a few rows
+        return rows.index_fill(0, which.nonzero()[:, 0], BIG), row_start
     return torch.where(which.view(-1, *([1] * (rows.dim() - 1))), BIG, rows), row_start
 
 
