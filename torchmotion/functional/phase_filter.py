@@ -403,8 +403,12 @@ def _first_crossing(table, G, k0, right, ahead, rv, rh, pc, z, sign, edge, offse
     fq = rv.unsqueeze(-1) - rh.unsqueeze(-1) * q.to(rv.dtype) \
         + pc.unsqueeze(-1) * (rows[..., D : 2 * D] * (z.unsqueeze(-2) - rows[..., :D])).sum(-1)  # F at the nodes
     crossed = (fq * sign.unsqueeze(-1) <= 0) | (q == edge.unsqueeze(-1))
-    hit, first = crossed.max(-1, keepdim=True)  # the first True (max returns the first maximum), and any
-    return q.gather(-1, first).squeeze(-1) - right.long(), hit.squeeze(-1), q
+    if torch.compiler.is_compiling():  # inductor cannot generate a max reduction over bool
+        first, hit = crossed.to(torch.uint8).argmax(-1, keepdim=True), crossed.any(-1)
+    else:
+        hit, first = crossed.max(-1, keepdim=True)  # the first True (max returns the first maximum), and any
+        hit = hit.squeeze(-1)
+    return q.gather(-1, first).squeeze(-1) - right.long(), hit, q
 
 
 _SEARCH: dict = {}
