@@ -200,6 +200,9 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
                            r3, min_start)
         cost, best_model = torch.where(ref.found, ref.cost, BIG).min(-1)
         best, st, model = staggered_match(rows, start, count, min_start, fused)
+        some = torch.tensor([4, 0, 2])  # a subset of the streams, in any order: their results alone
+        for got, full in zip(staggered_match(rows, start, count, min_start, fused, some), (best, st, model)):
+            assert torch.equal(got, full[some])
         hit = cost < r3
         assert torch.equal(best < r3, hit)
         assert torch.equal(best[hit], cost[hit])

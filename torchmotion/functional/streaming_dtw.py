@@ -458,7 +458,7 @@ def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables,
     return new_row, new_start
 
 def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
-                    ) -> tuple[Tensor, Tensor, Tensor]:
+                    streams: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """The onset rule on the staggered row restarted ``X`` samples ago, the best match over all models at once.
 
     The row read after ``count`` samples is the one restarted at sample index ``count - X``: it holds exactly
@@ -468,20 +468,32 @@ def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tenso
     satisfies ``cost < r3`` exactly when some candidate does, so the caller's ``cost < r3`` decides as
     :func:`spring_match` would, with the same cost, start and model (ties: the first model, then the first end).
 
+    Args:
+        streams: evaluate only these streams (indices; their results in this order), None: all.
+
     Returns:
         ``(cost, start, model)`` of the lowest candidate (``BIG`` cost where there is none).
 
     Shape:
-        rows, start: (B, M, K, N + 1); count, min_start: (B,) -> (B,), (B,) long, (B,) long.
+        rows, start: (B, M, K, N + 1); count, min_start: (B,); streams: (S,) long -> (B,) or (S,) each,
+        start and model long.
     """
-    B, M = rows.shape[:2]
+    M = rows.shape[1]
     N = rows.shape[-1] - 1
     j0 = tables.first_end
     n = N - j0
-    pick = tables.pick.index_select(0, torch.remainder(count, tables.window))
-    # columns j0 - 1 .. N of the picked row: each candidate end j0 .. N - 1 with both neighbours
-    row = rows[..., j0 - 1 :].gather(2, pick.expand(B, M, 1, n + 2))
-    cand_start = start[..., j0:N].gather(2, pick.expand(B, M, 1, n))
+    if streams is None:
+        B = rows.shape[0]
+        pick = tables.pick.index_select(0, torch.remainder(count, tables.window))
+        # columns j0 - 1 .. N of the picked row: each candidate end j0 .. N - 1 with both neighbours
+        row = rows[..., j0 - 1 :].gather(2, pick.expand(B, M, 1, n + 2))
+        cand_start = start[..., j0:N].gather(2, pick.expand(B, M, 1, n))
+    else:  # only the picked rows of those streams are read
+        B = streams.shape[0]
+        count, min_start = count.index_select(0, streams), min_start.index_select(0, streams)
+        k = tables.pick.view(-1).index_select(0, torch.remainder(count, tables.window))
+        row = rows[streams, :, k, j0 - 1 :].unsqueeze(2)
+        cand_start = start[streams, :, k, j0:N].unsqueeze(2)
     cand = row[..., 1:-1]
     at = count.view(B, 1, 1, 1)
     early = torch.maximum(at - tables.window, min_start.view(B, 1, 1, 1))

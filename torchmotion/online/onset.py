@@ -142,8 +142,7 @@ def _detect_few(rows: Tensor, row_start: Tensor, count: Tensor, min_start: Tenso
     if few.numel() == 0:
         return OnsetDecision(torch.zeros(B, dtype=torch.bool, device=count.device), torch.zeros(B, **real),
                              torch.zeros(B, dtype=torch.long, device=count.device), torch.full((B,), BIG, **real))
-    best, start, model = staggered_match(rows.index_select(0, few), row_start.index_select(0, few),
-                                         count.index_select(0, few), min_start.index_select(0, few), fused)
+    best, start, model = staggered_match(rows, row_start, count, min_start, fused, few)
     found = best < r3
     detected = torch.zeros(B, dtype=torch.bool, device=count.device).index_copy_(0, few, found)
     cost = torch.full((B,), BIG, **real).index_copy_(0, few, torch.where(found, best, fused.big))
@@ -172,7 +171,7 @@ def detect_onset(
         if fused is not None:
             if rows.numel() >= streaming_dtw._MANY_CELLS and not torch.jit.is_tracing():
                 few = check.nonzero()[:, 0]
-                if 2 * few.numel() < check.numel():  # many streams, few of them due: evaluate only those
+                if few.numel() < check.numel():  # many streams, not all of them due: evaluate only those
                     return _detect_few(rows, row_start, count, min_start, few, fused, r3_tensor)
             best_cost, start, model = staggered_match(rows, row_start, count, min_start, fused)
             found = best_cost < r3_tensor
