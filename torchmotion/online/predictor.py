@@ -328,8 +328,10 @@ class MotionPredictor(nn.Module):
             last = (count - 1).to(speed.dtype)[:, None]
             first = torch.maximum(torch.ceil(onset)[:, None], last - self.capacity + 1)
             # the sample where model a's phase crossed (k * 5 %) under its current speed estimate
-            t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / speed.detach().clamp_min(1e-6)
-            at = torch.minimum(torch.maximum(onset.detach()[:, None] + (t_k * tb.rate).clamp(max=1e9), first), last)
+            speed_v = speed.detach() if speed.requires_grad else speed
+            onset_v = onset.detach() if onset.requires_grad else onset
+            t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / speed_v.clamp_min(1e-6)
+            at = torch.minimum(torch.maximum(onset_v[:, None] + (t_k * tb.rate).clamp(max=1e9), first), last)
             y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long(), streams)  # (B, M, D), (B, M)
             t_obs = ((clk.to(speed.dtype) - onset_clock[:, None]) / tb.rate).clamp_min(0.0)
             s_k = (speed * t_obs / T).clamp(0.0, 1.0)

@@ -134,8 +134,7 @@ def condition_on(
     Shape:
         mu: (B, M, m); Sigma: (B, M, m, m); phase: (B, M); y: (B, M, D) (or (B, D)); mask: (B, M).
     """
-    models = torch.arange(tables.n_models, device=phase.device)
-    H, b = tables.interp_basis(phase, models)  # (B, M, D, m), (B, M, D)
+    H, b = tables.interp_basis(phase, tables.model_index)  # (B, M, D, m), (B, M, D)
     if y.dim() == 2:
         y = y.unsqueeze(1).expand(-1, tables.n_models, -1)
     # a (1,)-shaped process noise keeps condition() from reading a (trainable) scalar back to Python

@@ -124,6 +124,7 @@ class ModelTables(nn.Module):
         self.register_buffer("sigma_avg_sq", sigma_avg**2, persistent=False)
         # per-call constants of the intent, made once
         self.register_buffer("duration_column", duration[:, None], persistent=False)
+        self.register_buffer("model_index", torch.arange(M), persistent=False)
         self.register_buffer("model_column", torch.arange(M)[:, None], persistent=False)
         self.register_buffer("grid_offset_column", torch.arange(M)[:, None] * G, persistent=False)
         self._noise_log_norm = noise.log().sum(-1) + D * math.log(2.0 * math.pi)  # R = sigma_avg^2 I (per step: one op less)
