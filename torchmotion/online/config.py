@@ -35,7 +35,10 @@ class OnlineConfig:
         process_noise: IEKF ``Q`` per step, trainable.
         initial_speed, initial_variance: ``v0`` (1) and ``P0`` (0.0038691).
         noise_scale: multiplier of ``R = sigma_avg^2 I``, trainable.
-        iekf_tol, iekf_max_iter: stopping rule of the IEKF (1e-6, 200).
+        iekf_tol, iekf_max_iter: stopping rule of the IEKF (1e-6, 200). With the models' prior means (the
+            default) the predictor finds the IEKF's fixed point exactly in its piecewise-linear tables
+            (``iekf_phase_update_table``: no tolerance; at most ``iekf_max_iter`` search passes, three needed);
+            the tolerance applies to the iterated update with the conditioned mean.
         phase_uses_conditioned_mean: ``h`` of the selected model uses its conditioned ``mu_x`` (DESIGN.md 4
             says so). Off by default: the conditioned mean is fitted to the very samples the filter then
             reads the phase from, and on the model's own mean played at 0.8x the phase stalls at 0.97

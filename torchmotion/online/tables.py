@@ -64,11 +64,14 @@ class ModelTables(nn.Module):
     Buffers:
         hb: ``[H | b | H' | b']`` flattened per grid point, with the forward difference to the next point
             appended (so one gather gives both interpolation ends) ``(M*G, 2F)``.
-        mean: prior mean trajectory and its derivative ``[m | m']`` likewise ``(M*G, 4D)``.
+        mean: prior mean trajectory and its derivative ``[m | m']`` likewise ``(M*G, 4D)`` (the IEKF's table).
+        mean_slopes: ``mean`` with the slopes ``dm/ds, dm'/ds`` of both interpolants appended ``(M*G, 6D)``.
         prior_factor: ``[H mu + b | H L]`` likewise ``(M*G, 2(D + F))`` (intent).
         prior_mean ``(M, m)``, prior_covariance ``(M, m, m)``, prior_scale_tril ``(M, m, m)``,
         noise ``(M, D)`` (``Sigma_y``), duration ``(M,)``, sigma_avg ``(M,)``, log_prior ``(M,)``,
-        reference ``(M, N, D)`` (means at the stream rate over ``T_nom``), reference_mask ``(M, N)``.
+        reference ``(M, N, D)`` (means at the stream rate over ``T_nom``), reference_mask ``(M, N)``;
+        per-call constants of the hot path (not saved): ``sigma_avg_sq``, ``noise_inv``, ``noise_log_norm``,
+        ``duration_column``, ``model_index``, ``model_column``, ``grid_offset_column``.
     """
 
     def __init__(self, database, grid_size: int = 1001, dtype: torch.dtype | None = None) -> None:
