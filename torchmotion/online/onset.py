@@ -58,7 +58,8 @@ def _staggered(tables: ModelTables, config: OnlineConfig) -> tuple[StaggeredTabl
     r3 = config.r3(tables.n_joints)
     key = (id(tables), config.window, config.every, config.r1, config.r2, r3, torch.get_default_dtype())
     hit = _STAGGERED.get(key)
-    if hit is not None and hit[0] is ref and hit[1] == ref._version:
+    # (the version counter is data to torch.compile: checked in eager only)
+    if hit is not None and hit[0] is ref and (torch.compiler.is_compiling() or hit[1] == ref._version):
         return hit[2], hit[3]
     if len(_STAGGERED) > 64:
         _STAGGERED.clear()
