@@ -316,7 +316,7 @@ def iekf_phase_update_table(
     M, D = grid_offset.shape[0], observation.shape[-1]
     G = table.shape[0] // M
     ahead, one, zero, minus_one, last, first_node, far = _search_constants(2 * window + 1, G, speed.dtype,
-                                                                          speed.device)
+                                                                          speed.device, speed.dim())
     ratio = elapsed / duration
     tiny = torch.finfo(speed.dtype).tiny
     moving, safe = ratio > 0, ratio.clamp_min(tiny)
@@ -339,23 +339,24 @@ def iekf_phase_update_table(
     # crossing is lost to round-off
     scan = (rv, rhv, pcv, zv.expand(*right.shape, D), sign, edge, grid_offset.expand_as(k0))
     cell, hit, scanned = _first_crossing(table, G, k0, right, ahead, *scan)
-    end, iterations = scanned[..., -1], 1
+    end, iterations = scanned[-1], 1
     # Not within the window: scan on from its end, wider (8 windows, then every node: at most three passes), only
     # the few filters left (gathered; the whole batch when tracing).
-    for width in (8 * ahead.shape[0], G):
+    for width in (8 * ahead[0].shape[0], G):
         if iterations >= max_iter or bool(hit.all()):
             break
         iterations += 1
-        wider = _search_constants(width, G, speed.dtype, speed.device)[0]
+        wider = _search_constants(width, G, speed.dtype, speed.device, 1 if not torch.jit.is_tracing() else
+                                  speed.dim())[0]
         if torch.jit.is_tracing():
             far, far_hit, far_nodes = _first_crossing(table, G, end, right, wider, *scan)
-            cell, end, hit = torch.where(hit, cell, far), torch.where(hit, end, far_nodes[..., -1]), hit | far_hit
+            cell, end, hit = torch.where(hit, cell, far), torch.where(hit, end, far_nodes[-1]), hit | far_hit
             continue
         left = torch.nonzero(~hit.reshape(-1)).squeeze(-1)
         take = [x.reshape(-1, *x.shape[right.dim():]).index_select(0, left) for x in (end, right, *scan)]
         far, far_hit, far_nodes = _first_crossing(table, G, take[0], take[1], wider, *take[2:])
         cell = cell.reshape(-1).index_copy(0, left, far).view_as(cell)
-        end = end.reshape(-1).index_copy(0, left, far_nodes[..., -1]).view_as(end)
+        end = end.reshape(-1).index_copy(0, left, far_nodes[-1]).view_as(end)
         hit = hit.reshape(-1).index_copy(0, left, far_hit).view_as(hit)
     cell = cell.clamp(0, G - 2)
     # the root inside the cell found, with its graph
@@ -393,33 +394,36 @@ def iekf_phase_update_table(
 
 def _first_crossing(table, G, k0, right, ahead, rv, rh, pc, z, sign, edge, offset):
     """The cell before the first grid node ``ahead`` of ``k0`` (upwards where ``right``, else downwards) where ``F``
-    has lost the sign it has at the prior, or reached the clipped end ``edge``. Returns ``(cell, hit, last node)``.
+    has lost the sign it has at the prior, or reached the clipped end ``edge``. Returns ``(cell, hit, nodes)``.
 
-    Shape: every argument (*L) (``z`` (*L, D)) but ``ahead`` (W,) -> (*L), (*L), nodes (*L, W).
+    The window runs along a new first axis (every per-filter tensor broadcasts against it without a view).
+
+    Shape: every argument (*L) (``z`` (*L, D)); ``ahead``: the pair ``(up, down)`` of node offsets (W, 1, ...)
+    -> (*L), (*L), nodes (W, *L).
     """
     D = z.shape[-1]
-    q = (k0.unsqueeze(-1) + torch.where(right.unsqueeze(-1), ahead, 1 - ahead)).clamp_(0, G - 1)  # (*L, W)
-    rows = torch.nn.functional.embedding(q + offset.unsqueeze(-1), table)
-    fq = rv.unsqueeze(-1) - rh.unsqueeze(-1) * q.to(rv.dtype) \
-        + pc.unsqueeze(-1) * (rows[..., D : 2 * D] * (z.unsqueeze(-2) - rows[..., :D])).sum(-1)  # F at the nodes
-    crossed = (fq * sign.unsqueeze(-1) <= 0) | (q == edge.unsqueeze(-1))
+    q = (k0 + torch.where(right, *ahead)).clamp_(0, G - 1)  # (W, *L)
+    rows = torch.nn.functional.embedding(q + offset, table)
+    fq = rv - rh * q.to(rv.dtype) + pc * (rows[..., D : 2 * D] * (z - rows[..., :D])).sum(-1)  # F at the nodes
+    crossed = (fq * sign <= 0) | (q == edge)
     if torch.compiler.is_compiling():  # inductor cannot generate a max reduction over bool
-        first, hit = crossed.to(torch.uint8).argmax(-1, keepdim=True), crossed.any(-1)
+        first, hit = crossed.to(torch.uint8).argmax(0, keepdim=True), crossed.any(0)
     else:
-        hit, first = crossed.max(-1, keepdim=True)  # the first True (max returns the first maximum), and any
-        hit = hit.squeeze(-1)
-    return q.gather(-1, first).squeeze(-1) - right.long(), hit, q
+        hit, first = crossed.max(0, keepdim=True)  # the first True (max returns the first maximum), and any
+        hit = hit.squeeze(0)
+    return q.gather(0, first).squeeze(0) - right.long(), hit, q
 
 
 _SEARCH: dict = {}
 
 
-def _search_constants(width: int, G: int, dtype: torch.dtype, device: torch.device):
-    """Per-call constants of :func:`iekf_phase_update_table`, made once per (width, G, dtype, device)."""
-    key = (width, G, dtype, device)
+def _search_constants(width: int, G: int, dtype: torch.dtype, device: torch.device, ndim: int):
+    """Per-call constants of :func:`iekf_phase_update_table`, made once per (width, G, dtype, device, ndim): the
+    node offsets of a window upwards (1 .. W) and downwards (0 .. 1 - W) shaped (W, 1 x ndim), and scalars."""
+    key = (width, G, dtype, device, ndim)
     if key not in _SEARCH:
         f, i = dict(dtype=dtype, device=device), dict(dtype=torch.long, device=device)
-        _SEARCH[key] = (torch.arange(1, width + 1, device=device), torch.ones((), **f), torch.zeros((), **f),
-                        torch.full((), -1.0, **f), torch.full((), G - 1, **i), torch.zeros((), **i),
-                        torch.full((), 1e6, **f))
+        up = torch.arange(1, width + 1, device=device).view(-1, *([1] * ndim))
+        _SEARCH[key] = ((up, 1 - up), torch.ones((), **f), torch.zeros((), **f), torch.full((), -1.0, **f),
+                        torch.full((), G - 1, **i), torch.zeros((), **i), torch.full((), 1e6, **f))
     return _SEARCH[key]
