@@ -54,15 +54,17 @@ def _staggered(tables: ModelTables, config: OnlineConfig) -> tuple[StaggeredTabl
     Cached: they depend only on the database's references and the window rule, and rebuilding them costs more
     than the row update. The entry is rebuilt when the reference buffer is replaced or changed in place.
     """
-    ref = tables.reference
-    r3 = config.r3(tables.n_joints)
-    key = (id(tables), config.window, config.every, config.r1, config.r2, r3, torch.get_default_dtype())
+    ref = tables._buffers["reference"]  # without nn.Module.__getattr__ (0.7 us; this runs twice a sample)
+    # the fields r1, r2, r3 derive from (cheaper than the properties: this runs twice a sample)
+    key = (id(tables), config.window, config.every, config.r1_fraction, config.r2_fraction, config.q_deg,
+           tables.n_joints, torch.get_default_dtype())
     hit = _STAGGERED.get(key)
     # (the version counter is data to torch.compile: checked in eager only)
     if hit is not None and hit[0] is ref and (torch.compiler.is_compiling() or hit[1] == ref._version):
         return hit[2], hit[3]
     if len(_STAGGERED) > 64:
         _STAGGERED.clear()
+    r3 = config.r3(tables.n_joints)
     with torch.no_grad():
         fused = staggered_tables(ref.detach(), tables.reference_mask, config.window, config.every, config.r1,
                                  config.r2, r3)
