@@ -2,8 +2,9 @@
 
 Database of 3 PPCA models (paper-like squat, stoop, lift_knee; D = 2 joints). Prints median and 99th percentile
 per call of: one onset-row update + onset evaluation, one IEKF update (3 models), one intent evaluation, one
-conditioning, one full ``step`` inside a motion (eager, and ``torch.compile`` with its compile time), and one
-``step`` for 1,000 streams. Study (i7-8650U, per call): onset 90 ms, IEKF 3.4 ms, intent 3.9 ms, conditioning
+conditioning, the aten ops of one in-motion step per stage (as dispatched, views included), one full ``step`` inside
+a motion (eager under ``no_grad`` and under ``inference_mode`` as the live wrapper runs it, and ``torch.compile`` with
+its compile time), and one ``step`` for 1,000 streams. Study (i7-8650U, per call): onset 90 ms, IEKF 3.4 ms, intent 3.9 ms, conditioning
 0.06 ms. Targets: full step < 1 ms median and < 2 ms p99, onset work < 0.2 ms per sample, 1,000-stream step
 < 10 ms.
 
