@@ -136,9 +136,10 @@ def _generic_staggered(rows, start, sample, reference, mask, index, X, every, va
     return spring_update(rows, start, sample, reference, index, mask, valid)
 
 
+@pytest.mark.parametrize("start_dtype", [torch.long, torch.int32])  # int32: the predictor's staggered state
 @pytest.mark.parametrize("many_cells", [False, True])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells, monkeypatch):
+def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells, start_dtype, monkeypatch):
     import torchmotion.functional.streaming_dtw as module
     from torchmotion.functional.streaming_dtw import (
         spring_match,
@@ -178,19 +179,20 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
     # large batches skip the columns where every path costs at least dead = 1.1 r3: cells below r3 are exact
     fused = staggered_tables(reference, mask, X, every, r1, r2, r3 if many_cells else None)
     K = X // every
-    rows, start = torch.full((B, M, K, N + 1), BIG, dtype=dtype), torch.zeros(B, M, K, N + 1, dtype=torch.long)
-    g_rows, g_start = rows[..., :N].clone(), start[..., :N].clone()
+    rows, start = torch.full((B, M, K, N + 1), BIG, dtype=dtype), torch.zeros(B, M, K, N + 1, dtype=start_dtype)
+    g_rows, g_start = rows[..., :N].clone(), start[..., :N].long()
     min_start = torch.tensor([0, 0, 20, 35, 0, 0, 0])
     found = 0
     for t in range(T):
         index = torch.full((B,), t)
         valid = None if t % 4 else torch.tensor([True, False, True, True, t % 8 == 0, True, True])
         rows, start = staggered_update(rows, start, walk[:, t], index, fused, valid)
+        assert start.dtype == start_dtype
         g_rows, g_start = _generic_staggered(g_rows, g_start, walk[:, t], reference, mask, index, X, every, valid)
         for m, n in enumerate(lengths):  # identical on every real reference sample (padding holds no path)
             live = g_rows[:, m, :, :n] < (r3 if many_cells else float("inf"))
             assert torch.equal(rows[:, m, :, :n][live], g_rows[:, m, :, :n][live])
-            assert torch.equal(start[:, m, :, :n][live], g_start[:, m, :, :n][live])
+            assert torch.equal(start[:, m, :, :n][live].long(), g_start[:, m, :, :n][live])
             assert torch.all(rows[:, m, :, :n][~live] >= r3)
         assert torch.all(rows[..., N] == BIG)
         count = index + 1
@@ -207,7 +209,7 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
         assert torch.equal(best < r3, hit)
         assert torch.equal(best[hit], cost[hit])
         assert torch.equal(model[hit], best_model[hit])
-        assert torch.equal(st[hit], ref.start.gather(-1, best_model[:, None])[:, 0][hit])
+        assert torch.equal(st[hit].long(), ref.start.gather(-1, best_model[:, None])[:, 0][hit])
         found += int(hit.sum())
     assert found > 10
     if many_cells:  # the skipped columns were exercised
@@ -258,7 +260,7 @@ def test_staggered_live_columns_follow_a_replayed_reference(monkeypatch):
         best, st, model = staggered_match(rows, start, count, never, fused)
         hit = cost < r3
         assert torch.equal(best < r3, hit) and torch.equal(best[hit], cost[hit])
-        assert torch.equal(st[hit], ref.start.gather(-1, best_model[:, None])[:, 0][hit])
+        assert torch.equal(st[hit].long(), ref.start.gather(-1, best_model[:, None])[:, 0][hit])
         found += int(hit.sum())
     assert found > 10
     assert max(widths) < N // 2 and len(set(widths)) > 10  # a band that moves with the replay, not the whole row

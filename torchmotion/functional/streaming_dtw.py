@@ -232,7 +232,7 @@ def spring_update(
         ``(row, start)`` after the sample.
 
     Shape:
-        row, start: (*B, M, N) or (*B, M, K, N) (``K`` rows restarted at different times; start long);
+        row, start: (*B, M, N) or (*B, M, K, N) (``K`` rows restarted at different times; start int32 or long);
         sample: (*B, D); reference: (M, N, D); index: (*B,) long.
     """
     d = (sample[..., None, None, :] - reference).pow(2).sum(-1)  # (*B, M, N)
@@ -240,7 +240,8 @@ def spring_update(
         d = torch.where(reference_mask, d, torch.full_like(d, BIG))
     extra = row.dim() - d.dim()
     d = d.view(*d.shape[:-1], *([1] * extra), d.shape[-1])
-    index = index.view(*index.shape, *([1] * (row.dim() - index.dim())))
+    # (the starts keep their own integer dtype: int32 halves the predictor's row traffic)
+    index = index.to(start.dtype).view(*index.shape, *([1] * (row.dim() - index.dim())))
     c = d.cumsum(-1)
     # A new path starts at (t, 1): the diagonal predecessor of column 1 is -d(t, 1) with start `index`, so
     # its diagonal arrival is exactly d(t, 1) (-a + 2a == a in floating point) and wins (rows are >= 0).
@@ -369,7 +370,7 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
         ``(rows, start)`` after the sample.
 
     Shape:
-        rows, start: (B, M, K, N + 1) (start long); sample: (B, D); index: (B,) long; valid: (B,).
+        rows, start: (B, M, K, N + 1) (start int32 or long, kept); sample: (B, D); index: (B,) long; valid: (B,).
     """
     B, D = sample.shape
     big = tables.big
@@ -387,7 +388,8 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
         first = tables.first_column
         # a new path starts at (t, 1) and wins there (rows >= 0): cost d(t, 1), start `index`
         arrive = torch.where(first, d, torch.where(take_diag, diag, vert))
-        arrive_start = torch.where(first, index.view(B, 1, 1, 1), torch.where(take_diag, start.roll(1, -1), start))
+        arrive_start = torch.where(first, index.to(start.dtype).view(B, 1, 1, 1),
+                                   torch.where(take_diag, start.roll(1, -1), start))
         best, arg = torch.cummin(arrive.sub_(c), dim=-1)
         new_row = torch.minimum(best.add_(c), big)
         new_start = arrive_start.gather(-1, arg)
@@ -433,7 +435,7 @@ def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables,
     diag = torch.cat([dw[..., :1].neg().expand(*lead, 1), rows[..., : w - 1]], -1).add_(dw, alpha=2)
     vert = rows[..., :w] + dw
     take_diag = diag <= vert
-    diag_start = torch.cat([index.view(B, 1, 1, 1).expand(*lead, 1), start[..., : w - 1]], -1)
+    diag_start = torch.cat([index.to(start.dtype).view(B, 1, 1, 1).expand(*lead, 1), start[..., : w - 1]], -1)
     arrive_start = torch.where(take_diag, diag_start, start[..., :w], out=diag_start)
     best, arg = torch.cummin(torch.minimum(diag, vert, out=diag).sub_(cw), dim=-1)
     new_row = torch.empty_like(rows)
@@ -451,7 +453,7 @@ def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables,
         hit = hit & valid[:, None]
     b, k = hit.nonzero(as_tuple=True)
     new_row[b, :, k] = torch.minimum(c[b, :, 0], big)
-    new_start[b, :, k] = index[b].view(-1, 1, 1)
+    new_start[b, :, k] = index[b].to(start.dtype).view(-1, 1, 1)
     if tables.dead is not None:  # the next update's W + 1
         live = (new_row.amin((0, 1, 2)) < tables.dead).nonzero()
         new_start[..., -1] = -(int(live.max()) + 2 if live.numel() else 1)
@@ -476,7 +478,7 @@ def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tenso
 
     Shape:
         rows, start: (B, M, K, N + 1); count, min_start: (B,); streams: (S,) long -> (B,) or (S,) each,
-        start and model long.
+        start of the starts' dtype, model long.
     """
     M = rows.shape[1]
     N = rows.shape[-1] - 1

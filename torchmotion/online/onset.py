@@ -90,7 +90,8 @@ def init_rows(tables: ModelTables, config: OnlineConfig, batch: int) -> tuple[Te
         shape = (batch, M, N)
         return torch.full(shape, BIG, dtype=dtype, device=device), torch.zeros(shape, dtype=torch.long, device=device)
     shape = (batch, M, config.window // config.every, N + 1)
-    start = torch.zeros(shape, dtype=torch.long, device=device)
+    # int32 starts (sample counts below 2**31, see PredictorState.row_start): a third less row traffic than int64
+    start = torch.zeros(shape, dtype=torch.int32, device=device)
     start[..., -1] = -1  # no live column yet (see torchmotion.functional.streaming_dtw._live_width)
     return torch.full(shape, BIG, dtype=dtype, device=device), start
 
