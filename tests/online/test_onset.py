@@ -134,3 +134,6 @@ def test_reset_rows_forgets_exactly_the_ended_streams(monkeypatch):
         new, new_start = reset_rows(cfg, rows, start, ended)
         assert torch.all(new[ended] == BIG) and torch.equal(new[~ended], rows[~ended])
         assert new_start is start and not torch.equal(new, rows)
+        mine = rows.clone()  # a tensor the caller owns: filled in place, the same values
+        filled, _ = reset_rows(cfg, mine, start, ended, owned=True)
+        assert torch.equal(filled, new) and (filled is mine) == many_cells

@@ -249,6 +249,38 @@ def test_state_memory_is_constant_on_a_long_stream(db):
     assert isinstance(state, PredictorState)
 
 
+def test_large_batch_onset_rows_are_pure_and_equal_per_stream(db, monkeypatch):
+    """The large-batch onset path (only the idle streams' rows updated, the rows of ended motions reset in the
+    step's own copy): the input state is never modified and every stream gets its single-stream outputs."""
+    from torchmotion.functional import streaming_dtw
+
+    monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
+    _, database = db
+    Y1, _, _ = played(database["squat"], 1.0, rest_before=40, rest_after=30, seed=1)
+    Y2, _, _ = played(database["stoop"], 0.9, rest_before=120, rest_after=10, seed=2)
+    T = min(len(Y1) - 5, len(Y2))
+    still = Y1[:1].expand(T, -1) + 0.3 * torch.randn(T, Y1.shape[1], generator=torch.Generator().manual_seed(3),
+                                                     dtype=Y1.dtype)  # never moves: always an idle stream
+    Y = torch.stack([Y1[:T], Y2[:T], Y1[5:][:T], still])
+    pred = MotionPredictor(database)
+    ends_while_others_idle = 0
+    with torch.no_grad():
+        state, outs = pred.initial_state(4), []
+        for t in range(T):
+            before = [x.clone() for x in state]
+            out, new = pred.step(Y[:, t], state)
+            for field, x, y in zip(state._fields, state, before):
+                nan_equal(x, y, rtol=0, atol=0, msg=lambda m, f=field: f"step modified the input state's {f}: {m}")
+            ends_while_others_idle += int(bool(out.ended.any()))
+            outs.append(out)
+            state = new
+        for b in range(4):
+            single = pred.run(Y[b : b + 1])
+            for field, x, y in zip(out._fields, zip(*outs), single):
+                nan_equal(torch.stack(x, 1)[b : b + 1], y, msg=lambda m, f=field: f"{f}: {m}")
+    assert ends_while_others_idle > 0  # the in-place reset of the step's own rows was exercised
+
+
 def test_large_batch_conditions_only_the_pairs_that_need_it(db, monkeypatch):
     """In a batch of 36 streams moving together the conditioning takes the (stream, model) pairs that need it
     (gathered) instead of the masked batch; every stream still gets exactly its single-stream outputs."""

@@ -96,15 +96,19 @@ def init_rows(tables: ModelTables, config: OnlineConfig, batch: int) -> tuple[Te
     return torch.full(shape, BIG, dtype=dtype, device=device), start
 
 
-def reset_rows(config: OnlineConfig, rows: Tensor, row_start: Tensor, which: Tensor) -> tuple[Tensor, Tensor]:
+def reset_rows(config: OnlineConfig, rows: Tensor, row_start: Tensor, which: Tensor,
+               owned: bool = False) -> tuple[Tensor, Tensor]:
     """Forget every path of the streams in ``which`` (at the end of a motion).
 
     The starts need no reset: the next update gives every cell of an empty row the new sample's index.
+    ``owned``: ``rows`` is a tensor the caller made in this step (not the state it was given), so the many-streams
+    reset fills those few rows in place instead of copying every row first (the same values, one copy less).
     """
     if config.onset_rows == "window":
         return rows, row_start  # masked by min_start instead
     if rows.numel() >= streaming_dtw._MANY_CELLS and not torch.jit.is_tracing():  # a copy and a few rows
-        return rows.index_fill(0, which.nonzero()[:, 0], BIG), row_start
+        fill = rows.index_fill_ if owned else rows.index_fill
+        return fill(0, which.nonzero()[:, 0], BIG), row_start
     return torch.where(which.view(-1, *([1] * (rows.dim() - 1))), BIG, rows), row_start
 
 

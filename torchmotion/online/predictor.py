@@ -188,6 +188,7 @@ class MotionPredictor(nn.Module):
         speed, variance, log_post, selected = state.speed, state.variance, state.log_posterior, state.selected
         mu, Sigma, n_cond, nis = state.mu, state.Sigma, state.n_cond, state.nis
         detected = none = torch.zeros_like(valid)
+        rows_owned = False  # rows is a tensor made in this step (not the caller's state.rows)
         # one stream (eager): its two flags decide every test below (the traced step keeps the masked tests)
         one = B == 1 and not torch.jit.is_tracing()
         if one:
@@ -205,6 +206,7 @@ class MotionPredictor(nn.Module):
                 r_sub, s_sub = update_rows(tb, cfg, rows.index_select(0, sub), row_start.index_select(0, sub),
                                              y.index_select(0, sub), index.index_select(0, sub), None, gamma)
                 rows, row_start = rows.index_copy(0, sub, r_sub), row_start.index_copy(0, sub, s_sub)
+                rows_owned = True
             check = idle & (torch.remainder(count, cfg.every) == 0)
             if bool(check.any()):
                 dec = detect_onset(tb, cfg, rows, row_start, count, state.min_start, check, gamma)
@@ -259,7 +261,7 @@ class MotionPredictor(nn.Module):
         min_start = state.min_start
         if bool(ended.any()):  # later matches must start after this motion
             min_start = torch.where(ended, count, min_start)
-            rows, row_start = reset_rows(cfg, rows, row_start, ended)
+            rows, row_start = reset_rows(cfg, rows, row_start, ended, rows_owned)
             active = active & ~ended
         new_state = PredictorState(clock, count, buffer, buffer_clock, rows, row_start, min_start, active,
                                    onset, onset_clock, speed, variance, log_post, selected, mu, Sigma, n_cond,
