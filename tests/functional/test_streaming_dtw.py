@@ -186,6 +186,11 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
     for t in range(T):
         index = torch.full((B,), t)
         valid = None if t % 4 else torch.tensor([True, False, True, True, t % 8 == 0, True, True])
+        some = torch.tensor([4, 0, 2])  # only these streams, in any order: their rows alone, bit for bit
+        for v in (None, None if valid is None else valid[some]):
+            got = staggered_update(rows, start, walk[some, t], index[some], fused, v, some)
+            want = staggered_update(rows[some], start[some], walk[some, t], index[some], fused, v)
+            assert torch.equal(got[0], want[0]) and torch.equal(got[1], want[1])
         rows, start = staggered_update(rows, start, walk[:, t], index, fused, valid)
         assert start.dtype == start_dtype
         g_rows, g_start = _generic_staggered(g_rows, g_start, walk[:, t], reference, mask, index, X, every, valid)

@@ -351,7 +351,7 @@ def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: i
 
 
 def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
-                     valid: Tensor | None = None) -> tuple[Tensor, Tensor]:
+                     valid: Tensor | None = None, streams: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """:func:`spring_update` of ``K = X / every`` rows per model, row ``k`` restarted before each sample index
     ``i`` with ``i % X = k every``; bit for bit the same rows (on real reference samples) in fewer ops.
 
@@ -365,13 +365,21 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
         rows, start: the rows ``D(t-1, .)`` and the start of each cell's best path (``BIG`` / any when empty).
         sample: the new sample. index: its index. tables: :func:`staggered_tables` of the database.
         valid: False where the sample is skipped (rows returned unchanged).
+        streams: update only these streams (``sample``, ``index`` and ``valid`` are theirs) and return only their
+            rows: ``staggered_update(rows[streams], start[streams], ...)``, bit for bit, for large batches without
+            copying the columns that the update does not read.
 
     Returns:
         ``(rows, start)`` after the sample.
 
     Shape:
-        rows, start: (B, M, K, N + 1) (start int32 or long, kept); sample: (B, D); index: (B,) long; valid: (B,).
+        rows, start: (B, M, K, N + 1) (start int32 or long, kept); sample: (B, D) or (S, D); index: (B,) or (S,)
+        long; valid: (B,) or (S,); streams: (S,) long.
     """
+    S = rows.shape[0] if streams is None else streams.shape[0]
+    many = S * rows[0].numel() >= _MANY_CELLS and not torch.jit.is_tracing()
+    if streams is not None and (not many or valid is not None):  # every column of those streams is read
+        rows, start, streams = rows.index_select(0, streams), start.index_select(0, streams), None
     B, D = sample.shape
     big = tables.big
     phase = torch.remainder(index, tables.window)
@@ -379,7 +387,7 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
     d = (diff * diff).sum(0) + tables.pad_cost  # (B, M, 1, N + 1)
     c = d.cumsum(-1)
     # few cells: fewest ops (and no data-dependent sizes, which a trace would freeze)
-    if rows.numel() < _MANY_CELLS or torch.jit.is_tracing():
+    if not many:
         restarted = torch.where(tables.restart.index_select(0, phase), big, rows)
         # diagonal predecessors: the row shifted right (its trailing column, never on a path, wraps to column 0)
         diag = restarted.roll(1, -1).add_(d, alpha=2)
@@ -394,28 +402,28 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
         new_row = torch.minimum(best.add_(c), big)
         new_start = arrive_start.gather(-1, arg)
     else:  # many cells: fewest passes over them, and only over the columns that may hold a live path
-        new_row, new_start = _many_cells_update(rows, start, d, c, index, phase, tables, valid)
+        new_row, new_start = _many_cells_update(rows, start, d, c, index, phase, tables, valid, streams)
     if valid is not None:
         keep = valid.view(B, 1, 1, 1)
         new_row, new_start = torch.where(keep, new_row, rows), torch.where(keep, new_start, start)
     return new_row, new_start
 
 
-def _live_width(start: Tensor, dead: float | None) -> int:
+def _live_width(start: Tensor, dead: float | None, n_columns: int | None = None) -> int:
     """``W + 1``: the rows' columns ``>= W`` cost at least ``dead`` (every row of the batch; ``N + 1``: unknown).
 
     ``start[..., N]`` (the trailing column's start, never read otherwise) holds ``-(W + 1)`` when every cell of
     the row at columns ``>= W`` costs at least ``dead`` (written by :func:`_many_cells_update`; any other value:
-    unknown).
+    unknown). ``n_columns``: ``N + 1`` where ``start`` holds only that trailing column.
     """
-    N1 = start.shape[-1]
+    N1 = start.shape[-1] if n_columns is None else n_columns
     if dead is None:
         return N1
     meta = start[..., -1]
     return min(int(torch.where(meta < 0, -meta, N1).max()), N1)
 
 
-def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables, valid):
+def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables, valid, streams=None):
     """The staggered update by fewest passes, the recurrence only on the columns where a live path may arrive.
 
     With every cell at columns ``>= W`` costing at least ``dead`` (``1.1 r3``, see :func:`_live_width`), every
@@ -425,10 +433,16 @@ def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables,
     recurrence, and its start that cell's. Cells that cost at least ``r3`` may cost more than with the full
     recurrence (they are never part of a match, never cheaper than one, and stay at least ``r3``): the onset
     rule decides exactly as with the full recurrence (tests/online/test_onset.py).
+
+    ``streams``: update those streams only (see :func:`staggered_update`): only their first ``W + 1`` columns are
+    gathered, the only ones read.
     """
-    B, N1 = rows.shape[0], rows.shape[-1]
+    N1 = rows.shape[-1]
     big = tables.big
-    w = _live_width(start, tables.dead)
+    w = _live_width(start if streams is None else start[..., -1:].index_select(0, streams), tables.dead, N1)
+    if streams is not None:
+        rows, start = rows[..., :w].index_select(0, streams), start[..., :w].index_select(0, streams)
+    B = rows.shape[0]
     dw, cw = d[..., :w], c[..., :w]
     lead = rows.shape[:-1]
     # the diagonal predecessor of column 1 is -d(t, 1): a new path starts there (see spring_update)
@@ -438,8 +452,8 @@ def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables,
     diag_start = torch.cat([index.to(start.dtype).view(B, 1, 1, 1).expand(*lead, 1), start[..., : w - 1]], -1)
     arrive_start = torch.where(take_diag, diag_start, start[..., :w], out=diag_start)
     best, arg = torch.cummin(torch.minimum(diag, vert, out=diag).sub_(cw), dim=-1)
-    new_row = torch.empty_like(rows)
-    new_start = torch.empty_like(start)
+    new_row = rows.new_empty((*lead, N1))
+    new_start = start.new_empty((*lead, N1))
     if w < N1:  # beyond column W: the horizontal continuation of the best path into column W
         torch.minimum(c[..., w:] + best[..., w - 1 : w], big, out=new_row[..., w:])
     torch.minimum(best.add_(cw), big, out=new_row[..., :w])

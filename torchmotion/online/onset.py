@@ -114,9 +114,16 @@ def reset_rows(config: OnlineConfig, rows: Tensor, row_start: Tensor, which: Ten
 
 def update_rows(
     tables: ModelTables, config: OnlineConfig, rows: Tensor, row_start: Tensor, sample: Tensor, index: Tensor,
-    update: Tensor | None, gamma: Tensor | None,
+    update: Tensor | None, gamma: Tensor | None, streams: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
-    """Advance the rows of the streams in ``update`` (all when None) by their new sample (index in count units)."""
+    """Advance the rows of the streams in ``update`` (all when None) by their new sample (index in count units).
+
+    ``streams``: advance only these streams and return only their rows (``sample``, ``index`` and ``update`` are
+    theirs): ``update_rows(..., rows[streams], row_start[streams], ...)``, without gathering the columns that the
+    large-batch staggered update does not read.
+    """
+    if streams is not None and not (config.onset_rows == "staggered" and _staggered(tables, config)[0] is not None):
+        rows, row_start, streams = rows.index_select(0, streams), row_start.index_select(0, streams), None
     if config.onset_rows == "window":
         rows = streaming_dtw_update(rows, sample, tables.reference, torch.remainder(index, config.window),
                                     tables.reference_mask, gamma if config.onset == "soft_dtw" else None, update)
@@ -124,7 +131,7 @@ def update_rows(
     if config.onset_rows == "staggered":
         fused = _staggered(tables, config)[0]
         if fused is not None:
-            return staggered_update(rows, row_start, sample, index, fused, update)
+            return staggered_update(rows, row_start, sample, index, fused, update, streams)
         # row k restarts before each sample index i with i % X == k * every
         rows, row_start = rows[..., :-1], row_start[..., :-1]
         K = rows.shape[-2]

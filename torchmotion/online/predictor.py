@@ -203,8 +203,8 @@ class MotionPredictor(nn.Module):
                 rows, row_start = update_rows(tb, cfg, rows, row_start, y, index,
                                               None if bool(idle.all()) else idle, gamma)
             else:  # only the idle streams' rows (identical results, work in proportion)
-                r_sub, s_sub = update_rows(tb, cfg, rows.index_select(0, sub), row_start.index_select(0, sub),
-                                             y.index_select(0, sub), index.index_select(0, sub), None, gamma)
+                r_sub, s_sub = update_rows(tb, cfg, rows, row_start, y.index_select(0, sub),
+                                           index.index_select(0, sub), None, gamma, sub)
                 rows, row_start = rows.index_copy(0, sub, r_sub), row_start.index_copy(0, sub, s_sub)
                 rows_owned = True
             check = idle & (torch.remainder(count, cfg.every) == 0)
