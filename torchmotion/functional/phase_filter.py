@@ -327,7 +327,8 @@ def iekf_phase_update_table(
     pc, rh = p_prior * ratio, r * h
     # The search works on values only (the root in the final cell is recomputed with its graph). F(v^-) says
     # which way the MAP objective descends from the prior; the fixed point is its first + to - crossing that way.
-    rv, rhv, pcv, zv = (_value(x) for x in (r * v_prior, rh, pc, obs))
+    rvp = r * v_prior  # with its graph: a0 below
+    rv, rhv, pcv, zv = (_value(x) for x in (rvp, rh, pc, obs))
     u0 = (_value(v_prior) * ratio).clamp(0.0, 1.0) * (G - 1)  # the prior in grid units
     k0 = u0.long().clamp_(max=G - 2)
     row = torch.nn.functional.embedding(k0 + grid_offset, table)
@@ -336,15 +337,18 @@ def iekf_phase_update_table(
     sign = torch.where(right, one, minus_one)
     edge = torch.where(right, last, first_node)  # past the last node, the clipped end (s = 1 or s = 0)
     # F at the window's next nodes that way (k0+1, k0+2, ... or k0, k0-1, ...); each node's value once, so no
-    # crossing is lost to round-off
-    scan = (rv, rhv, pcv, zv.expand(*right.shape, D), sign, edge, grid_offset.expand_as(k0))
+    # crossing is lost to round-off (z and the offsets broadcast; expanded only where the few left are gathered)
+    scan = (rv, rhv, pcv, zv, sign, edge, grid_offset)
     cell, hit, scanned = _first_crossing(table, G, k0, right, ahead, *scan)
-    end, iterations = scanned[-1], 1
+    iterations = 1
     # Not within the window: scan on from its end, wider (8 windows, then every node: at most three passes), only
     # the few filters left (gathered; the whole batch when tracing).
     for width in (8 * ahead[0].shape[0], G):
         if iterations >= max_iter or bool(hit.all()):
             break
+        if iterations == 1:
+            end = scanned[-1]
+            scan = (rv, rhv, pcv, zv.expand(*right.shape, D), sign, edge, grid_offset.expand_as(k0))
         iterations += 1
         wider = _search_constants(width, G, speed.dtype, speed.device, 1 if not torch.jit.is_tracing() else
                                   speed.dim())[0]
@@ -364,7 +368,7 @@ def iekf_phase_update_table(
     mk, dmk, inc, dinc = rows[..., :D], rows[..., D : 2 * D], rows[..., 2 * D : 3 * D], rows[..., 3 * D :]
     e = obs - mk
     kf = cell.to(speed.dtype)
-    a0 = r * v_prior - rh * kf + pc * (dmk * e).sum(-1)
+    a0 = rvp - rh * kf + pc * (dmk * e).sum(-1)
     a1 = pc * ((dinc * e).sum(-1) - (dmk * inc).sum(-1)) - rh
     a2 = pc * (dinc * inc).sum(-1)  # minus the quadratic coefficient
     denom = (a1 * a1 + 4.0 * a0 * a2).clamp_min(0.0).sqrt() - a1
@@ -375,14 +379,14 @@ def iekf_phase_update_table(
     v_i = torch.where(moving, (kf + w) / (G - 1) * v_max, v_prior)  # s v_max: exactly v_max at s = 1
 
     # Covariance with the Jacobian at the final estimate (m, m' of the same cell), as in iekf_phase_update.
-    md = torch.addcmul(rows[..., : 2 * D], w.unsqueeze(-1), rows[..., 2 * D :])
-    jac = md[..., D:] * ratio.unsqueeze(-1)
+    wd = w.unsqueeze(-1)
+    jac = torch.addcmul(dmk, wd, dinc) * ratio.unsqueeze(-1)  # m' at the estimate; m only where clipped
     denom = r + p_prior * (jac * jac).sum(-1)
     p_post = p_prior * r / denom
     # The projected gain's extra variance where the estimate is clipped. At an interior fixed point the
     # unconstrained update returns it (v_unc = v), so there is none: only the clipped ends compute it.
     if bool((clipped_end | (cell == 0) & (a0 < 0)).any()):
-        innovation = obs - md[..., :D] - jac * (v_prior - v_i).unsqueeze(-1)
+        innovation = obs - torch.addcmul(mk, wd, inc) - jac * (v_prior - v_i).unsqueeze(-1)
         jnu = (jac * innovation).sum(-1)
         v_unc = v_prior + p_prior * jnu / denom
         excess = torch.minimum(torch.maximum(v_unc, zero), v_max) - v_unc
