@@ -377,13 +377,13 @@ class MotionPredictor(nn.Module):
         v_sel = speed.take(flat)
         s_f = v_sel * (elapsed + self.config.horizon) / tb.duration[selected]  # (the interpolation clamps it)
         mu_sel, Sigma_sel = self._selected(mu, Sigma, selected, flat)
-        mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f[:, None])
+        mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f)  # (B, D)
         nis = nis.take(flat)
         onset = torch.round(onset_clock).long()
-        std = var[:, 0].clamp_min(0).sqrt()
+        std = var.clamp_min(0).sqrt()
         if one_active or bool(active.all()):  # every stream inside a motion: the masks would select everything
             return StepOutput(active, detected, ended, onset, onset_clock, phase, speed, log_post, selected,
-                              mean[:, 0], std, nis, valid)
+                              mean, std, nis, valid)
         a1 = active[:, None]
         # where with a scalar: one op per field instead of where + full_like
         return StepOutput(
@@ -396,7 +396,7 @@ class MotionPredictor(nn.Module):
             speed=torch.where(a1, speed, nan),
             log_posterior=torch.where(a1, log_post, nan),
             selected=torch.where(active, selected, -1),
-            mean=torch.where(a1, mean[:, 0], nan),
+            mean=torch.where(a1, mean, nan),
             std=torch.where(a1, std, nan),
             nis=torch.where(active, nis, nan),
             valid_sample=valid,

@@ -163,11 +163,13 @@ def predict_at(tables: ModelTables, mu: Tensor, Sigma: Tensor, selected: Tensor,
     Returns:
         ``(mean, var)`` (B, *S, D).
     """
-    sel = selected.view(-1, *([1] * (phase.dim() - 1)))
+    one = phase.dim() == 1  # one phase per stream: no views to broadcast
+    sel = selected if one else selected.view(-1, *([1] * (phase.dim() - 1)))
     H, b = tables.interp_basis(phase, sel)  # (B, *S, D, m), (B, *S, D)
     B, m = mu.shape
     Hf = H.reshape(B, -1, m)  # (B, S*D, m): batched matrix products without broadcasting
     mean = torch.bmm(Hf, mu.unsqueeze(-1)).view(b.shape) + b
+    noise = tables.noise[selected]
     var = (torch.bmm(Hf, Sigma) * Hf).sum(-1).view(b.shape) \
-        + tables.noise[selected].view(-1, *([1] * (phase.dim() - 1)), tables.n_joints)
+        + (noise if one else noise.view(-1, *([1] * (phase.dim() - 1)), tables.n_joints))
     return mean, var
