@@ -77,6 +77,7 @@ def masked_residual_log_prob(r: Tensor, mask: Tensor, W: Tensor, noise: Tensor,
     (The predictor interpolates ``H mu + b`` and ``H L`` from tables, saving two matrix products per call.)
 
     Args:
+        mask: bool, or 0/1 of any dtype (only its float value is used).
         noise_terms: optional precomputed ``(1 / noise, sum(log noise) + D log 2 pi)`` (hot paths).
 
     Shape:

@@ -290,7 +290,8 @@ class MotionPredictor(nn.Module):
         noise_var = tb.sigma_avg_sq * self.noise_scale
         fn = mean_function(tb, selected, self._selected(mu, Sigma, selected)[0]) \
             if cfg.phase_uses_conditioned_mean else None  # None: the prior means, from the tables
-        v_new, p_new = estimate_phase(tb, cfg, speed, variance, elapsed, y, fn, self.process_noise, noise_var,
+        e1 = elapsed[:, None]  # one view for the IEKF and the phase
+        v_new, p_new = estimate_phase(tb, cfg, speed, variance, e1, y, fn, self.process_noise, noise_var,
                                       buffer, buffer_clock, count, onset, onset_clock, streams)
         if run is None:
             speed, variance = v_new, p_new
@@ -303,7 +304,7 @@ class MotionPredictor(nn.Module):
         else:
             log_post = torch.where(r1, lp, log_post)
             selected = torch.where(run, log_post.argmax(-1), selected)
-        phase = self._phase(speed, elapsed)
+        phase = self._phase(speed, elapsed, e1)
         mu, Sigma, n_cond, nis = self._conditioning(run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
                                                     buffer_clock, count, onset, onset_clock, streams)
         phase_sel = phase.take(self._flat(selected, phase.shape[-1]))
@@ -313,8 +314,9 @@ class MotionPredictor(nn.Module):
             ended = run & ended
         return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended, phase
 
-    def _phase(self, speed: Tensor, elapsed: Tensor) -> Tensor:
-        return (speed * elapsed[:, None] / self.tables.duration).clamp(0.0, 1.0)
+    def _phase(self, speed: Tensor, elapsed: Tensor, column: Tensor | None = None) -> Tensor:
+        """``column``: ``elapsed[:, None]`` when the caller has it."""
+        return (speed * (elapsed[:, None] if column is None else column) / self.tables.duration).clamp(0.0, 1.0)
 
     def _conditioning(self, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer, buffer_clock, count, onset,
                       onset_clock, streams=None):

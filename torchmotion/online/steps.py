@@ -109,7 +109,7 @@ def estimate_intent(
     else:
         L = spread.shape[-1] // 2
         rows = torch.nn.functional.embedding(last - first, spread)
-        index, mask = first.unsqueeze(-1) + rows[..., :L], rows[..., L:].bool()
+        index, mask = first.unsqueeze(-1) + rows[..., :L], rows[..., L:]  # 0/1: made float once, in the log-density
     obs, clk = read_buffer(buffer, buffer_clock, index, streams)
     t = ((clk.to(speed.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)  # (B, L)
     # (the interpolation clamps s to [0, 1])
