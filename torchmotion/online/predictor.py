@@ -167,7 +167,7 @@ class MotionPredictor(nn.Module):
         B, C = y.shape[0], self.capacity
         valid = ((y - y) == 0).all(-1)  # finite: y - y is NaN for NaN and inf (2 ops where isfinite takes 4)
         index = state.count  # count index of this sample (when valid)
-        every_valid = bool(valid.all())
+        every_valid = bool(valid) if B == 1 else bool(valid.all())  # one element: bool() alone (one op less)
         if every_valid:  # the usual case: one out-of-place write per buffer, no masks
             at = (torch.arange(B, device=y.device), torch.remainder(index, C))
             buffer = torch.index_put(state.buffer, at, y)
@@ -192,7 +192,7 @@ class MotionPredictor(nn.Module):
         # one stream (eager): its two flags decide every test below (the traced step keeps the masked tests)
         one = B == 1 and not torch.jit.is_tracing()
         if one:
-            was_active = bool(state.active.any())
+            was_active = bool(state.active)
             idle, any_idle = valid, every_valid and not was_active
         else:
             idle = valid & ~state.active
@@ -259,7 +259,7 @@ class MotionPredictor(nn.Module):
         out = self._output(valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu,
                            Sigma, nis, phase, now_active if one else None)
         min_start = state.min_start
-        if bool(ended.any()):  # later matches must start after this motion
+        if bool(ended) if one else bool(ended.any()):  # later matches must start after this motion
             min_start = torch.where(ended, count, min_start)
             rows, row_start = reset_rows(cfg, rows, row_start, ended, rows_owned)
             active = active & ~ended
