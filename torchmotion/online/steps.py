@@ -167,9 +167,9 @@ def predict_at(tables: ModelTables, mu: Tensor, Sigma: Tensor, selected: Tensor,
     sel = selected if one else selected.view(-1, *([1] * (phase.dim() - 1)))
     H, b = tables.interp_basis(phase, sel)  # (B, *S, D, m), (B, *S, D)
     B, m = mu.shape
-    Hf = H.reshape(B, -1, m)  # (B, S*D, m): batched matrix products without broadcasting
+    Hf = H if one else H.reshape(B, -1, m)  # (B, S*D, m): batched matrix products without broadcasting
     mean = torch.bmm(Hf, mu.unsqueeze(-1)).view(b.shape) + b
     noise = tables.noise[selected]
-    var = (torch.bmm(Hf, Sigma) * Hf).sum(-1).view(b.shape) \
-        + (noise if one else noise.view(-1, *([1] * (phase.dim() - 1)), tables.n_joints))
+    quad = (torch.bmm(Hf, Sigma) * Hf).sum(-1)
+    var = quad + noise if one else quad.view(b.shape) + noise.view(-1, *([1] * (phase.dim() - 1)), tables.n_joints)
     return mean, var
