@@ -174,18 +174,25 @@ def test_safeguard_converges_where_the_plain_iteration_cycles():
     assert float((grad / curvature)[inside].abs().max()) < 1e-5
 
 
-def test_secant_safeguard_reaches_the_textbook_fixed_point_with_the_implicit_gradient():
-    """The safeguarded iteration (secant steps) converges to the plain Gauss-Newton fixed point in fewer
-    iterations, and its gradient is that of the fixed point (central difference of converged solutions)."""
+def random_filters(n: int = 40, seed: int = 3):
+    """``n`` random two-model filter problems on ``toy_mean`` (float64): prior ``(v, P)``, elapsed ``t``,
+    observation ``z``, durations ``T`` and noise ``r``."""
     dtype = torch.float64
-    g = torch.Generator().manual_seed(3)
-    n = 40
+    g = torch.Generator().manual_seed(seed)
     v = 0.8 + 0.4 * torch.rand(n, 2, generator=g, dtype=dtype)
     P = 0.002 + 0.02 * torch.rand(n, 2, generator=g, dtype=dtype)
     t = 0.2 + 1.0 * torch.rand(n, generator=g, dtype=dtype)
     z = toy_mean((1.1 * t / 1.5).clamp(max=1.0)[:, None].expand(n, 2))[0][:, 0] \
         + 2 * torch.randn(n, 2, generator=g, dtype=dtype)
     T, r = torch.tensor([1.5, 2.0], dtype=dtype), torch.tensor([4.0, 9.0], dtype=dtype)
+    return v, P, t, z, T, r
+
+
+def test_secant_safeguard_reaches_the_textbook_fixed_point_with_the_implicit_gradient():
+    """The safeguarded iteration (secant steps) converges to the plain Gauss-Newton fixed point in fewer
+    iterations, and its gradient is that of the fixed point (central difference of converged solutions)."""
+    dtype = torch.float64
+    v, P, t, z, T, r = random_filters()
 
     def solve(Q, safeguard, tol=1e-13):
         return iekf_phase_update(v, P, t, z, toy_mean, T, r, Q, tol=tol, safeguard=safeguard)
@@ -224,15 +231,8 @@ def test_newton_steps_reach_the_gauss_newton_fixed_point_with_the_implicit_gradi
     """A mean function that returns its exact slopes gets Newton steps: the same fixed point as plain Gauss-Newton
     (1e-10) in fewer iterations, a clipped fixed point at s = 1 reached exactly, and the implicit gradient."""
     dtype = torch.float64
-    g = torch.Generator().manual_seed(3)
-    n = 40
-    v = 0.8 + 0.4 * torch.rand(n, 2, generator=g, dtype=dtype)
-    P = 0.002 + 0.02 * torch.rand(n, 2, generator=g, dtype=dtype)
-    t = 0.2 + 1.0 * torch.rand(n, generator=g, dtype=dtype)
-    z = toy_mean((1.1 * t / 1.5).clamp(max=1.0)[:, None].expand(n, 2))[0][:, 0] \
-        + 2 * torch.randn(n, 2, generator=g, dtype=dtype)
+    v, P, t, z, T, r = random_filters()
     v[-1], t[-1], z[-1] = 1.3, 1.4, torch.tensor([-10.0, 5.0], dtype=dtype)  # pushed past s = 1: clipped
-    T, r = torch.tensor([1.5, 2.0], dtype=dtype), torch.tensor([4.0, 9.0], dtype=dtype)
     fn = table_mean()
     newton_fn = lambda s: fn(s, slopes=True)  # noqa: E731
 
@@ -270,16 +270,9 @@ def test_table_update_is_the_exact_fixed_point_with_the_implicit_gradient(window
     (1e-10; window 1 forces several passes), clipped fixed points at s = 1 and s = 0 exactly, the same covariance,
     and the implicit gradient."""
     dtype = torch.float64
-    g = torch.Generator().manual_seed(3)
-    n = 40
-    v = 0.8 + 0.4 * torch.rand(n, 2, generator=g, dtype=dtype)
-    P = 0.002 + 0.02 * torch.rand(n, 2, generator=g, dtype=dtype)
-    t = 0.2 + 1.0 * torch.rand(n, generator=g, dtype=dtype)
-    z = toy_mean((1.1 * t / 1.5).clamp(max=1.0)[:, None].expand(n, 2))[0][:, 0] \
-        + 2 * torch.randn(n, 2, generator=g, dtype=dtype)
+    v, P, t, z, T, r = random_filters()
     v[-2], t[-2], z[-2] = 1.3, 1.4, torch.tensor([-10.0, 5.0], dtype=dtype)  # pushed past s = 1
     v[-1], t[-1], z[-1] = 0.02, 0.3, torch.tensor([-30.0, -30.0], dtype=dtype)  # pulled below s = 0
-    T, r = torch.tensor([1.5, 2.0], dtype=dtype), torch.tensor([4.0, 9.0], dtype=dtype)
     table, offset = mean_table()
     fn = table_mean()
 
