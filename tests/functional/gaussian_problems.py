@@ -22,3 +22,15 @@ def random_problem(batch, T, D, m, dtype=torch.float64, seed=0, y_scale=1.0):
     noise = torch.rand(*batch, D, generator=g, dtype=dtype) + 0.2
     y = torch.randn(*batch, T, D, generator=g, dtype=dtype) * y_scale
     return mu, Sigma, H, b, noise, y
+
+
+def random_kron_basis(batch, T, D, K, dtype=torch.float64, seed=0):
+    """Random normalised basis values ``phi`` (*batch, T, K) and the dense ``H(s_t) = I_D (x) phi_t^T``
+    (*batch, T, D, D*K) written out block by block (the independent reference of the Kronecker fast paths)."""
+    g = torch.Generator().manual_seed(seed)
+    phi = torch.rand(*batch, T, K, generator=g, dtype=dtype) + 0.1
+    phi = phi / phi.sum(-1, keepdim=True)
+    H = torch.zeros(*batch, T, D, D * K, dtype=dtype)
+    for d in range(D):
+        H[..., d, d * K:(d + 1) * K] = phi
+    return phi, H

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.functional.gaussian_problems import BATCH_SHAPES
+from tests.functional.gaussian_problems import BATCH_SHAPES, random_kron_basis
 from tests.functional.gaussian_problems import random_problem as _problem
 from tests.models._data import one_thread  # noqa: F401  (autouse: single-threaded LAPACK)
 from torchmotion.functional import condition
@@ -248,12 +248,7 @@ def _kron_problem(batch, T, D, K, dtype=torch.float64, seed=0):
     """A random problem whose basis is ``H(s_t) = I_D (x) phi_t^T``: ``(mu, Sigma, phi, noise, y)`` and the dense
     ``H`` written out block by block (the independent reference)."""
     mu, Sigma, _, _, noise, y = _problem(batch, T, D, D * K, dtype=dtype, seed=seed)
-    g = torch.Generator().manual_seed(seed + 100)
-    phi = torch.rand(*batch, T, K, generator=g, dtype=dtype) + 0.1
-    phi = phi / phi.sum(-1, keepdim=True)
-    H = torch.zeros(*batch, T, D, D * K, dtype=dtype)
-    for d in range(D):
-        H[..., d, d * K:(d + 1) * K] = phi
+    phi, H = random_kron_basis(batch, T, D, K, dtype, seed + 100)
     return mu, Sigma, phi, noise, y, H
 
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from tests.models._data import one_thread  # noqa: F401  (autouse: single-threaded LAPACK)
-from tests.functional.gaussian_problems import BATCH_SHAPES, random_problem
+from tests.functional.gaussian_problems import BATCH_SHAPES, random_kron_basis, random_problem
 from torchmotion import settings
 from torchmotion.functional import (
     NotPSDError,
@@ -136,12 +136,7 @@ def test_shape_errors_are_clear():
 def _kron_case(batch, T, D, K, dtype=torch.float64, seed=0):
     """A random Kronecker-basis problem (``H(s_t) = I_D (x) phi_t^T``, ``b = 0``) and its dense ``H``."""
     _, _, mu, Sigma, noise, y = _problem(batch, T, D, D * K, dtype, seed)
-    g = torch.Generator().manual_seed(seed + 1)
-    phi = torch.rand(*batch, T, K, generator=g, dtype=dtype) + 0.1
-    phi = phi / phi.sum(-1, keepdim=True)
-    H = torch.zeros(*batch, T, D, D * K, dtype=dtype)
-    for d in range(D):
-        H[..., d, d * K:(d + 1) * K] = phi
+    phi, H = random_kron_basis(batch, T, D, K, dtype, seed + 1)
     return mu, Sigma, noise, y, phi, H
 
 
