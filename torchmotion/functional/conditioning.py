@@ -92,10 +92,8 @@ def condition(
     # At least as many scalars as latents: the m x m information form is the smaller system. Not when tracing:
     # its data-dependent fallback would be frozen into the trace.
     if n >= m and not torch.jit.is_tracing():
-        if scale_tril is not None:
-            return _information_update(mu, scale_tril, Hf, R, nu)
-        LP, info = torch.linalg.cholesky_ex(P)
-        if not info.count_nonzero().item():  # a singular prior (no square root) keeps the joint form, no jitter
+        LP = scale_tril if scale_tril is not None else _prior_factor(P)
+        if LP is not None:
             return _information_update(mu, LP, Hf, R, nu)
     return _joint_update(mu, P, Hf, R, nu)
 
@@ -117,6 +115,13 @@ def _constant(kind: str, m: int, dtype: torch.dtype, device: torch.device) -> to
                 value[m] = 1.0
         value = _CONSTANTS[key] = value
     return value
+
+
+def _prior_factor(P: torch.Tensor) -> torch.Tensor | None:
+    """The Cholesky factor of the prior for the information form, or None where it is singular: that prior keeps
+    the joint form (which needs no square root of it), rather than being jittered."""
+    LP, info = torch.linalg.cholesky_ex(P)
+    return None if info.count_nonzero().item() else LP
 
 
 def _predict(Sigma: torch.Tensor, process_noise: float | torch.Tensor) -> torch.Tensor:
@@ -351,8 +356,7 @@ def condition_kron(
     if T * D >= m and not torch.jit.is_tracing():
         if tables is None or tables.information is None:
             if scale_tril is None:
-                LP, info = torch.linalg.cholesky_ex(P)
-                scale_tril = None if info.count_nonzero().item() else LP  # singular: the joint form, as condition
+                scale_tril = _prior_factor(P)
             if scale_tril is not None:
                 tables = kron_tables(mu, None, noise, scale_tril)
         if tables is not None and tables.information is not None:
