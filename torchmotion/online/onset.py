@@ -122,14 +122,14 @@ def update_rows(
     theirs): ``update_rows(..., rows[streams], row_start[streams], ...)``, without gathering the columns that the
     large-batch staggered update does not read.
     """
-    if streams is not None and not (config.onset_rows == "staggered" and _staggered(tables, config)[0] is not None):
+    fused = _staggered(tables, config)[0] if config.onset_rows == "staggered" else None
+    if streams is not None and fused is None:  # only the fused update reads a subset of streams in place
         rows, row_start, streams = rows.index_select(0, streams), row_start.index_select(0, streams), None
     if config.onset_rows == "window":
         rows = streaming_dtw_update(rows, sample, tables.reference, torch.remainder(index, config.window),
                                     tables.reference_mask, gamma if config.onset == "soft_dtw" else None, update)
         return rows, row_start
     if config.onset_rows == "staggered":
-        fused = _staggered(tables, config)[0]
         if fused is not None:
             return staggered_update(rows, row_start, sample, index, fused, update, streams)
         # row k restarts before each sample index i with i % X == k * every
