@@ -52,7 +52,8 @@ def op_counts(pred, db, play) -> str:
     """Median aten ops (as dispatched, views included) of one in-motion step and of its stages, along 3 motions."""
     from torch.utils._python_dispatch import TorchDispatchMode
 
-    import torchmotion.online.predictor as P
+    import torchmotion.online.motion as P
+    import torchmotion.online.predictor as step_module
 
     stage = ["other"]
 
@@ -77,7 +78,7 @@ def op_counts(pred, db, play) -> str:
         return f, g
 
     stages = [(P, "estimate_phase", "iekf"), (P, "estimate_intent", "intent"),
-              (P.MotionPredictor, "_conditioning", "conditioning"), (P.MotionPredictor, "_output", "output")]
+              (P, "condition_progress", "conditioning"), (step_module, "step_output", "output")]
     saved = []
     for owner, name, label in stages:
         f, g = labelled(owner, name, label)

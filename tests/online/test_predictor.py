@@ -284,7 +284,7 @@ def test_large_batch_onset_rows_are_pure_and_equal_per_stream(db, monkeypatch):
 def test_large_batch_conditions_only_the_pairs_that_need_it(db, monkeypatch):
     """In a batch of 36 streams moving together the conditioning takes the (stream, model) pairs that need it
     (gathered) instead of the masked batch; every stream still gets exactly its single-stream outputs."""
-    import torchmotion.online.predictor as module
+    import torchmotion.online.motion as module
 
     _, database = db
     Y1, _, _ = played(database["squat"], 1.0, rest_before=40, rest_after=0, seed=1)

@@ -31,7 +31,7 @@ from torchmotion.functional.streaming_dtw import (
 from torchmotion.online.config import OnlineConfig
 from torchmotion.online.tables import ModelTables
 
-__all__ = ["OnsetDecision", "init_rows", "update_rows", "reset_rows", "detect_onset"]
+__all__ = ["OnsetDecision", "init_rows", "update_rows", "advance_idle_rows", "reset_rows", "detect_onset"]
 
 
 class OnsetDecision(NamedTuple):
@@ -147,6 +147,34 @@ def update_rows(
         trailing = torch.full_like(rows[..., :1], BIG)  # the fused rows' layout (one never-on-a-path column)
         return torch.cat([rows, trailing], -1), torch.cat([row_start, row_start[..., :1]], -1)
     return spring_update(rows, row_start, sample, tables.reference, index, tables.reference_mask, update)
+
+
+def advance_idle_rows(
+    tables: ModelTables, config: OnlineConfig, rows: Tensor, row_start: Tensor, sample: Tensor, index: Tensor,
+    idle: Tensor, few: Tensor | None, gamma: Tensor | None,
+) -> tuple[Tensor, Tensor, bool]:
+    """The predictor's onset rows after a sample: those of the ``idle`` streams advanced, the others kept.
+
+    Args:
+        idle: the streams whose rows advance (B,) bool (those not inside a motion, with a valid sample).
+        few: the indices of the idle streams when they are few enough to be updated alone (the predictor's
+            choice), None: every stream's rows are updated, masked by ``idle`` unless all are idle.
+
+    Returns:
+        ``(rows, row_start, owned)``: ``owned`` when ``rows`` is a tensor made here (never the caller's), which
+        :func:`reset_rows` may then fill in place.
+
+    Shape:
+        rows, row_start: as :func:`init_rows`; sample: (B, D); index, idle: (B,); few: (S,) long.
+    """
+    if few is None:
+        rows, row_start = update_rows(tables, config, rows, row_start, sample, index,
+                                      None if bool(idle.all()) else idle, gamma)
+        return rows, row_start, False
+    # only the idle streams' rows (identical results, work in proportion)
+    r_few, s_few = update_rows(tables, config, rows, row_start, sample.index_select(0, few),
+                               index.index_select(0, few), None, gamma, few)
+    return rows.index_copy(0, few, r_few), row_start.index_copy(0, few, s_few), True
 
 
 def _detect_few(rows: Tensor, row_start: Tensor, count: Tensor, min_start: Tensor, few: Tensor,

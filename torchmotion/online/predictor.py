@@ -30,18 +30,10 @@ import torch
 from torch import Tensor, nn
 
 from torchmotion.online.config import OnlineConfig
-from torchmotion.online.onset import detect_onset, init_rows, reset_rows, update_rows
+from torchmotion.online.onset import advance_idle_rows, detect_onset, init_rows, reset_rows
+from torchmotion.online.motion import advance_motion, selected_posterior, step_output
 from torchmotion.online.state import PredictorState, StepOutput, stack_outputs
-from torchmotion.online.steps import (
-    condition_on,
-    condition_pairs,
-    estimate_intent,
-    estimate_phase,
-    mean_function,
-    predict_at,
-    read_buffer,
-    spread_table,
-)
+from torchmotion.online.steps import read_buffer, spread_table
 from torchmotion.online.tables import ModelTables
 
 __all__ = ["MotionPredictor"]
@@ -198,15 +190,8 @@ class MotionPredictor(nn.Module):
             idle = valid & ~state.active
             any_idle = bool(idle.any())
         if any_idle:
-            sub = self._compact(idle)
-            if sub is None:
-                rows, row_start = update_rows(tb, cfg, rows, row_start, y, index,
-                                              None if bool(idle.all()) else idle, gamma)
-            else:  # only the idle streams' rows (identical results, work in proportion)
-                r_sub, s_sub = update_rows(tb, cfg, rows, row_start, y.index_select(0, sub),
-                                           index.index_select(0, sub), None, gamma, sub)
-                rows, row_start = rows.index_copy(0, sub, r_sub), row_start.index_copy(0, sub, s_sub)
-                rows_owned = True
+            rows, row_start, rows_owned = advance_idle_rows(tb, cfg, rows, row_start, y, index, idle,
+                                                            self._compact(idle), gamma)
             check = idle & (torch.remainder(count, cfg.every) == 0)
             if bool(check.any()):
                 dec = detect_onset(tb, cfg, rows, row_start, count, state.min_start, check, gamma)
@@ -245,19 +230,19 @@ class MotionPredictor(nn.Module):
             every_run = one or bool(run.all())
             sub = None if every_run else self._compact(run)
             if every_run:  # no stream to leave untouched: no masks (exactly what the masks would select)
-                *carried, phase = self._motion(None, *carried[:-1], *inputs)
+                *carried, phase = advance_motion(self, None, *carried[:-1], *inputs)
             elif sub is None:
-                carried = self._motion(run, *carried[:-1], *inputs)[:-1]
+                carried = advance_motion(self, run, *carried[:-1], *inputs)[:-1]
             else:  # only the streams inside a motion (identical results, work in proportion; the ring buffers
                 # are read in place)
                 y_, elapsed_, count_, onset_, onset_clock_ = (x.index_select(0, sub) for x in
                                                               (y, elapsed, count, onset, onset_clock))
-                new = self._motion(None, *(x.index_select(0, sub) for x in carried[:-1]), y_, elapsed_, buffer,
-                                   buffer_clock, count_, onset_, onset_clock_, sub)
+                new = advance_motion(self, None, *(x.index_select(0, sub) for x in carried[:-1]), y_, elapsed_,
+                                     buffer, buffer_clock, count_, onset_, onset_clock_, sub)
                 carried = tuple(x.index_copy(0, sub, n) for x, n in zip(carried, new))
             speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended = carried
-        out = self._output(valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu,
-                           Sigma, nis, phase, now_active if one else None)
+        out = step_output(self, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected,
+                          mu, Sigma, nis, phase, now_active if one else None)
         min_start = state.min_start
         if bool(ended) if one else bool(ended.any()):  # later matches must start after this motion
             min_start = torch.where(ended, count, min_start)
@@ -277,147 +262,6 @@ class MotionPredictor(nn.Module):
         if int(mask.sum()) > 0.75 * B:
             return None
         return torch.nonzero(mask).flatten()
-
-    def _motion(self, run, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, y, elapsed, buffer,
-                buffer_clock, count, onset, onset_clock, streams=None):
-        """Phase speed, intent, conditioning and the end test of the streams in ``run`` (all when None).
-
-        ``streams``: the ring-buffer row of each stream when the others were left out (see ``read_buffer``).
-
-        Returns the new ``(speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)`` and the phase.
-        """
-        tb, cfg = self.tables, self.config
-        noise_var = tb.sigma_avg_sq * self.noise_scale
-        fn = mean_function(tb, selected, self._selected(mu, Sigma, selected)[0]) \
-            if cfg.phase_uses_conditioned_mean else None  # None: the prior means, from the tables
-        e1 = elapsed[:, None]  # one view for the IEKF and the phase
-        v_new, p_new = estimate_phase(tb, cfg, speed, variance, e1, y, fn, self.process_noise, noise_var,
-                                      buffer, buffer_clock, count, onset, onset_clock, streams)
-        if run is None:
-            speed, variance = v_new, p_new
-        else:
-            r1 = run[:, None]
-            speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
-        lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock, self._spread, streams)
-        if run is None:
-            log_post, selected = lp, lp.argmax(-1)
-        else:
-            log_post = torch.where(r1, lp, log_post)
-            selected = torch.where(run, log_post.argmax(-1), selected)
-        phase = self._phase(speed, elapsed, e1)
-        mu, Sigma, n_cond, nis = self._conditioning(run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
-                                                    buffer_clock, count, onset, onset_clock, streams)
-        phase_sel = phase.take(self._flat(selected, phase.shape[-1]))
-        timeout = elapsed > self._max_duration[selected]
-        ended = (phase_sel >= cfg.end_phase - 1e-6) | timeout
-        if run is not None:
-            ended = run & ended
-        return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended, phase
-
-    def _phase(self, speed: Tensor, elapsed: Tensor, column: Tensor | None = None) -> Tensor:
-        """``column``: ``elapsed[:, None]`` when the caller has it."""
-        return (speed * (elapsed[:, None] if column is None else column) / self.tables.duration).clamp(0.0, 1.0)
-
-    def _conditioning(self, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer, buffer_clock, count, onset,
-                      onset_clock, streams=None):
-        """Condition every model on each multiple of 5 % of its own progress crossed since the last step."""
-        tb, cfg = self.tables, self.config
-        T = tb.duration
-        reached = (phase.detach() if phase.requires_grad else phase) / cfg.conditioning_every + 1e-9
-        k_target = torch.floor(reached).long().clamp(max=cfg.n_conditioning)
-        need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
-        pairs = need.numel() >= 64 and not torch.jit.is_tracing()
-        while bool(need.any()):  # about one step in ten: the bounds below are only computed then
-            rho_sq = self.conditioning_noise
-            last = (count - 1).to(speed.dtype)[:, None]
-            first = torch.maximum(torch.ceil(onset)[:, None], last - self.capacity + 1)
-            # the sample where model a's phase crossed (k * 5 %) under its current speed estimate
-            speed_v = speed.detach() if speed.requires_grad else speed
-            onset_v = onset.detach() if onset.requires_grad else onset
-            t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / speed_v.clamp_min(1e-6)
-            at = torch.minimum(torch.maximum(onset_v[:, None] + (t_k * tb.rate).clamp(max=1e9), first), last)
-            y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long(), streams)  # (B, M, D), (B, M)
-            t_obs = ((clk.to(speed.dtype) - onset_clock[:, None]) / tb.rate).clamp_min(0.0)
-            s_k = (speed * t_obs / T).clamp(0.0, 1.0)
-            if pairs:  # a large batch: only the (stream, model) pairs that need it (identical results)
-                B, M, m = mu.shape
-                idx = torch.nonzero(need.reshape(-1)).squeeze(-1)
-                mu_p, Sigma_p, nis_p = condition_pairs(
-                    tb, mu.reshape(-1, m).index_select(0, idx), Sigma.reshape(-1, m, m).index_select(0, idx),
-                    s_k.reshape(-1).index_select(0, idx), y_k.reshape(B * M, -1).index_select(0, idx), rho_sq,
-                    torch.remainder(idx, M))
-                mu = mu.reshape(-1, m).index_copy(0, idx, mu_p).view(B, M, m)
-                Sigma = Sigma.reshape(-1, m, m).index_copy(0, idx, Sigma_p).view(B, M, m, m)
-                nis = nis.reshape(-1).index_copy(0, idx, nis_p).view(B, M)
-            else:
-                mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
-                nis = torch.where(need, nis_k, nis)
-            n_cond = n_cond + need.long()
-            need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
-        return mu, Sigma, n_cond, nis
-
-    def _output(self, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu, Sigma,
-                nis, phase=None, one_active: bool | None = None) -> StepOutput:
-        """The step's output; ``phase`` is the per-model phase when the motion stage computed it for all streams;
-        ``one_active``: whether the only stream is in a motion (eager, one stream), else tested here."""
-        tb = self.tables
-        nan = float("nan")
-        B, M, D = active.shape[0], tb.n_models, tb.n_joints
-        if not (bool(active.any()) if one_active is None else one_active):  # every stream idle: nothing to predict
-            f = dict(dtype=speed.dtype, device=speed.device)
-            return StepOutput(
-                active=active, detected=detected, ended=ended,
-                onset=torch.full((B,), -1, dtype=torch.long, device=speed.device),
-                onset_time=torch.full((B,), nan, **f), phase=torch.full((B, M), nan, **f),
-                speed=torch.full((B, M), nan, **f), log_posterior=torch.full((B, M), nan, **f),
-                selected=torch.full((B,), -1, dtype=torch.long, device=speed.device),
-                mean=torch.full((B, D), nan, **f), std=torch.full((B, D), nan, **f), nis=torch.full((B,), nan, **f),
-                valid_sample=valid,
-            )
-        phase = self._phase(speed, elapsed) if phase is None else phase
-        flat = self._flat(selected, M)
-        v_sel = speed.take(flat)
-        s_f = v_sel * (elapsed + self.config.horizon) / tb.duration[selected]  # (the interpolation clamps it)
-        mu_sel, Sigma_sel = self._selected(mu, Sigma, selected, flat)
-        mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f)  # (B, D)
-        nis = nis.take(flat)
-        onset = torch.round(onset_clock).long()
-        std = var.clamp_min(0).sqrt()
-        if one_active or bool(active.all()):  # every stream inside a motion: the masks would select everything
-            return StepOutput(active, detected, ended, onset, onset_clock, phase, speed, log_post, selected,
-                              mean, std, nis, valid)
-        a1 = active[:, None]
-        # where with a scalar: one op per field instead of where + full_like
-        return StepOutput(
-            active=active,
-            detected=detected,
-            ended=ended,
-            onset=torch.where(active, onset, -1),
-            onset_time=torch.where(active, onset_clock, nan),
-            phase=torch.where(a1, phase, nan),
-            speed=torch.where(a1, speed, nan),
-            log_posterior=torch.where(a1, log_post, nan),
-            selected=torch.where(active, selected, -1),
-            mean=torch.where(a1, mean, nan),
-            std=torch.where(a1, std, nan),
-            nis=torch.where(active, nis, nan),
-            valid_sample=valid,
-        )
-
-    @staticmethod
-    def _flat(selected: Tensor, M: int) -> Tensor:
-        """Index of each stream's selected model in a flattened (B, M) tensor (``take``: one op per field)."""
-        B = selected.shape[0]
-        return selected if B == 1 else selected + torch.arange(B, device=selected.device) * M
-
-    @staticmethod
-    def _selected(mu: Tensor, Sigma: Tensor, selected: Tensor, flat: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """``mu``, ``Sigma`` of each stream's selected model (one row gather each)."""
-        B, M, m = mu.shape
-        flat = MotionPredictor._flat(selected, M) if flat is None else flat
-        mu_sel = torch.nn.functional.embedding(flat, mu.reshape(B * M, m))
-        Sigma_sel = torch.nn.functional.embedding(flat, Sigma.reshape(B * M, m * m)).view(B, m, m)
-        return mu_sel, Sigma_sel
 
     # ----- whole recordings and predictions --------------------------------------------------------------------
     def run(self, Y: Tensor, state: PredictorState | None = None, return_state: bool = False):
@@ -460,7 +304,7 @@ class MotionPredictor(nn.Module):
         v_sel = state.speed.gather(-1, sel[:, None])
         s = (v_sel * (now[:, None] + ahead) / tb.duration[sel][:, None]).clamp(0.0, 1.0)
         H, b = tb.interp_basis(s, sel[:, None])
-        mu_sel, Sigma_sel = self._selected(state.mu, state.Sigma, sel)
+        mu_sel, Sigma_sel = selected_posterior(state.mu, state.Sigma, sel)
         return marginal(H, b, mu_sel, Sigma_sel, tb.noise[sel])
 
     def predict_remaining(self, state: PredictorState, n_points: int = 50):

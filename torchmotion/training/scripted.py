@@ -129,8 +129,9 @@ class _PadByConcat:
 
 
 #: the modules whose ``bool`` tests the trace replaces (everything the streaming step runs that branches on data)
-_TRACED_MODULES = ("torchmotion.online.predictor", "torchmotion.online.onset", "torchmotion.online.steps",
-                   "torchmotion.functional.phase_filter", "torchmotion.functional.streaming_dtw")
+_TRACED_MODULES = ("torchmotion.online.predictor", "torchmotion.online.onset", "torchmotion.online.motion",
+                   "torchmotion.online.steps", "torchmotion.functional.phase_filter",
+                   "torchmotion.functional.streaming_dtw")
 
 
 @contextlib.contextmanager

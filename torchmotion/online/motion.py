@@ -1,0 +1,199 @@
+"""The stages inside a motion: phase speed, intent, conditioning at every 5 % of progress, the end test, the output.
+
+Functions of the :class:`~torchmotion.online.MotionPredictor` ``pred`` (its tables, config, noise parameters and
+constant buffers) and of explicit state fields; nothing is updated in place. ``run`` is the mask of the streams
+that take part (None: all of them, no masks); ``streams``: the ring-buffer row of each of the B streams passed
+when the predictor left the others out (see :func:`~torchmotion.online.steps.read_buffer`).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchmotion.online.state import StepOutput
+from torchmotion.online.steps import (
+    condition_on,
+    condition_pairs,
+    estimate_intent,
+    estimate_phase,
+    mean_function,
+    predict_at,
+    read_buffer,
+)
+
+__all__ = ["advance_motion", "model_phase", "condition_progress", "step_output", "flat_index", "selected_posterior"]
+
+
+def advance_motion(pred, run, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, y, elapsed, buffer,
+                   buffer_clock, count, onset, onset_clock, streams=None):
+    """Phase speed, intent, conditioning and the end test of the streams in ``run`` (all when None).
+
+    Returns:
+        The new ``(speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)`` and the phase.
+
+    Shape:
+        speed, variance, log_post, n_cond, nis: (B, M); selected, elapsed, count, onset, onset_clock: (B,);
+        mu: (B, M, m); Sigma: (B, M, m, m); y: (B, D); buffer: (B or all, C, D) -> the same, ended (B,), phase (B, M).
+    """
+    tb, cfg = pred.tables, pred.config
+    noise_var = tb.sigma_avg_sq * pred.noise_scale
+    fn = mean_function(tb, selected, selected_posterior(mu, Sigma, selected)[0]) \
+        if cfg.phase_uses_conditioned_mean else None  # None: the prior means, from the tables
+    e1 = elapsed[:, None]  # one view for the IEKF and the phase
+    v_new, p_new = estimate_phase(tb, cfg, speed, variance, e1, y, fn, pred.process_noise, noise_var,
+                                  buffer, buffer_clock, count, onset, onset_clock, streams)
+    if run is None:
+        speed, variance = v_new, p_new
+    else:
+        r1 = run[:, None]
+        speed, variance = torch.where(r1, v_new, speed), torch.where(r1, p_new, variance)
+    lp = estimate_intent(tb, cfg, speed, buffer, buffer_clock, count, onset, onset_clock, pred._spread, streams)
+    if run is None:
+        log_post, selected = lp, lp.argmax(-1)
+    else:
+        log_post = torch.where(r1, lp, log_post)
+        selected = torch.where(run, log_post.argmax(-1), selected)
+    phase = model_phase(tb, speed, elapsed, e1)
+    mu, Sigma, n_cond, nis = condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
+                                                buffer_clock, count, onset, onset_clock, streams)
+    phase_sel = phase.take(flat_index(selected, phase.shape[-1]))
+    timeout = elapsed > pred._max_duration[selected]
+    ended = (phase_sel >= cfg.end_phase - 1e-6) | timeout
+    if run is not None:
+        ended = run & ended
+    return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended, phase
+
+
+def model_phase(tables, speed: Tensor, elapsed: Tensor, column: Tensor | None = None) -> Tensor:
+    """Phase ``s = v t / T`` of every model, clamped to ``[0, 1]``; ``column``: ``elapsed[:, None]`` when the caller
+    has it.
+
+    Shape:
+        speed: (B, M); elapsed: (B,) -> (B, M).
+    """
+    return (speed * (elapsed[:, None] if column is None else column) / tables.duration).clamp(0.0, 1.0)
+
+
+def condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer, buffer_clock, count,
+                       onset, onset_clock, streams=None):
+    """Condition every model on each multiple of 5 % of its own progress crossed since the last step.
+
+    Returns:
+        The new ``(mu, Sigma, n_cond, nis)``.
+
+    Shape:
+        as :func:`advance_motion`; phase: (B, M).
+    """
+    tb, cfg = pred.tables, pred.config
+    T = tb.duration
+    reached = (phase.detach() if phase.requires_grad else phase) / cfg.conditioning_every + 1e-9
+    k_target = torch.floor(reached).long().clamp(max=cfg.n_conditioning)
+    need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
+    pairs = need.numel() >= 64 and not torch.jit.is_tracing()
+    while bool(need.any()):  # about one step in ten: the bounds below are only computed then
+        rho_sq = pred.conditioning_noise
+        last = (count - 1).to(speed.dtype)[:, None]
+        first = torch.maximum(torch.ceil(onset)[:, None], last - pred.capacity + 1)
+        # the sample where model a's phase crossed (k * 5 %) under its current speed estimate
+        speed_v = speed.detach() if speed.requires_grad else speed
+        onset_v = onset.detach() if onset.requires_grad else onset
+        t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / speed_v.clamp_min(1e-6)
+        at = torch.minimum(torch.maximum(onset_v[:, None] + (t_k * tb.rate).clamp(max=1e9), first), last)
+        y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long(), streams)  # (B, M, D), (B, M)
+        t_obs = ((clk.to(speed.dtype) - onset_clock[:, None]) / tb.rate).clamp_min(0.0)
+        s_k = (speed * t_obs / T).clamp(0.0, 1.0)
+        if pairs:  # a large batch: only the (stream, model) pairs that need it (identical results)
+            B, M, m = mu.shape
+            idx = torch.nonzero(need.reshape(-1)).squeeze(-1)
+            mu_p, Sigma_p, nis_p = condition_pairs(
+                tb, mu.reshape(-1, m).index_select(0, idx), Sigma.reshape(-1, m, m).index_select(0, idx),
+                s_k.reshape(-1).index_select(0, idx), y_k.reshape(B * M, -1).index_select(0, idx), rho_sq,
+                torch.remainder(idx, M))
+            mu = mu.reshape(-1, m).index_copy(0, idx, mu_p).view(B, M, m)
+            Sigma = Sigma.reshape(-1, m, m).index_copy(0, idx, Sigma_p).view(B, M, m, m)
+            nis = nis.reshape(-1).index_copy(0, idx, nis_p).view(B, M)
+        else:
+            mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
+            nis = torch.where(need, nis_k, nis)
+        n_cond = n_cond + need.long()
+        need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
+    return mu, Sigma, n_cond, nis
+
+
+def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu, Sigma,
+                nis, phase=None, one_active: bool | None = None) -> StepOutput:
+    """The step's output; ``phase`` is the per-model phase when the motion stage computed it for all streams;
+    ``one_active``: whether the only stream is in a motion (eager, one stream), else tested here.
+
+    Shape:
+        valid, active, detected, ended, onset_clock, elapsed, selected: (B,); speed, log_post, nis: (B, M);
+        mu: (B, M, m); Sigma: (B, M, m, m) -> :class:`StepOutput` of (B, ...) fields.
+    """
+    tb = pred.tables
+    nan = float("nan")
+    B, M, D = active.shape[0], tb.n_models, tb.n_joints
+    if not (bool(active.any()) if one_active is None else one_active):  # every stream idle: nothing to predict
+        f = dict(dtype=speed.dtype, device=speed.device)
+        return StepOutput(
+            active=active, detected=detected, ended=ended,
+            onset=torch.full((B,), -1, dtype=torch.long, device=speed.device),
+            onset_time=torch.full((B,), nan, **f), phase=torch.full((B, M), nan, **f),
+            speed=torch.full((B, M), nan, **f), log_posterior=torch.full((B, M), nan, **f),
+            selected=torch.full((B,), -1, dtype=torch.long, device=speed.device),
+            mean=torch.full((B, D), nan, **f), std=torch.full((B, D), nan, **f), nis=torch.full((B,), nan, **f),
+            valid_sample=valid,
+        )
+    phase = model_phase(tb, speed, elapsed) if phase is None else phase
+    flat = flat_index(selected, M)
+    v_sel = speed.take(flat)
+    s_f = v_sel * (elapsed + pred.config.horizon) / tb.duration[selected]  # (the interpolation clamps it)
+    mu_sel, Sigma_sel = selected_posterior(mu, Sigma, selected, flat)
+    mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f)  # (B, D)
+    nis = nis.take(flat)
+    onset = torch.round(onset_clock).long()
+    std = var.clamp_min(0).sqrt()
+    if one_active or bool(active.all()):  # every stream inside a motion: the masks would select everything
+        return StepOutput(active, detected, ended, onset, onset_clock, phase, speed, log_post, selected,
+                          mean, std, nis, valid)
+    a1 = active[:, None]
+    # where with a scalar: one op per field instead of where + full_like
+    return StepOutput(
+        active=active,
+        detected=detected,
+        ended=ended,
+        onset=torch.where(active, onset, -1),
+        onset_time=torch.where(active, onset_clock, nan),
+        phase=torch.where(a1, phase, nan),
+        speed=torch.where(a1, speed, nan),
+        log_posterior=torch.where(a1, log_post, nan),
+        selected=torch.where(active, selected, -1),
+        mean=torch.where(a1, mean, nan),
+        std=torch.where(a1, std, nan),
+        nis=torch.where(active, nis, nan),
+        valid_sample=valid,
+    )
+
+
+def flat_index(selected: Tensor, M: int) -> Tensor:
+    """Index of each stream's selected model in a flattened (B, M) tensor (``take``: one op per field).
+
+    Shape:
+        selected: (B,) long -> (B,) long.
+    """
+    B = selected.shape[0]
+    return selected if B == 1 else selected + torch.arange(B, device=selected.device) * M
+
+
+def selected_posterior(mu: Tensor, Sigma: Tensor, selected: Tensor,
+                       flat: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """``mu``, ``Sigma`` of each stream's selected model (one row gather each).
+
+    Shape:
+        mu: (B, M, m); Sigma: (B, M, m, m); selected: (B,) -> (B, m), (B, m, m).
+    """
+    B, M, m = mu.shape
+    flat = flat_index(selected, M) if flat is None else flat
+    mu_sel = torch.nn.functional.embedding(flat, mu.reshape(B * M, m))
+    Sigma_sel = torch.nn.functional.embedding(flat, Sigma.reshape(B * M, m * m)).view(B, m, m)
+    return mu_sel, Sigma_sel
