@@ -155,11 +155,28 @@ class MotionPredictor(nn.Module):
         y = self._check_input(y)
         if y.shape[0] != state.clock.shape[0]:
             raise ValueError(f"batch of {y.shape[0]} samples for a state of {state.clock.shape[0]} streams")
-        tb, cfg = self.tables, self.config
-        B, C = y.shape[0], self.capacity
+        B = y.shape[0]
         valid = ((y - y) == 0).all(-1)  # finite: y - y is NaN for NaN and inf (2 ops where isfinite takes 4)
-        index = state.count  # count index of this sample (when valid)
         every_valid = bool(valid) if B == 1 else bool(valid.all())  # one element: bool() alone (one op less)
+        # one stream (eager): its Python flags decide every test below (the traced step keeps the masked tests)
+        one = B == 1 and not torch.jit.is_tracing()
+        y, new = self._record(y, state, valid, every_valid)
+        new, detected, now_active, rows_owned = self._onset_stage(y, state, new, valid, every_valid, one)
+        new, ended, elapsed, phase = self._motion_stage(y, state, new, valid, every_valid, one, now_active)
+        out = step_output(self, valid, new.active, detected, ended, new.onset_clock, new.speed, elapsed,
+                          new.log_posterior, new.selected, new.mu, new.Sigma, new.nis, phase, now_active)
+        if bool(ended) if one else bool(ended.any()):  # later matches must start after this motion
+            rows, row_start = reset_rows(self.config, new.rows, new.row_start, ended, rows_owned)
+            new = new._replace(min_start=torch.where(ended, new.count, new.min_start), rows=rows,
+                               row_start=row_start, active=new.active & ~ended)
+        return out, new
+
+    def _record(self, y: Tensor, state: PredictorState, valid: Tensor,
+                every_valid: bool) -> tuple[Tensor, PredictorState]:
+        """The valid samples written into the ring buffers: ``(y, state)`` with the clocks and buffers advanced
+        (``y`` with its invalid rows zeroed)."""
+        B, C = y.shape[0], self.capacity
+        index = state.count  # count index of this sample (when valid)
         if every_valid:  # the usual case: one out-of-place write per buffer, no masks
             at = (torch.arange(B, device=y.device), torch.remainder(index, C))
             buffer = torch.index_put(state.buffer, at, y)
@@ -171,18 +188,23 @@ class MotionPredictor(nn.Module):
             buffer = torch.where(write[..., None], y[:, None, :], state.buffer)
             buffer_clock = torch.where(write, state.clock[:, None], state.buffer_clock)
             count = state.count + valid.long()
-        clock = state.clock + 1
-        gamma = self.gamma if cfg.onset == "soft_dtw" else None
+        return y, state._replace(clock=state.clock + 1, count=count, buffer=buffer, buffer_clock=buffer_clock)
 
-        # --- onset (idle streams only; rows of active streams are not needed: see min_start) ---
-        rows, row_start = state.rows, state.row_start
-        active, onset, onset_clock = state.active, state.onset, state.onset_clock
-        speed, variance, log_post, selected = state.speed, state.variance, state.log_posterior, state.selected
-        mu, Sigma, n_cond, nis = state.mu, state.Sigma, state.n_cond, state.nis
-        detected = none = torch.zeros_like(valid)
-        rows_owned = False  # rows is a tensor made in this step (not the caller's state.rows)
-        # one stream (eager): its two flags decide every test below (the traced step keeps the masked tests)
-        one = B == 1 and not torch.jit.is_tracing()
+    def _onset_stage(self, y: Tensor, state: PredictorState, new: PredictorState, valid: Tensor, every_valid: bool,
+                     one: bool) -> tuple[PredictorState, Tensor, bool | None, bool]:
+        """Advance the onset rows of the idle streams; where the rule finds an onset, start a motion.
+
+        Rows of active streams are not advanced (they are not needed: see ``min_start``).
+
+        Returns:
+            ``(new, detected, now_active, rows_owned)``: ``now_active`` is whether the only stream is inside a
+            motion (one stream, eager; else None), ``rows_owned`` whether ``new.rows`` was made in this step.
+        """
+        tb, cfg = self.tables, self.config
+        gamma = self.gamma if cfg.onset == "soft_dtw" else None
+        index, count = state.count, new.count
+        detected = torch.zeros_like(valid)
+        any_detected, rows_owned = False, False
         if one:
             was_active = bool(state.active)
             idle, any_idle = valid, every_valid and not was_active
@@ -190,68 +212,78 @@ class MotionPredictor(nn.Module):
             idle = valid & ~state.active
             any_idle = bool(idle.any())
         if any_idle:
-            rows, row_start, rows_owned = advance_idle_rows(tb, cfg, rows, row_start, y, index, idle,
+            rows, row_start, rows_owned = advance_idle_rows(tb, cfg, new.rows, new.row_start, y, index, idle,
                                                             self._compact(idle), gamma)
+            new = new._replace(rows=rows, row_start=row_start)
             check = idle & (torch.remainder(count, cfg.every) == 0)
             if bool(check.any()):
                 dec = detect_onset(tb, cfg, rows, row_start, count, state.min_start, check, gamma)
                 detected = dec.detected
-                if bool(detected.any()):
-                    d1 = detected[:, None]
-                    new_onset_clock = state.clock.to(y.dtype) - (index.to(y.dtype) - dec.start)
-                    if cfg.onset != "soft_dtw":  # exact input index of the start sample (gaps of NaN samples)
-                        _, clk = read_buffer(buffer, buffer_clock, dec.start.long()[:, None])
-                        new_onset_clock = clk[:, 0].to(y.dtype)
-                    active = active | detected
-                    onset = torch.where(detected, dec.start, onset)
-                    onset_clock = torch.where(detected, new_onset_clock, onset_clock)
-                    speed = torch.where(d1, torch.full_like(speed, cfg.initial_speed), speed)
-                    variance = torch.where(d1, self.initial_variance.expand_as(variance), variance)
-                    log_post = torch.where(d1, tb.log_prior.expand_as(log_post), log_post)
-                    selected = torch.where(detected, dec.model, selected)
-                    mu = torch.where(d1[..., None], tb.prior_mean, mu)
-                    Sigma = torch.where(d1[..., None, None], tb.prior_covariance, Sigma)
-                    n_cond = torch.where(d1, torch.zeros_like(n_cond), n_cond)
-                    nis = torch.where(d1, torch.full_like(nis, float("nan")), nis)
+                any_detected = bool(detected.any())
+                if any_detected:
+                    new = self._start_motions(y, state, new, dec)
+        return new, detected, (was_active or any_detected) if one else None, rows_owned
 
-        # --- inside a motion ---
-        ended = none
-        elapsed = ((state.clock.to(y.dtype) - onset_clock) / tb.rate).clamp_min(0.0)
-        phase = None
+    def _start_motions(self, y: Tensor, state: PredictorState, new: PredictorState, dec) -> PredictorState:
+        """The streams of ``dec.detected`` inside a new motion: onset, ``v0``, ``P0``, the priors."""
+        tb, cfg = self.tables, self.config
+        detected = dec.detected
+        d1 = detected[:, None]
+        new_onset_clock = state.clock.to(y.dtype) - (state.count.to(y.dtype) - dec.start)
+        if cfg.onset != "soft_dtw":  # exact input index of the start sample (gaps of NaN samples)
+            _, clk = read_buffer(new.buffer, new.buffer_clock, dec.start.long()[:, None])
+            new_onset_clock = clk[:, 0].to(y.dtype)
+        return new._replace(
+            active=new.active | detected,
+            onset=torch.where(detected, dec.start, new.onset),
+            onset_clock=torch.where(detected, new_onset_clock, new.onset_clock),
+            speed=torch.where(d1, torch.full_like(new.speed, cfg.initial_speed), new.speed),
+            variance=torch.where(d1, self.initial_variance.expand_as(new.variance), new.variance),
+            log_posterior=torch.where(d1, tb.log_prior.expand_as(new.log_posterior), new.log_posterior),
+            selected=torch.where(detected, dec.model, new.selected),
+            mu=torch.where(d1[..., None], tb.prior_mean, new.mu),
+            Sigma=torch.where(d1[..., None, None], tb.prior_covariance, new.Sigma),
+            n_cond=torch.where(d1, torch.zeros_like(new.n_cond), new.n_cond),
+            nis=torch.where(d1, torch.full_like(new.nis, float("nan")), new.nis),
+        )
+
+    def _motion_stage(self, y: Tensor, state: PredictorState, new: PredictorState, valid: Tensor,
+                      every_valid: bool, one: bool, now_active: bool | None):
+        """Phase speed, intent and conditioning of the streams inside a motion (:func:`advance_motion`).
+
+        Returns:
+            ``(new, ended, elapsed, phase)``: ``phase`` is every stream's per-model phase when all of them ran
+            (else None: the output computes it).
+        """
+        elapsed = ((state.clock.to(y.dtype) - new.onset_clock) / self.tables.rate).clamp_min(0.0)
         if one:
-            run, now_active = active, was_active or bool(detected.any())
-            any_run = every_valid and now_active
+            run, any_run = new.active, every_valid and now_active
         else:
-            run = active & valid
+            run = new.active & valid
             any_run = bool(run.any())
-        if any_run:
-            carried = (speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)
-            inputs = (y, elapsed, buffer, buffer_clock, count, onset, onset_clock)
-            every_run = one or bool(run.all())
-            sub = None if every_run else self._compact(run)
-            if every_run:  # no stream to leave untouched: no masks (exactly what the masks would select)
-                *carried, phase = advance_motion(self, None, *carried[:-1], *inputs)
-            elif sub is None:
-                carried = advance_motion(self, run, *carried[:-1], *inputs)[:-1]
-            else:  # only the streams inside a motion (identical results, work in proportion; the ring buffers
-                # are read in place)
-                y_, elapsed_, count_, onset_, onset_clock_ = (x.index_select(0, sub) for x in
-                                                              (y, elapsed, count, onset, onset_clock))
-                new = advance_motion(self, None, *(x.index_select(0, sub) for x in carried[:-1]), y_, elapsed_,
-                                     buffer, buffer_clock, count_, onset_, onset_clock_, sub)
-                carried = tuple(x.index_copy(0, sub, n) for x, n in zip(carried, new))
-            speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended = carried
-        out = step_output(self, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected,
-                          mu, Sigma, nis, phase, now_active if one else None)
-        min_start = state.min_start
-        if bool(ended) if one else bool(ended.any()):  # later matches must start after this motion
-            min_start = torch.where(ended, count, min_start)
-            rows, row_start = reset_rows(cfg, rows, row_start, ended, rows_owned)
-            active = active & ~ended
-        new_state = PredictorState(clock, count, buffer, buffer_clock, rows, row_start, min_start, active,
-                                   onset, onset_clock, speed, variance, log_post, selected, mu, Sigma, n_cond,
-                                   nis)
-        return out, new_state
+        if not any_run:
+            return new, torch.zeros_like(valid), elapsed, None
+        carried = (new.speed, new.variance, new.log_posterior, new.selected, new.mu, new.Sigma, new.n_cond, new.nis)
+        inputs = (y, elapsed, new.buffer, new.buffer_clock, new.count, new.onset, new.onset_clock)
+        every_run = one or bool(run.all())
+        sub = None if every_run else self._compact(run)
+        phase = None
+        if every_run:  # no stream to leave untouched: no masks (exactly what the masks would select)
+            *carried, ended, phase = advance_motion(self, None, *carried, *inputs)
+        elif sub is None:
+            *carried, ended, _ = advance_motion(self, run, *carried, *inputs)
+        else:  # only the streams inside a motion (identical results, work in proportion; the ring buffers
+            # are read in place)
+            y_, elapsed_, count_, onset_, onset_clock_ = (x.index_select(0, sub) for x in
+                                                          (y, elapsed, new.count, new.onset, new.onset_clock))
+            *part, ended_, _ = advance_motion(self, None, *(x.index_select(0, sub) for x in carried), y_, elapsed_,
+                                              new.buffer, new.buffer_clock, count_, onset_, onset_clock_, sub)
+            carried = [x.index_copy(0, sub, n) for x, n in zip(carried, part)]
+            ended = torch.zeros_like(valid).index_copy(0, sub, ended_)
+        speed, variance, log_post, selected, mu, Sigma, n_cond, nis = carried
+        new = new._replace(speed=speed, variance=variance, log_posterior=log_post, selected=selected, mu=mu,
+                           Sigma=Sigma, n_cond=n_cond, nis=nis)
+        return new, ended, elapsed, phase
 
     @staticmethod
     def _compact(mask: Tensor) -> Tensor | None:
