@@ -4,11 +4,11 @@ Database of 3 PPCA models (paper-like squat, stoop, lift_knee; D = 2 joints). Pr
 per call of: one onset-row update + onset evaluation, one IEKF update (3 models), one intent evaluation, one
 conditioning, the aten ops of one in-motion step per stage (as dispatched, views included), one full ``step`` inside
 a motion (eager under ``no_grad`` and under ``inference_mode`` as the live wrapper runs it, and ``torch.compile`` with
-its compile time), and one ``step`` for 1,000 streams. Study (i7-8650U, per call): onset 90 ms, IEKF 3.4 ms, intent 3.9 ms, conditioning
-0.06 ms. Targets: full step < 1 ms median and < 2 ms p99, onset work < 0.2 ms per sample, 1,000-stream step
-< 10 ms.
+its compile time), and one ``step`` for 1,000 streams with the time of its stages. Study (i7-8650U, per call):
+onset 90 ms, IEKF 3.4 ms, intent 3.9 ms, conditioning 0.06 ms. Targets: full step < 1 ms median and < 2 ms p99,
+onset work < 0.2 ms per sample, 1,000-stream step < 10 ms.
 
-    .venv/bin/python benchmarks/bench_online.py [--quick]
+    .venv/bin/python benchmarks/bench_online.py [--quick] [--part single|many]
 """
 
 from __future__ import annotations
@@ -122,23 +122,9 @@ def played(model, speed=1.0, rest=60):
     return Y + 0.3 * torch.randn_like(Y)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
-    parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    dtype = getattr(torch, args.dtype)
-    n = 100 if args.quick else 400
-    db = database(dtype)
-    cfg = OnlineConfig()
-    pred = MotionPredictor(db, cfg)
-    tb = pred.tables
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread, {args.dtype}; models {db.names}, "
-          f"D={tb.n_joints}, m={tb.n_latent}, reference lengths {tb.reference_mask.sum(-1).tolist()}, "
-          f"onset rows '{cfg.onset_rows}', phase grid {cfg.grid_size}")
-
+def single_stream(pred, db, dtype, n: int, quick: bool) -> None:
+    """Each stage, and the whole step inside a motion, for one stream (eager, inference_mode, compiled)."""
+    tb, cfg = pred.tables, pred.config
     Y = played(db["squat"], 1.1)
     with torch.no_grad():
         _, state = pred.run(Y[None, :200], return_state=True)  # inside the squat
@@ -200,14 +186,14 @@ def main() -> None:
             return times
 
         print(f"aten ops per step inside a motion:  {op_counts(pred, db, played)}")
-        eager = along_motions(pred.step, 2 if args.quick else 6)
+        eager = along_motions(pred.step, 2 if quick else 6)
         print(f"full step inside a motion, eager:   {stats(eager)}   (no_grad)")
 
         def inference_step(y, st):  # how a live controller runs it (LiveMotionPredictor)
             with torch.inference_mode():
                 return pred.step(y, st)
 
-        print(f"full step inside a motion, eager:   {stats(along_motions(inference_step, 2 if args.quick else 6))}"
+        print(f"full step inside a motion, eager:   {stats(along_motions(inference_step, 2 if quick else 6))}"
               f"   (inference_mode)")
         idle = timed(lambda: pred.step(y, pred.initial_state(1)), n)
         print(f"full step idle (no onset check):    {stats(idle)}")
@@ -216,25 +202,91 @@ def main() -> None:
         compiled = torch.compile(pred.step, dynamic=False)
         first = along_motions(compiled, 1)
         compile_s = time.perf_counter() - t0
-        comp = along_motions(compiled, 2 if args.quick else 6)
+        comp = along_motions(compiled, 2 if quick else 6)
         print(f"full step inside a motion, compiled:{stats(comp)}   (compile + first motion {compile_s:.1f} s)")
 
-        B = 1000
-        def padded(Ys, n=350):
-            return torch.cat([Ys, Ys[-1:].expand(max(0, n - len(Ys)), -1)])[:n]
 
-        streams = torch.stack([padded(played(db[db.names[b % 3]], 0.8 + 0.45 * (b % 7) / 6, rest=20 + (b * 37) % 200))
-                               for b in range(B)])
-        st = pred.initial_state(B)
-        times, n_active = [], []
-        for t in range(streams.shape[1]):
-            t0 = time.perf_counter()
-            out, st = pred.step(streams[:, t], st)
-            times.append(time.perf_counter() - t0)
-            n_active.append(int(out.active.sum()))
-        busy = [x for x, a in zip(times, n_active) if a > 0.3 * B]
-        print(f"step for {B} streams (all samples): {stats(times)}")
-        print(f"step for {B} streams (>30% active): {stats(busy)}   mean active {statistics.mean(n_active):.0f}")
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    parser.add_argument("--part", default="all", choices=["all", "single", "many"],
+                        help="one stream's stages and step, the 1,000-stream step, or both")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    dtype = getattr(torch, args.dtype)
+    n = 100 if args.quick else 400
+    db = database(dtype)
+    cfg = OnlineConfig()
+    pred = MotionPredictor(db, cfg)
+    tb = pred.tables
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread, {args.dtype}; models {db.names}, "
+          f"D={tb.n_joints}, m={tb.n_latent}, reference lengths {tb.reference_mask.sum(-1).tolist()}, "
+          f"onset rows '{cfg.onset_rows}', phase grid {cfg.grid_size}")
+
+    if args.part in ("all", "single"):
+        single_stream(pred, db, dtype, n, args.quick)
+    if args.part in ("all", "many"):
+        with torch.no_grad():
+            many_streams(pred, db)
+
+
+def many_streams(pred, db, B: int = 1000) -> None:
+    """The step for ``B`` streams at different moments of their motions (over a whole run, after a warm-up run),
+    with the mean time per step of each stage."""
+    def padded(Ys, n=350):
+        return torch.cat([Ys, Ys[-1:].expand(max(0, n - len(Ys)), -1)])[:n]
+
+    streams = torch.stack([padded(played(db[db.names[b % 3]], 0.8 + 0.45 * (b % 7) / 6, rest=20 + (b * 37) % 200))
+                           for b in range(B)])
+    times, n_active, parts = [], [], []
+    with stage_timers() as spent:
+        for repeat in range(2):  # the first pass warms up (allocations of the batch's sizes)
+            st = pred.initial_state(B)
+            for t in range(streams.shape[1]):
+                spent.clear()
+                t0 = time.perf_counter()
+                out, st = pred.step(streams[:, t], st)
+                if repeat:
+                    times.append(time.perf_counter() - t0)
+                    n_active.append(int(out.active.sum()))
+                    parts.append(dict(spent))
+    busy = [x for x, a in zip(times, n_active) if a > 0.3 * B]
+    print(f"step for {B} streams (all samples): {stats(times)}")
+    print(f"step for {B} streams (>30% active): {stats(busy)}   mean active {statistics.mean(n_active):.0f}")
+    means = {k: 1e3 * statistics.mean(p.get(k, 0.0) for p in parts) for k in STAGES}
+    rest = 1e3 * statistics.mean(times) - sum(means.values())
+    print(f"  mean per step: {', '.join(f'{STAGES[k]} {v:.2f}' for k, v in means.items())}, rest {rest:.2f} ms")
+
+
+#: the stages of a step timed in the many-streams run (names in torchmotion.online.predictor)
+STAGES = {"advance_idle_rows": "onset rows", "detect_onset": "onset rule", "advance_motion": "in motion",
+          "step_output": "output", "reset_rows": "reset"}
+
+
+class stage_timers:
+    """Time the step's stages (seconds per call, summed into the dict it yields, keyed by stage function)."""
+
+    def __enter__(self) -> dict:
+        import torchmotion.online.predictor as module
+
+        self.module, self.saved, spent = module, {}, {}
+        for name in STAGES:
+            f = self.saved[name] = getattr(module, name)
+
+            def timed_stage(*a, _f=f, _name=name, **k):
+                t0 = time.perf_counter()
+                try:
+                    return _f(*a, **k)
+                finally:
+                    spent[_name] = spent.get(_name, 0.0) + time.perf_counter() - t0
+            setattr(module, name, timed_stage)
+        return spent
+
+    def __exit__(self, *exc) -> None:
+        for name, f in self.saved.items():
+            setattr(self.module, name, f)
 
 
 if __name__ == "__main__":
