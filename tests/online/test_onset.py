@@ -20,6 +20,7 @@ import torch
 from tests.online.helpers import motion_recordings, paper_like_database
 from torchmotion.functional import streaming_dtw
 from torchmotion.functional.dtw import dtw, local_minima
+from torchmotion.functional.staggered_dtw import NO_LIVE_COLUMN
 from torchmotion.functional.streaming_dtw import BIG
 from torchmotion.online import MotionPredictor, OnlineConfig
 from torchmotion.online.onset import detect_onset, init_rows, update_rows
@@ -45,16 +46,18 @@ def recompute(tables, window_values, cfg):
     return best < r3, start, best
 
 
-@pytest.mark.parametrize("many_cells", [False, True])
-def test_streaming_onsets_equal_recomputed_window(many_cells, monkeypatch):
-    if many_cells:  # the staggered update's large-batch path (only the columns where a path costs < 1.1 r3)
+@pytest.mark.parametrize("variant", ["few_cells", "many_cells", "generic"])
+def test_streaming_onsets_equal_recomputed_window(variant, monkeypatch):
+    if variant == "many_cells":  # the staggered update's large-batch path (only the columns where a path may be live)
         monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
+    # every end admissible (r2 < 0): the staggered rows without the fused tables (SPRING rows, offsets converted)
+    rule = {"r2_fraction": -0.1} if variant == "generic" else {}
     data, database = paper_like_database("ppca")
     recs = motion_recordings(data)[::12][:4]
     T = min(min(r.values.shape[0] for r in recs), 700)
     Y = torch.stack([r.values[:T] for r in recs]).double()
     B = Y.shape[0]
-    modes = {name: OnlineConfig(onset_rows=name) for name in ("staggered", "window", "spring")}
+    modes = {name: OnlineConfig(onset_rows=name, **rule) for name in ("staggered", "window", "spring")}
     tables = MotionPredictor(database).tables
     rows = {name: init_rows(tables, cfg, B) for name, cfg in modes.items()}
     never = torch.zeros(B, dtype=torch.long)
@@ -132,7 +135,9 @@ def test_reset_rows_forgets_exactly_the_ended_streams(monkeypatch):
     for many_cells in (False, True):
         monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0 if many_cells else 1 << 30)
         new, new_start = reset_rows(cfg, rows, start, ended)
-        assert torch.all(new[ended] == BIG) and torch.equal(new[~ended], rows[~ended])
+        assert torch.all(new[ended][..., :-1] == BIG) and torch.equal(new[~ended], rows[~ended])
+        # the trailing column (no path): BIG, or that no column is live (read by the large-batch update)
+        assert torch.all(new[ended][..., -1] == (NO_LIVE_COLUMN if many_cells else BIG))
         assert new_start is start and not torch.equal(new, rows)
         mine = rows.clone()  # a tensor the caller owns: filled in place, the same values
         filled, _ = reset_rows(cfg, mine, start, ended, owned=True)

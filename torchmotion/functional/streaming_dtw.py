@@ -25,12 +25,12 @@ cell starts before the window: the windowed DTW then reports a worse path that s
 nothing. When the rule is only applied every ``every`` samples and ``every`` divides ``X``, ``X / every``
 SPRING rows restarted in turn (row ``k`` reset before each sample index ``i`` with ``i % X == k every``)
 are exact: at an evaluation after ``c`` samples, the row restarted at ``c - X`` holds exactly the paths that
-start in the window (see ``torchmotion.online.onset``, ``onset_rows="staggered"``).
+start in the window (see ``torchmotion.online.onset``, ``onset_rows="staggered"``; the fused update of those
+rows is in :mod:`torchmotion.functional.staggered_dtw`).
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch
@@ -38,8 +38,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["BIG", "OnsetMatch", "streaming_dtw_update", "streaming_dtw_match", "soft_streaming_dtw_onset",
-           "slot_starts", "spring_update", "spring_match", "StaggeredTables", "staggered_tables", "staggered_update",
-           "staggered_match"]
+           "slot_starts", "spring_update", "spring_match"]
 
 #: Finite stand-in for +inf (keeps soft-min gradients finite); costs at or above it mean "no path".
 BIG = 1e10
@@ -282,237 +281,6 @@ def spring_match(
     return OnsetMatch(best_cost, torch.gather(start, -1, end[..., None])[..., 0], end, valid.any(-1))
 
 
-# ----- staggered SPRING rows, fused for the predictor's hot path --------------------------------------------
-
-#: from this many cells (B M K (N + 1)) on the update is bound by passes over memory rather than by op count
+#: from this many cells the staggered rows' update is bound by passes over memory rather than by op count (see
+#: torchmotion.functional.staggered_dtw; kept here, the one switch of every streaming-DTW path that tests flip)
 _MANY_CELLS = 1 << 16
-
-
-class StaggeredTables(NamedTuple):
-    """Per-database constants of :func:`staggered_update` / :func:`staggered_match` (built once per database).
-
-    Attributes:
-        reference: the references laid out for one broadcast subtraction, ``(D, 1, M, 1, N + 1)`` (``N + 1``: a
-            trailing column that never holds a path, so the last real column has a right neighbour).
-        pad_cost: ``0`` on real reference samples, ``BIG`` on padding and the trailing column ``(M, 1, N + 1)``.
-        restart: ``restart[p, 0, k, 0]``: row ``k`` restarts before the sample with index ``i``, ``i % X = p``
-            ``(X, 1, K, 1)`` bool.
-        restart_rows: the same as ``(X, K)``.
-        pick: the row read by the rule after ``c`` samples, ``c % X = p``: ``pick[p] = p // every`` ``(X, 1, 1, 1)``.
-        first_column: True on column 0 ``(N + 1,)``. big: ``BIG`` as a 0-dim tensor of the rows' dtype (a Python
-            scalar costs a conversion in every op).
-        window: ``X``. first_end: first admissible end column ``j2`` (0-based, ``j2 > r2``).
-        min_age: least admissible ``i2 - i1 + 1`` (``i2 - i1 > r1``).
-        dead: ``1.1 r3`` (None: no ``r3`` given): for large batches the update skips the columns where no path
-            can cost less (see :func:`staggered_update`).
-    """
-
-    reference: Tensor
-    pad_cost: Tensor
-    restart: Tensor
-    restart_rows: Tensor
-    pick: Tensor
-    first_column: Tensor
-    big: Tensor
-    window: int
-    first_end: int
-    min_age: int
-    dead: float | None
-
-
-def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: int, every: int, r1: float,
-                     r2: float, r3: float | None = None) -> StaggeredTables:
-    """The constants of the staggered rows for one database (see :class:`StaggeredTables`).
-
-    The integer bounds reproduce the comparisons of :func:`spring_match` exactly: ``j > r2`` and ``i2 - i1 > r1``
-    compare integers with a float in torch's default dtype.
-
-    Shape:
-        reference: (M, N, D); reference_mask: (M, N).
-    """
-    M, N, D = reference.shape
-    K = window // every
-    device = reference.device
-    ref = torch.cat([reference, reference.new_zeros(M, 1, D)], 1).permute(2, 0, 1).reshape(D, 1, M, 1, N + 1)
-    real = torch.ones(M, N, dtype=torch.bool, device=device) if reference_mask is None else reference_mask
-    real = torch.cat([real, real.new_zeros(M, 1)], 1)
-    pad_cost = torch.where(real, 0.0, BIG).to(reference.dtype).view(M, 1, N + 1)
-    p = torch.arange(window, device=device)
-    k = torch.arange(K, device=device)
-    restart = ((p[:, None] % every == 0) & (p[:, None] // every == k)).view(window, 1, K, 1)
-    pick = (p // every).view(window, 1, 1, 1)
-    as_float = torch.get_default_dtype()
-    first_end = math.floor(float(torch.tensor(r2, dtype=as_float))) + 1
-    min_age = math.floor(float(torch.tensor(r1, dtype=as_float))) + 2
-    first_column = torch.arange(N + 1, device=device) == 0
-    big = torch.tensor(BIG, dtype=reference.dtype, device=device)
-    return StaggeredTables(ref.contiguous(), pad_cost, restart, restart.view(window, K), pick, first_column, big,
-                           int(window), int(first_end), int(min_age), None if r3 is None else 1.1 * float(r3))
-
-
-def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
-                     valid: Tensor | None = None, streams: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    """:func:`spring_update` of ``K = X / every`` rows per model, row ``k`` restarted before each sample index
-    ``i`` with ``i % X = k every``; bit for bit the same rows (on real reference samples) in fewer ops.
-
-    The restart, the padding mask and the local-cost layout come from ``tables``; the recurrence is the one of
-    :func:`spring_update` (same operations in the same order, so the same rounding). For large batches (from
-    ``_MANY_CELLS`` cells) with ``tables.dead`` set, the recurrence runs only on the columns where a path may
-    cost less than ``dead``: every cell that costs less than ``r3`` is still bit for bit the same (value and
-    start), the others cost at least ``r3`` (see :func:`_many_cells_update`), so the onset rule decides alike.
-
-    Args:
-        rows, start: the rows ``D(t-1, .)`` and the start of each cell's best path (``BIG`` / any when empty).
-        sample: the new sample. index: its index. tables: :func:`staggered_tables` of the database.
-        valid: False where the sample is skipped (rows returned unchanged).
-        streams: update only these streams (``sample``, ``index`` and ``valid`` are theirs) and return only their
-            rows: ``staggered_update(rows[streams], start[streams], ...)``, bit for bit, for large batches without
-            copying the columns that the update does not read.
-
-    Returns:
-        ``(rows, start)`` after the sample.
-
-    Shape:
-        rows, start: (B, M, K, N + 1) (start int32 or long, kept); sample: (B, D) or (S, D); index: (B,) or (S,)
-        long; valid: (B,) or (S,); streams: (S,) long.
-    """
-    S = rows.shape[0] if streams is None else streams.shape[0]
-    many = S * rows[0].numel() >= _MANY_CELLS and not torch.jit.is_tracing()
-    if streams is not None and (not many or valid is not None):  # every column of those streams is read
-        rows, start, streams = rows.index_select(0, streams), start.index_select(0, streams), None
-    B, D = sample.shape
-    big = tables.big
-    phase = torch.remainder(index, tables.window)
-    diff = tables.reference - sample.t().view(D, B, 1, 1, 1)
-    d = (diff * diff).sum(0) + tables.pad_cost  # (B, M, 1, N + 1)
-    c = d.cumsum(-1)
-    # few cells: fewest ops (and no data-dependent sizes, which a trace would freeze)
-    if not many:
-        restarted = torch.where(tables.restart.index_select(0, phase), big, rows)
-        # diagonal predecessors: the row shifted right (its trailing column, never on a path, wraps to column 0)
-        diag = restarted.roll(1, -1).add_(d, alpha=2)
-        vert = restarted + d
-        take_diag = diag <= vert
-        first = tables.first_column
-        # a new path starts at (t, 1) and wins there (rows >= 0): cost d(t, 1), start `index`
-        arrive = torch.where(first, d, torch.where(take_diag, diag, vert))
-        arrive_start = torch.where(first, index.to(start.dtype).view(B, 1, 1, 1),
-                                   torch.where(take_diag, start.roll(1, -1), start))
-        best, arg = torch.cummin(arrive.sub_(c), dim=-1)
-        new_row = torch.minimum(best.add_(c), big)
-        new_start = arrive_start.gather(-1, arg)
-    else:  # many cells: fewest passes over them, and only over the columns that may hold a live path
-        new_row, new_start = _many_cells_update(rows, start, d, c, index, phase, tables, valid, streams)
-    if valid is not None:
-        keep = valid.view(B, 1, 1, 1)
-        new_row, new_start = torch.where(keep, new_row, rows), torch.where(keep, new_start, start)
-    return new_row, new_start
-
-
-def _live_width(start: Tensor, dead: float | None, n_columns: int | None = None) -> int:
-    """``W + 1``: the rows' columns ``>= W`` cost at least ``dead`` (every row of the batch; ``N + 1``: unknown).
-
-    ``start[..., N]`` (the trailing column's start, never read otherwise) holds ``-(W + 1)`` when every cell of
-    the row at columns ``>= W`` costs at least ``dead`` (written by :func:`_many_cells_update`; any other value:
-    unknown). ``n_columns``: ``N + 1`` where ``start`` holds only that trailing column.
-    """
-    N1 = start.shape[-1] if n_columns is None else n_columns
-    if dead is None:
-        return N1
-    meta = start[..., -1]
-    return min(int(torch.where(meta < 0, -meta, N1).max()), N1)
-
-
-def _many_cells_update(rows, start, d, c, index, phase, tables: StaggeredTables, valid, streams=None):
-    """The staggered update by fewest passes, the recurrence only on the columns where a live path may arrive.
-
-    With every cell at columns ``>= W`` costing at least ``dead`` (``1.1 r3``, see :func:`_live_width`), every
-    arrival ``A_k = min(D(t-1, k-1) + 2 d_k, D(t-1, k) + d_k)`` with ``k > W`` costs at least ``dead`` too, so a
-    cell ``j > W`` that costs less than ``r3`` is reached horizontally from the best cell ``<= W``: its cost
-    ``c_j + min_{k <= W}(A_k - c_k)`` is the cummin's value at ``W`` plus ``c_j``, bit for bit the full
-    recurrence, and its start that cell's. Cells that cost at least ``r3`` may cost more than with the full
-    recurrence (they are never part of a match, never cheaper than one, and stay at least ``r3``): the onset
-    rule decides exactly as with the full recurrence (tests/online/test_onset.py).
-
-    ``streams``: update those streams only (see :func:`staggered_update`): only their first ``W + 1`` columns are
-    gathered, the only ones read.
-    """
-    N1 = rows.shape[-1]
-    big = tables.big
-    w = _live_width(start if streams is None else start[..., -1:].index_select(0, streams), tables.dead, N1)
-    if streams is not None:
-        rows, start = rows[..., :w].index_select(0, streams), start[..., :w].index_select(0, streams)
-    B = rows.shape[0]
-    dw, cw = d[..., :w], c[..., :w]
-    lead = rows.shape[:-1]
-    # the diagonal predecessor of column 1 is -d(t, 1): a new path starts there (see spring_update)
-    diag = torch.cat([dw[..., :1].neg().expand(*lead, 1), rows[..., : w - 1]], -1).add_(dw, alpha=2)
-    vert = rows[..., :w] + dw
-    take_diag = diag <= vert
-    diag_start = torch.cat([index.to(start.dtype).view(B, 1, 1, 1).expand(*lead, 1), start[..., : w - 1]], -1)
-    arrive_start = torch.where(take_diag, diag_start, start[..., :w], out=diag_start)
-    best, arg = torch.cummin(torch.minimum(diag, vert, out=diag).sub_(cw), dim=-1)
-    new_row = rows.new_empty((*lead, N1))
-    new_start = start.new_empty((*lead, N1))
-    if w < N1:  # beyond column W: the horizontal continuation of the best path into column W
-        torch.minimum(c[..., w:] + best[..., w - 1 : w], big, out=new_row[..., w:])
-    torch.minimum(best.add_(cw), big, out=new_row[..., :w])
-    torch.gather(arrive_start, -1, arg, out=new_start[..., :w])
-    if w < N1:
-        new_start[..., w:] = new_start[..., w - 1 : w]
-    # a restarted row holds only the new paths: cost c(t, j) (horizontal from (t, 1)), start `index`
-    # (what the recurrence gives an empty row, bit for bit) -- written into the few rows that restart
-    hit = tables.restart_rows.index_select(0, phase)
-    if valid is not None:
-        hit = hit & valid[:, None]
-    b, k = hit.nonzero(as_tuple=True)
-    new_row[b, :, k] = torch.minimum(c[b, :, 0], big)
-    new_start[b, :, k] = index[b].to(start.dtype).view(-1, 1, 1)
-    if tables.dead is not None:  # the next update's W + 1
-        live = (new_row.amin((0, 1, 2)) < tables.dead).nonzero()
-        new_start[..., -1] = -(int(live.max()) + 2 if live.numel() else 1)
-    return new_row, new_start
-
-def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
-                    streams: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
-    """The onset rule on the staggered row restarted ``X`` samples ago, the best match over all models at once.
-
-    The row read after ``count`` samples is the one restarted at sample index ``count - X``: it holds exactly
-    the windowed DTW's last row and the start of each cell's best path. The candidates are those of
-    :func:`spring_match` (local minima, ``j2 > r2``, ``i2 - i1 > r1``, the start in the window and not before
-    ``min_start``) except the cost condition: the lowest candidate over models and ends is returned, and it
-    satisfies ``cost < r3`` exactly when some candidate does, so the caller's ``cost < r3`` decides as
-    :func:`spring_match` would, with the same cost, start and model (ties: the first model, then the first end).
-
-    Args:
-        streams: evaluate only these streams (indices; their results in this order), None: all.
-
-    Returns:
-        ``(cost, start, model)`` of the lowest candidate (``BIG`` cost where there is none).
-
-    Shape:
-        rows, start: (B, M, K, N + 1); count, min_start: (B,); streams: (S,) long -> (B,) or (S,) each,
-        start of the starts' dtype, model long.
-    """
-    M = rows.shape[1]
-    N = rows.shape[-1] - 1
-    j0 = tables.first_end
-    n = N - j0
-    if streams is None:
-        B = rows.shape[0]
-        pick = tables.pick.index_select(0, torch.remainder(count, tables.window))
-        # columns j0 - 1 .. N of the picked row: each candidate end j0 .. N - 1 with both neighbours
-        row = rows[..., j0 - 1 :].gather(2, pick.expand(B, M, 1, n + 2))
-        cand_start = start[..., j0:N].gather(2, pick.expand(B, M, 1, n))
-    else:  # only the picked rows of those streams are read
-        B = streams.shape[0]
-        count, min_start = count.index_select(0, streams), min_start.index_select(0, streams)
-        k = tables.pick.view(-1).index_select(0, torch.remainder(count, tables.window))
-        row = rows[streams, :, k, j0 - 1 :].unsqueeze(2)
-        cand_start = start[streams, :, k, j0:N].unsqueeze(2)
-    cand = row[..., 1:-1]
-    at = count.view(B, 1, 1, 1)
-    early = torch.maximum(at - tables.window, min_start.view(B, 1, 1, 1))
-    ok = (cand < row[..., :-2]) & (cand <= row[..., 2:]) & (cand_start >= early) & (cand_start <= at - tables.min_age)
-    best, flat = torch.where(ok, cand, tables.big).view(B, -1).min(-1)
-    return best, cand_start.view(B, -1).gather(1, flat[:, None])[:, 0], torch.div(flat, n, rounding_mode="floor")

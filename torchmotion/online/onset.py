@@ -15,16 +15,21 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from torchmotion.functional import streaming_dtw
-from torchmotion.functional.streaming_dtw import (
-    BIG,
+from torchmotion.functional.staggered_dtw import (
+    NO_LIVE_COLUMN,
     StaggeredTables,
-    soft_streaming_dtw_onset,
-    spring_match,
-    spring_update,
+    _many,
+    staggered_advance,
     staggered_match,
     staggered_tables,
     staggered_update,
+    start_dtype,
+)
+from torchmotion.functional.streaming_dtw import (
+    BIG,
+    soft_streaming_dtw_onset,
+    spring_match,
+    spring_update,
     streaming_dtw_match,
     streaming_dtw_update,
 )
@@ -79,7 +84,8 @@ def init_rows(tables: ModelTables, config: OnlineConfig, batch: int) -> tuple[Te
     """Empty DP rows (``BIG``) for ``batch`` streams: ``(rows, row_start)``.
 
     Staggered rows have one column more than the references, never on a path (the right neighbour of the
-    last reference sample for the local-minimum test).
+    last reference sample for the local-minimum test; it records that no column is live yet), and their starts are
+    offsets from each row's restart (see :mod:`torchmotion.functional.staggered_dtw`).
     """
     M, N = tables.reference.shape[:2]
     dtype, device = tables.reference.dtype, tables.reference.device
@@ -90,10 +96,10 @@ def init_rows(tables: ModelTables, config: OnlineConfig, batch: int) -> tuple[Te
         shape = (batch, M, N)
         return torch.full(shape, BIG, dtype=dtype, device=device), torch.zeros(shape, dtype=torch.long, device=device)
     shape = (batch, M, config.window // config.every, N + 1)
-    # int32 starts (sample counts below 2**31, see PredictorState.row_start): a third less row traffic than int64
-    start = torch.zeros(shape, dtype=torch.int32, device=device)
-    start[..., -1] = -1  # no live column yet (see torchmotion.functional.streaming_dtw._live_width)
-    return torch.full(shape, BIG, dtype=dtype, device=device), start
+    rows = torch.full(shape, BIG, dtype=dtype, device=device)
+    rows[..., -1] = NO_LIVE_COLUMN
+    # offsets below X: uint8, an eighth of int64 starts' row traffic
+    return rows, torch.zeros(shape, dtype=start_dtype(config.window), device=device)
 
 
 def reset_rows(config: OnlineConfig, rows: Tensor, row_start: Tensor, which: Tensor,
@@ -106,46 +112,47 @@ def reset_rows(config: OnlineConfig, rows: Tensor, row_start: Tensor, which: Ten
     """
     if config.onset_rows == "window":
         return rows, row_start  # masked by min_start instead
-    if rows.numel() >= streaming_dtw._MANY_CELLS and not torch.jit.is_tracing():  # a copy and a few rows
+    if _many(rows.numel()):  # a copy and a few rows
         fill = rows.index_fill_ if owned else rows.index_fill
-        return fill(0, which.nonzero()[:, 0], BIG), row_start
+        which = which.nonzero()[:, 0]
+        rows = fill(0, which, BIG)
+        if config.onset_rows == "staggered":  # no live column (the large-batch update then reads few)
+            rows[..., -1:].index_fill_(0, which, NO_LIVE_COLUMN)
+        return rows, row_start
     return torch.where(which.view(-1, *([1] * (rows.dim() - 1))), BIG, rows), row_start
 
 
 def update_rows(
     tables: ModelTables, config: OnlineConfig, rows: Tensor, row_start: Tensor, sample: Tensor, index: Tensor,
-    update: Tensor | None, gamma: Tensor | None, streams: Tensor | None = None,
+    update: Tensor | None, gamma: Tensor | None,
 ) -> tuple[Tensor, Tensor]:
-    """Advance the rows of the streams in ``update`` (all when None) by their new sample (index in count units).
-
-    ``streams``: advance only these streams and return only their rows (``sample``, ``index`` and ``update`` are
-    theirs): ``update_rows(..., rows[streams], row_start[streams], ...)``, without gathering the columns that the
-    large-batch staggered update does not read.
-    """
-    fused = _staggered(tables, config)[0] if config.onset_rows == "staggered" else None
-    if streams is not None and fused is None:  # only the fused update reads a subset of streams in place
-        rows, row_start, streams = rows.index_select(0, streams), row_start.index_select(0, streams), None
+    """Advance the rows of the streams in ``update`` (all when None) by their new sample (index in count units)."""
     if config.onset_rows == "window":
         rows = streaming_dtw_update(rows, sample, tables.reference, torch.remainder(index, config.window),
                                     tables.reference_mask, gamma if config.onset == "soft_dtw" else None, update)
         return rows, row_start
     if config.onset_rows == "staggered":
+        fused = _staggered(tables, config)[0]
         if fused is not None:
-            return staggered_update(rows, row_start, sample, index, fused, update, streams)
+            return staggered_update(rows, row_start, sample, index, fused, update)
         # row k restarts before each sample index i with i % X == k * every
-        rows, row_start = rows[..., :-1], row_start[..., :-1]
+        rows, offset = rows[..., :-1], row_start[..., :-1]
         K = rows.shape[-2]
         phase = torch.remainder(index, config.window)
         restart = torch.remainder(phase, config.every) == 0
         if update is not None:
             restart = restart & update
-        k = torch.div(phase, config.every, rounding_mode="floor")
-        hit = (torch.arange(K, device=rows.device) == k[:, None]) & restart[:, None]  # (B, K)
+        k = torch.arange(K, device=rows.device)
+        hit = (k == torch.div(phase, config.every, rounding_mode="floor")[:, None]) & restart[:, None]  # (B, K)
         rows = torch.where(hit[:, None, :, None], BIG, rows)
-        rows, row_start = spring_update(rows, row_start, sample, tables.reference, index, tables.reference_mask,
-                                        update)
+        # absolute starts: offsets from each row's last restart (index - ((index - k every) mod X))
+        restarted = index[:, None] - torch.remainder(phase[:, None] - k * config.every, config.window)  # (B, K)
+        restarted = restarted[:, None, :, None]
+        rows, start = spring_update(rows, offset.long() + restarted, sample, tables.reference, index,
+                                    tables.reference_mask, update)
+        offset = start - restarted  # (skipped streams: their offsets back)
         trailing = torch.full_like(rows[..., :1], BIG)  # the fused rows' layout (one never-on-a-path column)
-        return torch.cat([rows, trailing], -1), torch.cat([row_start, row_start[..., :1]], -1)
+        return torch.cat([rows, trailing], -1), torch.cat([offset, offset[..., :1]], -1).to(row_start.dtype)
     return spring_update(rows, row_start, sample, tables.reference, index, tables.reference_mask, update)
 
 
@@ -167,13 +174,20 @@ def advance_idle_rows(
     Shape:
         rows, row_start: as :func:`init_rows`; sample: (B, D); index, idle: (B,); few: (S,) long.
     """
+    fused = _staggered(tables, config)[0] if config.onset_rows == "staggered" else None
+    if fused is not None and _many(rows.numel()):  # new rows in one copy, only the idle streams' live columns read
+        if few is None:
+            few = None if bool(idle.all()) else idle.nonzero()[:, 0]
+        if few is not None:
+            sample, index = sample.index_select(0, few), index.index_select(0, few)
+        return (*staggered_advance(rows, row_start, sample, index, fused, few), True)
     if few is None:
         rows, row_start = update_rows(tables, config, rows, row_start, sample, index,
                                       None if bool(idle.all()) else idle, gamma)
         return rows, row_start, False
     # only the idle streams' rows (identical results, work in proportion)
-    r_few, s_few = update_rows(tables, config, rows, row_start, sample.index_select(0, few),
-                               index.index_select(0, few), None, gamma, few)
+    r_few, s_few = update_rows(tables, config, rows.index_select(0, few), row_start.index_select(0, few),
+                               sample.index_select(0, few), index.index_select(0, few), None, gamma)
     return rows.index_copy(0, few, r_few), row_start.index_copy(0, few, s_few), True
 
 
@@ -212,7 +226,7 @@ def detect_onset(
     elif config.onset_rows == "staggered":
         fused, r3_tensor = _staggered(tables, config)
         if fused is not None:
-            if rows.numel() >= streaming_dtw._MANY_CELLS and not torch.jit.is_tracing():
+            if _many(rows.numel()):
                 few = check.nonzero()[:, 0]
                 if few.numel() < check.numel():  # many streams, not all of them due: evaluate only those
                     return _detect_few(rows, row_start, count, min_start, few, fused, r3_tensor)
@@ -223,7 +237,11 @@ def detect_onset(
         # the row restarted at sample index count - X holds exactly the paths starting in the window
         k = torch.div(torch.remainder(count, config.window), config.every, rounding_mode="floor")
         pick = k.view(-1, 1, 1, 1).expand(rows.shape[0], rows.shape[1], 1, rows.shape[-1])
-        row, start = rows.gather(2, pick)[:, :, 0], row_start.gather(2, pick)[:, :, 0]
+        # that row's starts are offsets from its restart, count - X (every dividing count, as the rule runs)
+        q = torch.remainder(count, config.every)
+        restarted = count - torch.where(q == 0, config.window, q)
+        row = rows.gather(2, pick)[:, :, 0]
+        start = row_start.gather(2, pick)[:, :, 0].long() + restarted[:, None, None]
         match = spring_match(row, start, count - 1, config.window, config.r1, config.r2, r3, min_start)
     else:
         match = spring_match(rows, row_start, count - 1, config.window, config.r1, config.r2, r3, min_start)

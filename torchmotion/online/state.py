@@ -18,10 +18,12 @@ class PredictorState(NamedTuple):
         count: valid samples seen (B,) long; index of the ring buffers.
         buffer: the last ``C`` valid samples, slot ``count % C`` (B, C, D).
         buffer_clock: input index of each buffered sample (B, C) long.
-        rows: onset DP rows, (B, M, X, N) (window), (B, M, N) (SPRING) or (B, M, X / every, N + 1) (staggered).
-        row_start: the start (count units) of each cell's best path, (B, M, N) long (SPRING) or
-            (B, M, X / every, N + 1) int32 (staggered: a third less memory traffic per step than int64; exact while
-            ``count < 2**31`` valid samples, 248 days at 100 Hz); (B, 0) for window rows.
+        rows: onset DP rows, (B, M, X, N) (window), (B, M, N) (SPRING) or (B, M, X / every, N + 1) (staggered: the
+            last column holds no path; its value records how many columns of the row may hold a live path, see
+            ``torchmotion.functional.staggered_dtw``).
+        row_start: the start of each cell's best path, (B, M, N) long in count units (SPRING) or
+            (B, M, X / every, N + 1) uint8 (staggered: the offset ``[0, X)`` from the row's last restart, an eighth of
+            int64 starts' memory traffic; int16 from ``X > 256``); (B, 0) for window rows.
         min_start: earliest admissible onset (count units): the end of the last motion (B,) long.
         active: inside a motion (B,) bool.
         onset: onset in count units (fractional for soft-DTW) (B,).

@@ -1,0 +1,224 @@
+"""Staggered SPRING rows (fused update, offsets, live columns) against K generic SPRING rows restarted in turn."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torchmotion.functional.staggered_dtw as module
+from torchmotion.functional import streaming_dtw
+from torchmotion.functional.staggered_dtw import (
+    NO_LIVE_COLUMN,
+    staggered_advance,
+    staggered_match,
+    staggered_tables,
+    staggered_update,
+    start_dtype,
+)
+from torchmotion.functional.streaming_dtw import BIG, spring_match, spring_update
+
+_ROW_WIDTHS = module._row_widths  # (the tests spy on the module's)
+
+
+def _generic_staggered(rows, start, sample, reference, mask, index, X, every, valid):
+    """K SPRING rows restarted in turn with the generic spring_update (absolute starts): the reference."""
+    K = rows.shape[-2]
+    hit = torch.arange(K) * every == torch.remainder(index, X)[:, None]
+    if valid is not None:  # a skipped sample restarts nothing
+        hit = hit & valid[:, None]
+    rows = torch.where(hit[:, None, :, None], BIG, rows)
+    return spring_update(rows, start, sample, reference, index, mask, valid)
+
+
+def _restarts(index, X, every, K):
+    """The last restart index of each row after the sample ``index``: (B,) -> (B, 1, K, 1)."""
+    k = torch.arange(K)
+    return (index[:, None] - torch.remainder(index[:, None] - k * every, X))[:, None, :, None]
+
+
+def _check_invariants(rows, start, g_rows, g_start, restart, lengths, r3, dead):
+    """(E) exact below r3 (value and absolute start), (F) S >= min(G, dead), (W) the recorded live widths."""
+    N = g_rows.shape[-1]
+    for m, n in enumerate(lengths):  # the real reference samples (padding holds no path)
+        s, g = rows[:, m, :, :n], g_rows[:, m, :, :n]
+        live = g < r3
+        assert torch.equal(s[live], g[live])
+        assert torch.equal((start[:, m, :, :n].long() + restart[:, 0])[live], g_start[:, m, :, :n][live])
+        assert torch.all(s >= torch.minimum(g, torch.tensor(dead, dtype=g.dtype)))
+    trailing = rows[..., N]
+    assert torch.all(trailing >= BIG)
+    if dead == float("inf"):  # every column updated: exact everywhere, no live width recorded
+        return
+    width = _ROW_WIDTHS(trailing, N + 1)
+    col = torch.arange(N + 1)
+    assert torch.all(rows[(col >= width[..., None] - 1) & (width[..., None] <= N)] >= dead)
+
+
+def _problem(dtype):
+    g = torch.Generator().manual_seed(11)
+    M, N, D, X, every, B = 3, 40, 2, 12, 4, 7
+    lengths = [40, 31, 22]
+    reference = torch.cumsum(torch.randn(M, N, D, generator=g, dtype=torch.float64), 1).to(dtype)
+    reference[2] = reference[2].round()  # integer costs: exact ties between paths
+    reference[0, 5:12] = reference[0, 5]  # a plateau: equal diagonal and vertical arrivals
+    reference[1, 4:9] = reference[1, 4]  # plateaus: equal neighbours at the first admissible end and later
+    reference[1, 20:25] = reference[1, 20]
+    mask = torch.arange(N) < torch.tensor(lengths)[:, None]
+    reference = torch.where(mask[..., None], reference, torch.zeros_like(reference))
+    # streams that rest on a reference sample (exact ties), replay a reference, and wander
+    T = 70
+    walk = torch.cumsum(0.5 * torch.randn(B, T, D, generator=g, dtype=torch.float64), 1).to(dtype)
+    walk[0, :15] = reference[0, 0]
+    walk[0, 15:55] = reference[0]
+    walk[1, 10:41] = reference[1, :31] + 0.1
+    walk[2] = walk[2].round()
+    walk[3, 5:40] = reference[2, :35] + torch.randint(-1, 2, (35, D), generator=g).to(dtype)
+    for b, last in ((5, 4), (6, 20)):  # replay reference 1 (two samples a step) onto a plateau and hold it
+        walk[b, :20] = reference[1, 0]
+        walk[b, 20 : 20 + last // 2 + 1] = reference[1, : last + 1 : 2]
+        walk[b, 20 + last // 2 + 1 :] = reference[1, last]
+    return reference, mask, lengths, walk, X, every
+
+
+@pytest.mark.parametrize("start_type", [torch.long, torch.uint8])  # uint8: the predictor's staggered state
+@pytest.mark.parametrize("many_cells", [False, True])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells, start_type, monkeypatch):
+    widths = []
+    if many_cells:  # the large-batch path (rows grouped by live columns, copied once)
+        monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
+        row_widths = module._row_widths
+        monkeypatch.setattr(module, "_row_widths", lambda *a: widths.append(row_widths(*a)) or widths[-1])
+    reference, mask, lengths, walk, X, every = _problem(dtype)
+    (B, T, _), (M, N, _) = walk.shape, reference.shape
+    r1, r2, r3 = 2 * X / 3, 0.4 * X, 1e3
+    # large batches skip the columns where every path costs at least dead = 1.1 r3: cells below r3 are exact
+    fused = staggered_tables(reference, mask, X, every, r1, r2, r3 if many_cells else None)
+    dead = 1.1 * r3 if many_cells else float("inf")
+    K = X // every
+    rows, start = torch.full((B, M, K, N + 1), BIG, dtype=dtype), torch.zeros(B, M, K, N + 1, dtype=start_type)
+    rows[..., -1] = NO_LIVE_COLUMN
+    g_rows, g_start = rows[..., :N].clone(), start[..., :N].long()
+    min_start = torch.tensor([0, 0, 20, 35, 0, 0, 0])
+    found = 0
+    count = torch.zeros(B, dtype=torch.long)  # samples consumed: a skipped sample does not advance the index
+    for t in range(T):
+        index = count
+        valid = None if t % 4 else torch.tensor([True, False, True, True, t % 8 == 0, True, True])
+        before = rows.clone(), start.clone()
+        some = torch.tensor([4, 0, 2])  # only these streams, in any order: the others copied, these advanced alike
+        got = staggered_advance(rows, start, walk[some, t], index[some], fused, some)
+        alone = staggered_update(rows[some], start[some], walk[some, t], index[some], fused)
+        rest = torch.ones(B, dtype=torch.bool).index_fill_(0, some, False)
+        assert torch.equal(got[0][rest], rows[rest]) and torch.equal(got[1][rest], start[rest])
+        exact = alone[0][..., :N] < r3
+        assert torch.equal(got[0][some][..., :N][exact], alone[0][..., :N][exact])
+        assert torch.equal(got[1][some][..., :N][exact], alone[1][..., :N][exact])
+        assert torch.all(got[0][some][..., :N][~exact] >= r3)
+        old = rows, start
+        rows, start = staggered_update(rows, start, walk[:, t], index, fused, valid)
+        assert torch.equal(old[0], before[0]) and torch.equal(old[1], before[1])  # inputs not modified
+        assert start.dtype == start_type
+        if valid is not None:  # skipped streams: untouched
+            assert torch.equal(rows[~valid], before[0][~valid]) and torch.equal(start[~valid], before[1][~valid])
+        g_rows, g_start = _generic_staggered(g_rows, g_start, walk[:, t], reference, mask, index, X, every, valid)
+        count = index + 1 if valid is None else index + valid.long()  # the next sample's index
+        _check_invariants(rows, start, g_rows, g_start, _restarts(count - 1, X, every, K), lengths, r3, dead)
+        assert torch.all(start[..., :N] < X)
+        k = torch.div(torch.remainder(count, X), every, rounding_mode="floor")
+        pick = k.view(-1, 1, 1, 1).expand(B, M, 1, N)
+        ref = spring_match(g_rows.gather(2, pick)[:, :, 0], g_start.gather(2, pick)[:, :, 0], count - 1, X, r1, r2,
+                           r3, min_start)
+        cost, best_model = torch.where(ref.found, ref.cost, BIG).min(-1)
+        best, st, model = staggered_match(rows, start, count, min_start, fused)
+        for got_m, full in zip(staggered_match(rows, start, count, min_start, fused, some), (best, st, model)):
+            assert torch.equal(got_m, full[some])  # a subset of the streams, in any order: their results alone
+        hit = cost < r3
+        assert torch.equal(best < r3, hit)
+        assert torch.equal(best[hit], cost[hit])
+        assert torch.equal(model[hit], best_model[hit])
+        assert torch.equal(st[hit], ref.start.gather(-1, best_model[:, None])[:, 0][hit])
+        found += int(hit.sum())
+    assert found > 10
+    if many_cells:  # the skipped columns were exercised
+        every_width = torch.cat([w.flatten() for w in widths])
+        assert every_width.min() < N - 5 and every_width.max() <= N + 1
+
+
+@pytest.mark.parametrize("lookahead", [0, module.LOOKAHEAD])
+def test_staggered_live_columns_follow_a_replayed_reference(lookahead, monkeypatch):
+    """Streams that replay a steep reference: the cheap paths form a narrow band that moves one column a sample,
+    so the live columns grow at their frontier every sample; with no lookahead every growth recomputes the row."""
+    monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
+    monkeypatch.setattr(module, "LOOKAHEAD", lookahead)
+    widths, recomputed = [], []
+    row_widths, recompute = module._row_widths, module._recompute
+    monkeypatch.setattr(module, "_row_widths", lambda *a: widths.append(row_widths(*a)) or widths[-1])
+    monkeypatch.setattr(module, "_recompute", lambda *a: recomputed.append(a[5].numel()) or recompute(*a))
+    g = torch.Generator().manual_seed(2)
+    N, D, X, every, T = 60, 2, 12, 4, 90
+    s = torch.arange(N, dtype=torch.float64)
+    reference = torch.stack([torch.stack([8 * s, 3 * s], -1), torch.stack([-6 * s, 5 * s], -1)])  # (2, N, D)
+    reference[1, :10] = reference[1, 0]  # a plateau: a path that starts there runs along it in one sample
+    mask = torch.ones(2, N, dtype=torch.bool)
+    steps = [1.0, 0.5, 1.5, 1.0]
+    # each stream plays the first 24 reference samples over and over
+    walk = torch.stack([reference[b % 2, (torch.arange(T) * v).long() % 24] for b, v in enumerate(steps)])
+    walk = walk + 0.5 * torch.randn(walk.shape, generator=g, dtype=torch.float64)
+    walk[3, 40:60] = 1e3  # far from both references (no live column), then on the plateau: the live columns jump
+    walk[3, 60:] = reference[1, 0]
+    B = len(steps)
+    r1, r2, r3 = 2 * X / 3, 0.4 * X, 5e2
+    fused = staggered_tables(reference, mask, X, every, r1, r2, r3)
+    K = X // every
+    rows, start = torch.full((B, 2, K, N + 1), BIG, dtype=torch.float64), torch.zeros(B, 2, K, N + 1, dtype=torch.uint8)
+    rows[..., -1] = NO_LIVE_COLUMN
+    g_rows, g_start = rows[..., :N].clone(), start[..., :N].long()
+    never = torch.zeros(B, dtype=torch.long)
+    found = 0
+    for t in range(T):
+        index = torch.full((B,), t)
+        rows, start = staggered_update(rows, start, walk[:, t], index, fused)
+        g_rows, g_start = _generic_staggered(g_rows, g_start, walk[:, t], reference, mask, index, X, every, None)
+        _check_invariants(rows, start, g_rows, g_start, _restarts(index, X, every, K), [N, N], r3, 1.1 * r3)
+        count = index + 1
+        k = torch.div(torch.remainder(count, X), every, rounding_mode="floor")
+        pick = k.view(-1, 1, 1, 1).expand(B, 2, 1, N)
+        ref = spring_match(g_rows.gather(2, pick)[:, :, 0], g_start.gather(2, pick)[:, :, 0], count - 1, X, r1, r2,
+                           r3, never)
+        cost, best_model = torch.where(ref.found, ref.cost, BIG).min(-1)
+        best, st, model = staggered_match(rows, start, count, never, fused)
+        hit = cost < r3
+        assert torch.equal(best < r3, hit) and torch.equal(best[hit], cost[hit])
+        assert torch.equal(st[hit], ref.start.gather(-1, best_model[:, None])[:, 0][hit])
+        found += int(hit.sum())
+    assert found > 10
+    every_width = torch.stack(widths)
+    assert every_width.max() < N // 2 and len(set(every_width.flatten().tolist())) > 10  # a band, not the row
+    assert len(recomputed) > (T // 2 if lookahead == 0 else 0)  # bands that outgrew their window: recomputed
+    assert int(every_width[59].view(B, 2, K)[3].max()) == 1 and int(every_width[61].view(B, 2, K)[3, 1].max()) > 9
+
+
+def test_groups_cover_the_rows_at_their_windows():
+    g = torch.Generator().manual_seed(0)
+    for n, overhead in ((1, 0), (50, 0), (400, 30), (400, 10**9)):
+        windows = torch.sort(torch.randint(1, 200, (n,), generator=g)).values
+        groups = module._split(windows, overhead)
+        covered = torch.zeros(n, dtype=torch.long)
+        for begin, end, width in groups:
+            assert begin < end and width == int(windows[end - 1])  # every row at least its window, the widest
+            covered[begin:end] += 1
+        assert torch.all(covered == 1)
+        cells = sum((end - begin) * width for begin, end, width in groups)
+        assert cells <= n * int(windows[-1]) and (overhead < 10**9 or len(groups) == 1)
+        if overhead == 0 and n > 1:
+            assert len(groups) > 1 and cells < n * int(windows[-1])
+
+
+def test_offsets_fit_their_dtype():
+    assert start_dtype(30) == torch.uint8 and start_dtype(256) == torch.uint8 and start_dtype(257) == torch.int16
+    reference = torch.zeros(2, 5, 1)
+    fused = staggered_tables(reference, None, 12, 4, 8.0, 1.0, 10.0)
+    offset = fused.first_offset.view(12, 3).long()
+    p, k = torch.arange(12)[:, None], torch.arange(3)
+    assert torch.equal(offset, (p - 4 * k) % 12) and torch.all(offset[fused.restart_rows] == 0)

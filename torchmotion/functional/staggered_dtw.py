@@ -1,0 +1,394 @@
+"""Staggered SPRING rows: the windowed DTW's last row in ``X / every`` rows per model, fused for the predictor.
+
+When the onset rule is applied every ``every`` samples and ``every`` divides ``X``, ``K = X / every`` SPRING rows
+(:func:`~torchmotion.functional.streaming_dtw.spring_update`) restarted in turn -- row ``k`` emptied before each
+sample index ``i`` with ``i % X = k every`` -- are exact: at an evaluation after ``c`` samples the row restarted at
+``c - X`` holds exactly the paths that start in the window (see ``torchmotion.online.onset``).
+
+Layout (``N + 1`` columns: a trailing one that never holds a path, the last real column's right neighbour):
+
+* ``rows`` (B, M, K, N + 1): ``D(t, j)``; the trailing column holds ``BIG`` or, written by the large-batch update,
+  ``(w + 2) BIG`` with ``w`` the row's *live width* (below).
+* ``start`` (B, M, K, N + 1), any integer dtype: the start of each cell's best path as an **offset** from the row's
+  last restart index. Every path of row ``k`` starts at or after that restart, and the row restarts every ``X``
+  samples, so offsets lie in ``[0, X)`` (``uint8`` for ``X <= 256``) and never change once written: a path that
+  starts at sample ``t`` has offset ``(t - k every) mod X``. The row read after ``c`` samples restarted at
+  ``c - X``: its absolute starts are ``c - X + offset``.
+
+Large batches (from ``streaming_dtw._MANY_CELLS`` cells) skip the columns where no path can cost less than
+``dead = 1.1 r3``. Writing ``G`` for the generic rows (every column updated) and ``S`` for the stored ones, the
+update keeps, for every cell,
+
+    (E)  G < r3  =>  S = G, and the same start;       (F)  S >= min(G, dead);
+    (W)  every column >= w - 1 of a row with live width w holds S >= dead.
+
+The onset rule decides alike on ``S`` and ``G``: it only takes cells below ``r3`` (exact by (E)) and compares them
+with their neighbours, which are exact or, by (E) and (F), at least ``r3`` in both. The update reads each row on
+its first ``w + LOOKAHEAD`` columns only (its *window*; the whole row if that is longer). On the window it runs the
+generic recurrence: a cell below ``r3`` is reached from predecessors below ``r3`` (costs only grow along a path),
+exact by (E), while an arrival from a non-exact predecessor costs at least ``dead`` by (F) -- ``0.1 r3`` above any
+cell it could change, far more than the rounding of the ``c_j + (A_k - c_k)`` form -- so (E) and (F) hold on the
+window. Beyond the window the cells keep their stored values, ``>= dead`` by (W), so (F) holds; and when the window's
+last new cell costs at least ``dead`` the cells beyond it are reached only horizontally from it or from stored
+cells ``>= dead`` (by (W)), so by (E) their generic costs are at least ``r3``, and (E) holds. Rows whose last window
+cell is below ``dead`` are recomputed on every column. The new live width is ``2 +`` the last column below
+``dead`` (``1``: none), which is (W).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from torchmotion.functional import streaming_dtw
+from torchmotion.functional.streaming_dtw import BIG
+
+__all__ = ["StaggeredTables", "staggered_tables", "staggered_update", "staggered_advance", "staggered_match",
+           "start_dtype", "LOOKAHEAD", "NO_LIVE_COLUMN"]
+
+#: columns read beyond a row's live width (the live band's front moves about a column a sample; rows whose band
+#: moved further are recomputed on every column)
+LOOKAHEAD = 4
+
+
+#: the trailing-column value of a row without a live column (live width 1): empty rows, forgotten rows
+NO_LIVE_COLUMN = 3 * BIG
+
+
+class StaggeredTables(NamedTuple):
+    """Per-database constants of :func:`staggered_update` / :func:`staggered_match` (built once per database).
+
+    Attributes:
+        reference: the references laid out for one broadcast subtraction, ``(D, 1, M, 1, N + 1)`` (``N + 1``: a
+            trailing column that never holds a path, so the last real column has a right neighbour).
+        pad_cost: ``0`` on real reference samples, ``BIG`` on padding and the trailing column ``(M, 1, N + 1)``.
+        restart: ``restart[p, 0, k, 0]``: row ``k`` restarts before the sample with index ``i``, ``i % X = p``
+            ``(X, 1, K, 1)`` bool.
+        restart_rows: the same as ``(X, K)``.
+        first_offset: ``first_offset[p, 0, k, 0]``: the start offset, in row ``k``, of a path that starts at a
+            sample with index ``i % X = p``: ``(p - k every) mod X`` ``(X, 1, K, 1)`` uint8 (int16 from ``X > 256``).
+        pick: the row read by the rule after ``c`` samples, ``c % X = p``: ``pick[p] = p // every`` ``(X, 1, 1, 1)``.
+        pick_age: that row restarted at ``c - pick_age[p]`` (``X`` when ``every`` divides ``c``) ``(X,)`` long.
+        first_column: True on column 0 ``(N + 1,)``. big: ``BIG`` as a 0-dim tensor of the rows' dtype (a Python
+            scalar costs a conversion in every op).
+        window: ``X``. first_end: first admissible end column ``j2`` (0-based, ``j2 > r2``).
+        min_age: least admissible ``i2 - i1 + 1`` (``i2 - i1 > r1``).
+        dead: ``1.1 r3`` (None: no ``r3`` given): for large batches the update skips the columns where no path
+            can cost less (see the module docstring).
+    """
+
+    reference: Tensor
+    pad_cost: Tensor
+    restart: Tensor
+    restart_rows: Tensor
+    first_offset: Tensor
+    pick: Tensor
+    pick_age: Tensor
+    first_column: Tensor
+    big: Tensor
+    window: int
+    first_end: int
+    min_age: int
+    dead: float | None
+
+
+def start_dtype(window: int) -> torch.dtype:
+    """The smallest integer dtype that holds every start offset ``[0, X)`` of a window of ``X`` samples."""
+    return torch.uint8 if window <= 256 else torch.int16 if window <= 2**15 else torch.int32
+
+
+def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: int, every: int, r1: float,
+                     r2: float, r3: float | None = None) -> StaggeredTables:
+    """The constants of the staggered rows for one database (see :class:`StaggeredTables`).
+
+    The integer bounds reproduce the comparisons of :func:`~torchmotion.functional.streaming_dtw.spring_match`
+    exactly: ``j > r2`` and ``i2 - i1 > r1`` compare integers with a float in torch's default dtype.
+
+    Shape:
+        reference: (M, N, D); reference_mask: (M, N).
+    """
+    M, N, D = reference.shape
+    K = window // every
+    device = reference.device
+    ref = torch.cat([reference, reference.new_zeros(M, 1, D)], 1).permute(2, 0, 1).reshape(D, 1, M, 1, N + 1)
+    real = torch.ones(M, N, dtype=torch.bool, device=device) if reference_mask is None else reference_mask
+    real = torch.cat([real, real.new_zeros(M, 1)], 1)
+    pad_cost = torch.where(real, 0.0, BIG).to(reference.dtype).view(M, 1, N + 1)
+    p = torch.arange(window, device=device)
+    k = torch.arange(K, device=device)
+    restart = ((p[:, None] % every == 0) & (p[:, None] // every == k)).view(window, 1, K, 1)
+    first_offset = torch.remainder(p[:, None] - k * every, window).to(start_dtype(window)).view(window, 1, K, 1)
+    pick = (p // every).view(window, 1, 1, 1)
+    pick_age = torch.where(p % every == 0, window, p % every)
+    as_float = torch.get_default_dtype()
+    first_end = math.floor(float(torch.tensor(r2, dtype=as_float))) + 1
+    min_age = math.floor(float(torch.tensor(r1, dtype=as_float))) + 2
+    first_column = torch.arange(N + 1, device=device) == 0
+    big = torch.tensor(BIG, dtype=reference.dtype, device=device)
+    return StaggeredTables(ref.contiguous(), pad_cost, restart, restart.view(window, K), first_offset, pick,
+                           pick_age, first_column, big, int(window), int(first_end), int(min_age),
+                           None if r3 is None else 1.1 * float(r3))
+
+
+def _many(cells: int) -> bool:
+    """Whether an update of ``cells`` cells takes the large-batch path (never in a trace: data-dependent sizes)."""
+    return cells >= streaming_dtw._MANY_CELLS and not torch.jit.is_tracing()
+
+
+def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
+                     valid: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """:func:`~torchmotion.functional.streaming_dtw.spring_update` of ``K = X / every`` rows per model, row ``k``
+    restarted before each sample index ``i`` with ``i % X = k every``; bit for bit the same rows (on real
+    reference samples; starts as offsets, see the module docstring) in fewer ops.
+
+    The restart, the padding mask and the local-cost layout come from ``tables``; the recurrence is the one of
+    ``spring_update`` (same operations in the same order, so the same rounding). For large batches (from
+    ``streaming_dtw._MANY_CELLS`` cells) with ``tables.dead`` set, :func:`staggered_advance` runs instead: every
+    cell below ``r3`` is still bit for bit the same (value and start), so the onset rule decides alike.
+
+    Args:
+        rows, start: the rows ``D(t-1, .)`` and the start offset of each cell's best path (``BIG`` / any when
+            empty).
+        sample: the new sample. index: its index, the number of samples the stream has consumed (a skipped sample
+            does not advance it: offsets count from each row's restart by index).
+        tables: :func:`staggered_tables` of the database.
+        valid: False where the sample is skipped (rows returned unchanged).
+
+    Returns:
+        ``(rows, start)`` after the sample.
+
+    Shape:
+        rows, start: (B, M, K, N + 1) (start of any integer dtype, kept); sample: (B, D); index, valid: (B,).
+    """
+    B, D = sample.shape
+    if _many(rows.numel()):
+        streams = None if valid is None else valid.nonzero()[:, 0]
+        if streams is not None:
+            sample, index = sample.index_select(0, streams), index.index_select(0, streams)
+        return staggered_advance(rows, start, sample, index, tables, streams)
+    # few cells: fewest ops (and no data-dependent sizes, which a trace would freeze)
+    big = tables.big
+    phase = torch.remainder(index, tables.window)
+    diff = tables.reference - sample.t().view(D, B, 1, 1, 1)
+    d = (diff * diff).sum(0) + tables.pad_cost  # (B, M, 1, N + 1)
+    c = d.cumsum(-1)
+    restarted = torch.where(tables.restart.index_select(0, phase), big, rows)
+    # diagonal predecessors: the row shifted right (its trailing column, never on a path, wraps to column 0)
+    diag = restarted.roll(1, -1).add_(d, alpha=2)
+    vert = restarted + d
+    take_diag = diag <= vert
+    first = tables.first_column
+    # a new path starts at (t, 1) and wins there (rows >= 0): cost d(t, 1), start offset of this sample
+    arrive = torch.where(first, d, torch.where(take_diag, diag, vert))
+    arrive_start = torch.where(first, tables.first_offset.index_select(0, phase),
+                               torch.where(take_diag, start.roll(1, -1), start))
+    best, arg = torch.cummin(arrive.sub_(c), dim=-1)
+    new_row = torch.minimum(best.add_(c), big)
+    new_start = arrive_start.gather(-1, arg)  # (the offsets' uint8 promotes to the starts' dtype)
+    if valid is not None:
+        keep = valid.view(B, 1, 1, 1)
+        new_row, new_start = torch.where(keep, new_row, rows), torch.where(keep, new_start, start)
+    return new_row, new_start
+
+
+def _encode_width(width: Tensor, dtype: torch.dtype) -> Tensor:
+    """The trailing-column value that records a live width (``>= 3 BIG``: never below a real cell)."""
+    return (width + 2).to(dtype) * BIG
+
+
+def _row_widths(trailing: Tensor, n_columns: int) -> Tensor:
+    """Live width of each row from its trailing column (``N + 1`` where none is recorded, e.g. ``BIG``)."""
+    width = torch.round(trailing / BIG).long() - 2
+    return torch.where(width >= 1, width, n_columns).clamp_(max=n_columns)
+
+
+def _split(sorted_windows: Tensor, overhead: int) -> list[tuple[int, int, int]]:
+    """Groups ``(begin, end, window)`` of the sorted windows: each group is computed at its largest window.
+
+    The top group is peeled off where that saves the most cells, while the saving exceeds ``overhead`` cells (the
+    cost of one more group's ops): a few groups, most cells of the narrow rows skipped.
+    """
+    end = sorted_windows.shape[0]
+    top = int(sorted_windows[-1])
+    ranks = torch.arange(1, end + 1, device=sorted_windows.device)
+    groups = []
+    while True:
+        # rows [0, i] at window w[i] instead of `top`: saving (i + 1) (top - w[i])
+        best, at = (top - sorted_windows[:end]).mul_(ranks[:end]).max(0)
+        if int(best) <= overhead:
+            groups.append((0, end, top))
+            return groups
+        at = int(at)
+        groups.append((at + 1, end, top))
+        end, top = at + 1, int(sorted_windows[at])
+
+
+def _advance_rows(x: Tensor, s: Tensor, d: Tensor, c: Tensor, first: Tensor, big: Tensor) -> tuple[Tensor, Tensor]:
+    """The recurrence of ``spring_update`` on flat rows (same operations in the same order: the same rounding).
+
+    Shape:
+        x, s, d, c: (R, W) (``x`` is consumed); first: (R,) the start offset of a path starting here -> (R, W).
+    """
+    W = x.shape[-1]
+    # the diagonal predecessor of column 1 is -d(t, 1): a new path starts there (see spring_update)
+    diag = torch.cat([d[:, :1].neg(), x[:, : W - 1]], -1).add_(d, alpha=2)
+    vert = x.add_(d)
+    take_diag = diag <= vert
+    diag_start = torch.cat([first.to(s.dtype)[:, None], s[:, : W - 1]], -1)
+    arrive_start = torch.where(take_diag, diag_start, s, out=diag_start)
+    best, arg = torch.cummin(torch.minimum(diag, vert, out=diag).sub_(c), dim=-1)
+    return torch.minimum(best.add_(c), big, out=best), arrive_start.gather(-1, arg)
+
+
+#: one more group of rows costs about as much as this many cells (its ~30 ops against ~10 ns a cell)
+_GROUP_CELLS = 12000
+
+
+def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
+                      streams: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """The staggered update of many streams by live columns: new full-size rows, ``streams`` advanced.
+
+    Each row is read on its window only (its live width plus :data:`LOOKAHEAD` columns; see the module docstring
+    for why every cell below ``r3`` is then bit for bit the generic one): the rows are grouped by window, each group
+    gathered, advanced and written into a copy of ``rows``. Without ``tables.dead`` every column is updated.
+
+    Args:
+        rows, start: as :func:`staggered_update`.
+        sample, index: the new sample and its index for each stream in ``streams``.
+        streams: the streams that advance (indices, each once; None: all); the other streams' rows are copied.
+
+    Returns:
+        ``(rows, start)``: new tensors (the inputs are not modified).
+
+    Shape:
+        rows, start: (B, M, K, N + 1); sample: (S, D); index: (S,) long; streams: (S,) long (S = B when None).
+    """
+    B, M, K, N1 = rows.shape
+    S, D = sample.shape
+    MK = M * K
+    big = tables.big
+    new_rows, new_start = rows.clone(), start.clone()
+    if S == 0:
+        return new_rows, new_start
+    flat, flat_start = rows.view(-1, N1), start.view(-1, N1)
+    out, out_start = new_rows.view(-1, N1), new_start.view(-1, N1)
+    # the rows of the advancing streams, in (stream, model, row) order: position p = (s M + m) K + k
+    if streams is None:
+        ids = torch.arange(B * MK, device=rows.device)
+    else:
+        ids = (streams[:, None] * MK + torch.arange(MK, device=rows.device)).view(-1)
+    phase = torch.remainder(index, tables.window)
+    restart = tables.restart_rows.index_select(0, phase)[:, None].expand(S, M, K).reshape(-1)  # (S M K,)
+    first = tables.first_offset.view(tables.window, 1, K).index_select(0, phase).expand(S, M, K).reshape(-1)
+    if tables.dead is None:
+        windows = torch.full((S * MK,), N1, dtype=torch.long, device=rows.device)
+    else:
+        windows = (_row_widths(flat[:, -1].index_select(0, ids), N1) + LOOKAHEAD).clamp_(max=N1)
+    sorted_windows, order = torch.sort(windows)
+    groups = _split(sorted_windows, _GROUP_CELLS)
+    n_columns = groups[0][2]
+    # local costs and their running sums for every (stream, model) up to the widest window
+    diff = tables.reference[..., :n_columns] - sample.t().view(D, S, 1, 1, 1)
+    d = ((diff * diff).sum(0) + tables.pad_cost[..., :n_columns]).view(S * M, n_columns)
+    c = d.cumsum(-1)
+    any_restart = bool(restart.any())
+    again, stuck = [], []
+    for begin, end, width in groups:
+        pos = order[begin:end]
+        rid = ids.index_select(0, pos)
+        pair = torch.div(pos, K, rounding_mode="floor")
+        x = flat[:, :width].index_select(0, rid)
+        if any_restart:
+            x = torch.where(restart.index_select(0, pos)[:, None], big, x)
+        new, new_s = _advance_rows(x, flat_start[:, :width].index_select(0, rid), d[:, :width].index_select(0, pair),
+                                   c[:, :width].index_select(0, pair), first.index_select(0, pos), big)
+        out[:, :width].index_copy_(0, rid, new)
+        out_start[:, :width].index_copy_(0, rid, new_s)
+        if tables.dead is not None:
+            live = new < tables.dead
+            last = torch.where(live, torch.arange(width, device=rows.device), -1).amax(-1)
+            out[:, -1].index_copy_(0, rid, _encode_width(last + 2, rows.dtype))
+            if width < N1:
+                again.append(pos)
+                stuck.append(live[:, -1])
+    if again:  # rows whose live band reached their window's last column: those on every column
+        pos = torch.cat(again).masked_select(torch.cat(stuck))
+        if pos.numel():
+            _recompute(flat, flat_start, out, out_start, ids, pos, sample, restart, first, tables, K, M)
+    return new_rows, new_start
+
+
+def _recompute(flat, flat_start, out, out_start, ids, pos, sample, restart, first, tables, K, M):
+    """The rows at positions ``pos`` advanced on every column (written into ``out``)."""
+    N1 = flat.shape[-1]
+    big = tables.big
+    rid = ids.index_select(0, pos)
+    pair = torch.div(pos, K, rounding_mode="floor")
+    stream, model = torch.div(pair, M, rounding_mode="floor"), torch.remainder(pair, M)
+    D = sample.shape[1]
+    ref = tables.reference.view(D, M, N1).index_select(1, model)  # (D, R, N + 1)
+    diff = ref - sample.index_select(0, stream).t()[:, :, None]
+    d = (diff * diff).sum(0) + tables.pad_cost.view(M, N1).index_select(0, model)
+    c = d.cumsum(-1)
+    x = torch.where(restart.index_select(0, pos)[:, None], big, flat.index_select(0, rid))
+    new, new_s = _advance_rows(x, flat_start.index_select(0, rid), d, c, first.index_select(0, pos), big)
+    last = torch.where(new < tables.dead, torch.arange(N1, device=flat.device), -1).amax(-1)
+    new[:, -1] = _encode_width(last + 2, flat.dtype)
+    out.index_copy_(0, rid, new)
+    out_start.index_copy_(0, rid, new_s)
+
+
+def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
+                    streams: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """The onset rule on the staggered row restarted ``X`` samples ago, the best match over all models at once.
+
+    The row read after ``count`` samples is the one restarted at sample index ``count - X`` (when ``every`` divides
+    ``count``, as the rule runs): it holds exactly the windowed DTW's last row and the start offset (from
+    ``count - X``) of each cell's best path. The candidates
+    are those of :func:`~torchmotion.functional.streaming_dtw.spring_match` (local minima, ``j2 > r2``,
+    ``i2 - i1 > r1``, the start in the window and not before ``min_start``) except the cost condition: the lowest
+    candidate over models and ends is returned, and it satisfies ``cost < r3`` exactly when some candidate does,
+    so the caller's ``cost < r3`` decides as ``spring_match`` would, with the same cost, start and model (ties:
+    the first model, then the first end).
+
+    Args:
+        streams: evaluate only these streams (indices; their results in this order), None: all.
+
+    Returns:
+        ``(cost, start, model)`` of the lowest candidate (``BIG`` cost where there is none); ``start`` in count
+        units.
+
+    Shape:
+        rows, start: (B, M, K, N + 1); count, min_start: (B,); streams: (S,) long -> (B,) or (S,) each,
+        start and model long.
+    """
+    M = rows.shape[1]
+    N = rows.shape[-1] - 1
+    j0 = tables.first_end
+    n = N - j0
+    if streams is None:
+        B = rows.shape[0]
+        phase = torch.remainder(count, tables.window)
+        pick = tables.pick.index_select(0, phase)
+        # columns j0 - 1 .. N of the picked row: each candidate end j0 .. N - 1 with both neighbours
+        row = rows[..., j0 - 1 :].gather(2, pick.expand(B, M, 1, n + 2))
+        cand_start = start[..., j0:N].gather(2, pick.expand(B, M, 1, n))
+    else:  # only the picked rows of those streams are read
+        B = streams.shape[0]
+        count, min_start = count.index_select(0, streams), min_start.index_select(0, streams)
+        phase = torch.remainder(count, tables.window)
+        k = tables.pick.view(-1).index_select(0, phase)
+        row = rows[streams, :, k, j0 - 1 :].unsqueeze(2)
+        cand_start = start[streams, :, k, j0:N].unsqueeze(2)
+    cand = row[..., 1:-1]
+    age = tables.pick_age.index_select(0, phase)
+    restarted = count - age  # the picked row's restart: start = restarted + offset
+    # offsets: in the window (>= 0 always), not before min_start, at least min_age samples old
+    ok = ((cand < row[..., :-2]) & (cand <= row[..., 2:]) & (cand_start <= (age - tables.min_age).view(B, 1, 1, 1))
+          & (cand_start >= (min_start - restarted).view(B, 1, 1, 1)))
+    best, flat = torch.where(ok, cand, tables.big).view(B, -1).min(-1)
+    offset = cand_start.view(B, -1).gather(1, flat[:, None])[:, 0]
+    return best, restarted + offset, torch.div(flat, n, rounding_mode="floor")
