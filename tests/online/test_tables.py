@@ -61,3 +61,58 @@ def test_spread_table_is_evenly_spread_by_span():
     rows = table[last - first]
     assert torch.equal(first[:, None] + rows[:, :L], index) and torch.equal(rows[:, L:].bool(), mask)
     assert int(mask.sum(-1)[0]) == 1 and int(mask.sum(-1)[-1]) == L  # one sample at span 0, L at the longest
+
+
+def _intent_reference(tables, config, speed, buffer, buffer_clock, count, onset, onset_clock):
+    """The intent as the paper writes it: residuals and Woodbury factors interpolated separately, R^-1 applied to
+    the (masked) Gram matrix of [W | r] (the predictor's former path)."""
+    from torchmotion.functional.intent import evenly_spread, intent_log_posterior, masked_residual_log_prob
+    from torchmotion.online.steps import read_buffer
+
+    C = buffer.shape[1]
+    last = count - 1
+    first = torch.maximum(torch.ceil(onset).long(), count - C).clamp_max(last)
+    index, mask = evenly_spread(first, last, config.max_intent_obs)
+    obs, clk = read_buffer(buffer, buffer_clock, index)
+    t = ((clk.to(speed.dtype) - onset_clock[:, None]) / tables.rate).clamp_min(0.0)
+    s = speed[..., None] * t[:, None] / tables.duration[:, None]
+    mean, W = tables.interp_prior_factor(s, tables.model_index[:, None])
+    ll = masked_residual_log_prob(obs[:, None] - mean, mask[:, None], W, tables.noise)
+    return intent_log_posterior(ll, tables.log_prior)
+
+
+@pytest.mark.parametrize("kind", ["ppca", "promp"])
+def test_intent_factor_table_gives_the_intent_and_its_gradient(kind):
+    """The intent's table R^-1/2 [H L | -m] (interpolated by one embedding_bag, masked samples zero) gives the
+    log-posterior and its gradient in the speeds of the separate interpolation of m and H L, for streams that
+    saw from 1 to more than 30 samples, some with the phase past 1 (clamped)."""
+    from torchmotion.online import OnlineConfig
+    from torchmotion.online.steps import estimate_intent, spread_table
+
+    _, database = paper_like_database(kind)
+    tables = ModelTables(database)
+    config = OnlineConfig()
+    g = torch.Generator().manual_seed(4)
+    B, C, M, D = 6, 80, tables.n_models, tables.n_joints
+    count = torch.tensor([1, 2, 17, 45, 80, 200])
+    onset = torch.tensor([0.0, 0.4, 3.0, 10.0, 2.0, 150.0], dtype=torch.float64)
+    buffer = 30 * torch.randn(B, C, D, generator=g, dtype=torch.float64)
+    # 4 input samples per buffered one (long gaps of NaN samples): the phases of the longest pass 1 (clamped)
+    buffer_clock = 4 * torch.arange(C).expand(B, C)
+    onset_clock = 4 * onset + 1.0
+    speed = (0.6 + 0.8 * torch.rand(B, M, generator=g, dtype=torch.float64)).requires_grad_()
+    phase_max = speed.max() * (4 * C - 1 - onset_clock.min()) / tables.rate / tables.duration.min()
+    assert phase_max > 1
+    ref = _intent_reference(tables, config, speed, buffer, buffer_clock, count, onset, onset_clock)
+    for spread in (None, spread_table(C, config.max_intent_obs)):
+        lp = estimate_intent(tables, config, speed, buffer, buffer_clock, count, onset, onset_clock, spread)
+        torch.testing.assert_close(lp, ref, rtol=1e-10, atol=1e-9)
+        weights = torch.randn(B, M, generator=g, dtype=torch.float64)
+        grad, = torch.autograd.grad((lp * weights).sum(), speed)
+        grad_ref, = torch.autograd.grad((ref * weights).sum(), speed, retain_graph=True)
+        torch.testing.assert_close(grad, grad_ref, rtol=1e-8, atol=1e-8)
+    # masked samples read nothing: their rows of the factor are exactly zero
+    keep = torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64)[None, None].expand(1, 1, 3)
+    A = tables.interp_intent_factor(speed[:1].detach(), torch.tensor([[3.0, 5.0, 9.0]], dtype=torch.float64), keep)
+    assert A.shape == (1, M, 3, D, tables.n_latent + 1)
+    assert torch.all(A[:, :, 1] == 0) and torch.all(A[:, :, 0].abs().sum(-1) > 0)

@@ -24,7 +24,8 @@ from torch import Tensor
 
 from torchmotion.functional.gaussian import psd_safe_cholesky
 
-__all__ = ["evenly_spread", "masked_linear_gaussian_log_prob", "masked_residual_log_prob", "intent_log_posterior"]
+__all__ = ["evenly_spread", "masked_linear_gaussian_log_prob", "masked_residual_log_prob", "factor_log_prob",
+           "intent_log_posterior"]
 
 
 def evenly_spread(first: Tensor, last: Tensor, n_max: int) -> tuple[Tensor, Tensor]:
@@ -83,26 +84,39 @@ def masked_residual_log_prob(r: Tensor, mask: Tensor, W: Tensor, noise: Tensor,
     Shape:
         r: (*B, T, D); mask: (*B, T); W: (*B, T, D, m); noise: (*B, D) -> (*B,).
     """
-    m, D = W.shape[-1], r.shape[-1]
+    D = r.shape[-1]
     if noise_terms is None:
         noise_terms = noise.reciprocal(), noise.log().sum(-1) + D * math.log(2.0 * math.pi)
     noise_inv, log_norm = noise_terms
     maskf = mask.to(r.dtype)
-    rinv = noise_inv.unsqueeze(-2) * maskf.unsqueeze(-1)  # (*B, T, D), zero where masked
-    # One Cholesky factor of the Gram matrix of [W | r] under R^-1, plus I (as in conditioning's information form):
-    # [[C, u], [u^T, r^T R^-1 r + 1]] = Lg Lg^T gives Lc, and the last pivot l^2 = r^T R^-1 r - |Lc^-1 u|^2 + 1.
-    shape = W.shape[:-1]
-    if r.shape != shape or rinv.shape != shape:
-        shape = torch.broadcast_shapes(shape, r.shape, rinv.shape)
-        W, r, rinv = W.expand(*shape, m), r.expand(shape), rinv.expand(shape)
-    A = torch.cat([W, r.unsqueeze(-1)], -1)
-    lead, n = shape[:-2], shape[-2] * shape[-1]
+    scale = (noise_inv.sqrt().unsqueeze(-2) * maskf.unsqueeze(-1)).unsqueeze(-1)  # (*B, T, D, 1), 0 where masked
+    shape = torch.broadcast_shapes(W.shape[:-1], r.shape)
+    A = torch.cat([W.expand(*shape, W.shape[-1]), r.expand(shape).unsqueeze(-1)], -1) * scale
+    return factor_log_prob(A, maskf.sum(-1), log_norm)
+
+
+def factor_log_prob(A: Tensor, n_obs: Tensor, log_norm: Tensor) -> Tensor:
+    """:func:`masked_residual_log_prob` from the noise-whitened factor ``A = R^-1/2 [W | r]``, whose rows at
+    masked samples are zero (they then contribute nothing), and the number of kept samples.
+
+    One Cholesky factor of the Gram matrix of ``A`` plus ``I`` (as in conditioning's information form):
+    ``[[C, u], [u^T, r^T R^-1 r + 1]] = Lg Lg^T`` gives ``Lc`` and the last pivot ``l^2 = r^T R^-1 r - |Lc^-1 u|^2
+    + 1``, so ``log p = -(l^2 - 1 + log|C| + n_obs log_norm) / 2``.
+
+    Args:
+        A: ``R^-1/2 [W | r]`` per sample and joint, zero rows where masked.
+        n_obs: kept samples. log_norm: ``sum(log noise) + D log 2 pi``.
+
+    Shape:
+        A: (*B, T, D, m + 1); n_obs, log_norm: broadcastable to (*B,) -> (*B,).
+    """
+    m = A.shape[-1] - 1
+    lead, n = A.shape[:-3], A.shape[-3] * A.shape[-2]
     A = A.reshape(-1, n, m + 1)  # (prod B, T*D, m + 1): bmm, not the broadcasting matmul (fewer ops)
-    G = torch.baddbmm(_eye(m + 1, W.dtype, W.device), (A * rinv.reshape(-1, n, 1)).mT, A)
+    G = torch.baddbmm(_eye(m + 1, A.dtype, A.device), A.mT, A)
     diag = psd_safe_cholesky(G).diagonal(dim1=-2, dim2=-1).reshape(*lead, m + 1)
-    # log p = -(maha + log|C| + n_obs (sum log noise + D log 2 pi)) / 2 with maha = l^2 - 1
     last = diag[..., m]
-    return -0.5 * (last * last + 2.0 * diag[..., :m].log().sum(-1) + maskf.sum(-1) * log_norm - 1.0)
+    return -0.5 * (last * last + 2.0 * diag[..., :m].log().sum(-1) + n_obs * log_norm - 1.0)
 
 
 _EYE: dict = {}

@@ -10,7 +10,7 @@ import torch
 from torch import Tensor
 
 from torchmotion.functional.conditioning import condition
-from torchmotion.functional.intent import evenly_spread, intent_log_posterior, masked_residual_log_prob
+from torchmotion.functional.intent import evenly_spread, factor_log_prob, intent_log_posterior
 from torchmotion.functional.mhe import mhe_phase_speed
 from torchmotion.functional.phase_filter import iekf_phase_update, iekf_phase_update_table
 from torchmotion.online.config import OnlineConfig
@@ -105,17 +105,18 @@ def estimate_intent(
     last = count - 1
     first = torch.maximum(torch.ceil(onset).long(), count - C).clamp_max(last)  # count - C = last - C + 1
     if spread is None:
-        index, mask = evenly_spread(first, last, config.max_intent_obs)
+        index, keep = evenly_spread(first, last, config.max_intent_obs)
     else:
         L = spread.shape[-1] // 2
         rows = torch.nn.functional.embedding(last - first, spread)
-        index, mask = first.unsqueeze(-1) + rows[..., :L], rows[..., L:]  # 0/1: made float once, in the log-density
+        index, keep = first.unsqueeze(-1) + rows[..., :L], rows[..., L:]
     obs, clk = read_buffer(buffer, buffer_clock, index, streams)
-    t = ((clk.to(speed.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)  # (B, L)
-    # (the interpolation clamps s to [0, 1])
-    s = speed.unsqueeze(-1) * t.unsqueeze(-2) / tables.duration_column  # (B, M, L)
-    mean, W = tables.interp_prior_factor(s, tables.model_column)
-    ll = masked_residual_log_prob(obs.unsqueeze(1) - mean, mask.unsqueeze(1), W, tables.noise, tables.noise_terms)
+    dt = clk - onset_clock.unsqueeze(-1)  # (B, L) samples since the onset (a float: onset_clock's dtype)
+    keepf = keep.to(speed.dtype).unsqueeze(1)  # (B, 1, L), 1.0 or 0.0
+    A = tables.interp_intent_factor(speed, dt, keepf)  # R^-1/2 [W | -m] (B, M, L, D, m + 1), zero where masked
+    # + R^-1/2 y in the residual column (a view of the tensor made just above: in place, nothing saved needs it)
+    A.select(-1, -1).addcmul_((obs * keepf.mT).unsqueeze(1), tables.noise_rsqrt_column)
+    ll = factor_log_prob(A, keepf.sum(-1), tables.noise_log_norm)
     return intent_log_posterior(ll, tables.log_prior)
 
 

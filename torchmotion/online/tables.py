@@ -66,7 +66,10 @@ class ModelTables(nn.Module):
             appended (so one gather gives both interpolation ends) ``(M*G, 2F)``.
         mean: prior mean trajectory and its derivative ``[m | m']`` likewise ``(M*G, 4D)`` (the IEKF's table).
         mean_slopes: ``mean`` with the slopes ``dm/ds, dm'/ds`` of both interpolants appended ``(M*G, 6D)``.
-        prior_factor: ``[H mu + b | H L]`` likewise ``(M*G, 2(D + F))`` (intent).
+        prior_factor: ``[H mu + b | H L]`` likewise ``(M*G, 2(D + F))``.
+        intent_factor: per joint ``R^-1/2 [H L | -(H mu + b)]`` per grid point (no slopes; each model's last
+            point twice) ``(M*(G+1), D(m + 1))`` (intent; ``noise_rsqrt_column`` ``(M, 1, D)`` the ``R^-1/2``;
+            ``intent_pairs``, ``lerp_weights``, ``grid_per_sample`` constants of its interpolation).
         prior_mean ``(M, m)``, prior_covariance ``(M, m, m)``, prior_scale_tril ``(M, m, m)``,
         noise ``(M, D)`` (``Sigma_y``), duration ``(M,)``, sigma_avg ``(M,)``, log_prior ``(M,)``,
         reference ``(M, N, D)`` (means at the stream rate over ``T_nom``), reference_mask ``(M, N)``;
@@ -114,8 +117,21 @@ class ModelTables(nn.Module):
                              persistent=False)
         # for the intent: [H mu + b | H L] (the prior's Woodbury factor), interpolated like the rest
         scale_tril = psd_safe_cholesky(cov)
+        HL = H @ scale_tril[:, None]  # (M, G, D, m)
         self.register_buffer("prior_factor", self._with_slopes(torch.cat(
-            [mean[..., :D], (H @ scale_tril[:, None]).reshape(M, G, F)], -1)), persistent=False)
+            [mean[..., :D], HL.reshape(M, G, F)], -1)), persistent=False)
+        # the intent's hot path: per joint d, R_d^-1/2 [(H L)_d | -m_d], the rows of the factor R^-1/2 [W | y - m]
+        # but for y (one interpolation gives it whole: no concatenation). Each model's last grid point twice (G + 1
+        # rows: the cell of x = G - 1 needs no clamp).
+        rs = noise.rsqrt()
+        factor = torch.cat([HL, -mean[..., :D, None]], -1) * rs[:, None, :, None]  # (M, G, D, m + 1)
+        factor = torch.cat([factor, factor[:, -1:]], 1).reshape(M * (G + 1), D * (m + 1))
+        self.register_buffer("intent_factor", factor, persistent=False)
+        self.register_buffer("noise_rsqrt_column", rs[:, None, :], persistent=False)  # (M, 1, D)
+        # the rows k, k + 1 of each model's cell k, and the weights [1, 0] + w [-1, 1] of their interpolation
+        pairs = torch.arange(M)[:, None, None] * (G + 1) + torch.arange(2)  # (M, 1, 2)
+        self.register_buffer("intent_pairs", pairs, persistent=False)
+        self.register_buffer("lerp_weights", torch.tensor([[1.0, 0.0], [-1.0, 1.0]], dtype=dtype), persistent=False)
         self.register_buffer("prior_mean", mu)
         self.register_buffer("prior_covariance", cov)
         self.register_buffer("prior_scale_tril", scale_tril)
@@ -127,6 +143,7 @@ class ModelTables(nn.Module):
         self.register_buffer("sigma_avg_sq", sigma_avg**2, persistent=False)
         # per-call constants of the intent, made once
         self.register_buffer("duration_column", duration[:, None], persistent=False)
+        self.register_buffer("grid_per_sample", (G - 1) / (duration * self.rate), persistent=False)  # dx/(v dt)
         self.register_buffer("model_index", torch.arange(M), persistent=False)
         self.register_buffer("model_column", torch.arange(M)[:, None], persistent=False)
         self.register_buffer("grid_offset_column", torch.arange(M)[:, None] * G, persistent=False)
@@ -200,6 +217,27 @@ class ModelTables(nn.Module):
         D = self.n_joints
         out = self._interp(self.prior_factor, s, model, self.grid_offset_column if model is self.model_column else None)
         return out[..., :D], out[..., D:].unflatten(-1, (D, self.n_latent))
+
+    def interp_intent_factor(self, speed: Tensor, dt: Tensor, keep: Tensor) -> Tensor:
+        """``R^-1/2 [H(s) L | -m(s)]`` of every model at the phases ``s = v dt / (rate T)`` of samples ``dt``
+        samples after the onset, zero where not ``keep``: the factor ``R^-1/2 [W | y - m]`` of
+        :func:`~torchmotion.functional.intent.factor_log_prob` once ``R^-1/2 y`` is added to its last column.
+
+        Shape:
+            speed: (*B, M); dt: (*B, L); keep: (*B, 1, L), 1.0 or 0.0 -> (*B, M, L, D, m + 1).
+        """
+        G = self.grid_size
+        # grid coordinate x = s (G - 1), clamped as s to [0, 1]
+        x = ((speed * self.grid_per_sample).unsqueeze(-1) * dt.unsqueeze(-2)).clamp(0.0, G - 1)
+        # (1 - w) f_k + w f_{k+1} as one embedding_bag of the cell's two rows: no (2x wider) gathered rows in
+        # memory, one output (the gathered rows were 6 MB of fresh memory per call at ~700 streams); masked
+        # samples get the weights [0, 0]
+        lerp = self.lerp_weights
+        weights = torch.addcmul(keep.unsqueeze(-1) * lerp[0], (x.frac() * keep).unsqueeze(-1), lerp[1])
+        out = torch.nn.functional.embedding_bag((x.long().unsqueeze(-1) + self.intent_pairs).view(-1, 2),
+                                                self.intent_factor, per_sample_weights=weights.view(-1, 2),
+                                                mode="sum")
+        return out.view(*x.shape, self.n_joints, self.n_latent + 1)
 
     def interp_basis(self, s: Tensor, model: Tensor, derivative: bool = False):
         """``H(s), b(s)`` (and ``H'(s), b'(s)``) of model ``model`` (broadcast with ``s``).
