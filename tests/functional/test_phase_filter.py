@@ -290,3 +290,28 @@ def test_table_update_is_the_exact_fixed_point_with_the_implicit_gradient(window
     h = 1e-6
     numeric = (direct(1e-3 + h).speed[:-2].sum() - direct(1e-3 - h).speed[:-2].sum()) / (2 * h)
     assert float(grad) == pytest.approx(float(numeric), rel=1e-5)
+
+
+def test_scan_table_gives_the_stationarity_function_at_the_nodes():
+    """The search's one product per node, [m'_q | -m'_q . m_q | -k] . [pc z | pc | r h] + r v^-, is
+    F(v_q) = r (v^- - v_q) + P c m'_q . (z - m_q) at the node's speed v_q = k h, and a precomputed table gives the
+    same update as the one made inside."""
+    from torchmotion.functional.phase_filter import scan_table
+
+    table, offset = mean_table()
+    G, D = table.shape[0] // 2, 2
+    scan = scan_table(table, 2)
+    assert scan.shape == (2 * G, D + 2)
+    g = torch.Generator().manual_seed(2)
+    z = 20 * torch.randn(D, generator=g, dtype=torch.float64)
+    r, pc, h, v_prior = 2.0, 0.01, 1.0 / (G - 1) / 0.6, 1.1
+    for a in range(2):
+        rows = table[a * G : (a + 1) * G]
+        k = torch.arange(G, dtype=torch.float64)
+        direct = r * (v_prior - k * h) + pc * (rows[:, D : 2 * D] * (z - rows[:, :D])).sum(-1)
+        u = torch.cat([pc * z, torch.tensor([pc, r * h], dtype=torch.float64)])
+        torch.testing.assert_close(scan[a * G : (a + 1) * G] @ u + r * v_prior, direct, rtol=1e-12, atol=1e-10)
+    v, P, t, z, T, r = random_filters()
+    inside = iekf_phase_update_table(v, P, t, z, table, offset, T, r, 1e-3)
+    given = iekf_phase_update_table(v, P, t, z, table, offset, T, r, 1e-3, scan=scan)
+    assert torch.equal(inside.speed, given.speed) and torch.equal(inside.variance, given.variance)

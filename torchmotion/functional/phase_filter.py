@@ -30,7 +30,8 @@ from typing import Callable, NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["PhaseFilterResult", "iekf_phase_update", "iekf_phase_update_table", "DEFAULT_P0", "DEFAULT_V0"]
+__all__ = ["PhaseFilterResult", "iekf_phase_update", "iekf_phase_update_table", "scan_table", "DEFAULT_P0",
+           "DEFAULT_V0"]
 
 #: Initial variance of the phase speed in the paper, from the spread of execution times.
 DEFAULT_P0 = 0.0038691
@@ -275,6 +276,7 @@ def iekf_phase_update_table(
     *,
     window: int = 8,
     max_iter: int = 200,
+    scan: Tensor | None = None,
 ) -> PhaseFilterResult:
     """:func:`iekf_phase_update` for mean trajectories given as piecewise-linear tables: the fixed point exactly.
 
@@ -303,6 +305,7 @@ def iekf_phase_update_table(
         grid_offset: first row of each model, ``a G``.
         window: cells searched on each side of the centre per pass.
         max_iter: at most this many passes (the result of the last one otherwise).
+        scan: :func:`scan_table` of ``table`` (made here when None).
 
     Returns:
         :class:`PhaseFilterResult` (``iterations``: the passes that ran).
@@ -316,7 +319,7 @@ def iekf_phase_update_table(
     M, D = grid_offset.shape[0], observation.shape[-1]
     G = table.shape[0] // M
     ahead, one, zero, minus_one, last, first_node, far = _search_constants(2 * window + 1, G, speed.dtype,
-                                                                          speed.device, speed.dim())
+                                                                          speed.device)
     ratio = elapsed / duration
     tiny = torch.finfo(speed.dtype).tiny
     moving, safe = ratio > 0, ratio.clamp_min(tiny)
@@ -335,11 +338,14 @@ def iekf_phase_update_table(
     md = torch.addcmul(row[..., : 2 * D], (u0 - k0).unsqueeze(-1), row[..., 2 * D :])
     right = pcv * (md[..., D:] * (zv - md[..., :D])).sum(-1) > 0  # F(v^-) > 0: v grows
     sign = torch.where(right, one, minus_one)
-    edge = torch.where(right, last, first_node)  # past the last node, the clipped end (s = 1 or s = 0)
-    # F at the window's next nodes that way (k0+1, k0+2, ... or k0, k0-1, ...); each node's value once, so no
-    # crossing is lost to round-off (z and the offsets broadcast; expanded only where the few left are gathered)
-    scan = (rv, rhv, pcv, zv, sign, edge, grid_offset)
-    cell, hit, scanned = _first_crossing(table, G, k0, right, ahead, *scan)
+    edge = torch.where(right, last, first_node).unsqueeze(-1)  # past the last node, the clipped end (s = 1 or 0)
+    # sign F at node q, sign (rv - rh q + pc m'_q . (z - m_q)), is one product [m'_q | -m'_q . m_q | -q] . u + sign rv
+    # with u = sign [pc z | pc | rh] (the scan table's rows; one batched product for the window's nodes)
+    if scan is None:
+        scan = scan_table(table, M)
+    u = torch.cat([pcv.unsqueeze(-1) * zv, pcv.unsqueeze(-1), rhv.unsqueeze(-1)], -1) * sign.unsqueeze(-1)
+    search = (sign * rv, u, edge, grid_offset.unsqueeze(-1))
+    cell, hit, scanned = _first_crossing(scan, G, k0, right, ahead, *search)
     iterations = 1
     # Not within the window: scan on from its end, wider (8 windows, then every node: at most three passes), only
     # the few filters left (gathered; the whole batch when tracing).
@@ -347,20 +353,20 @@ def iekf_phase_update_table(
         if iterations >= max_iter or bool(hit.all()):
             break
         if iterations == 1:
-            end = scanned[-1]
-            scan = (rv, rhv, pcv, zv.expand(*right.shape, D), sign, edge, grid_offset.expand_as(k0))
+            end = scanned[..., -1]
+            search = (search[0], search[1].expand(*right.shape, D + 2), edge.expand(*right.shape, 1),
+                      search[3].expand(*right.shape, 1))
         iterations += 1
-        wider = _search_constants(width, G, speed.dtype, speed.device, 1 if not torch.jit.is_tracing() else
-                                  speed.dim())[0]
+        wider = _search_constants(width, G, speed.dtype, speed.device)[0]
         if torch.jit.is_tracing():
-            far, far_hit, far_nodes = _first_crossing(table, G, end, right, wider, *scan)
-            cell, end, hit = torch.where(hit, cell, far), torch.where(hit, end, far_nodes[-1]), hit | far_hit
+            far, far_hit, far_nodes = _first_crossing(scan, G, end, right, wider, *search)
+            cell, end, hit = torch.where(hit, cell, far), torch.where(hit, end, far_nodes[..., -1]), hit | far_hit
             continue
         left = torch.nonzero(~hit.reshape(-1)).squeeze(-1)
-        take = [x.reshape(-1, *x.shape[right.dim():]).index_select(0, left) for x in (end, right, *scan)]
-        far, far_hit, far_nodes = _first_crossing(table, G, take[0], take[1], wider, *take[2:])
+        take = [x.reshape(-1, *x.shape[right.dim():]).index_select(0, left) for x in (end, right, *search)]
+        far, far_hit, far_nodes = _first_crossing(scan, G, take[0], take[1], wider, *take[2:])
         cell = cell.reshape(-1).index_copy(0, left, far).view_as(cell)
-        end = end.reshape(-1).index_copy(0, left, far_nodes[-1]).view_as(end)
+        end = end.reshape(-1).index_copy(0, left, far_nodes[..., -1]).view_as(end)
         hit = hit.reshape(-1).index_copy(0, left, far_hit).view_as(hit)
     cell = cell.clamp(0, G - 2)
     # the root inside the cell found, with its graph
@@ -396,38 +402,53 @@ def iekf_phase_update_table(
     return PhaseFilterResult(v_i, p_post, (v_i * ratio).clamp(0.0, 1.0), iterations)
 
 
-def _first_crossing(table, G, k0, right, ahead, rv, rh, pc, z, sign, edge, offset):
+def scan_table(table: Tensor, n_models: int) -> Tensor:
+    """The rows ``[m'_q | -m'_q . m_q | -k]`` of every grid node ``q`` (``k`` its index in its model's grid) from
+    the table ``[m | m' | ...]`` of :func:`iekf_phase_update_table` (``ModelTables.mean_scan``).
+
+    Shape:
+        table: (M*G, 4D) -> (M*G, D + 2).
+    """
+    D = table.shape[-1] // 4
+    G = table.shape[0] // n_models
+    m, dm = table[:, :D], table[:, D : 2 * D]
+    k = torch.arange(G, dtype=table.dtype, device=table.device).repeat(n_models)
+    return torch.cat([dm, -(dm * m).sum(-1, keepdim=True), -k.unsqueeze(-1)], -1)
+
+
+def _first_crossing(scan, G, k0, right, ahead, srv, u, edge, offset):
     """The cell before the first grid node ``ahead`` of ``k0`` (upwards where ``right``, else downwards) where ``F``
     has lost the sign it has at the prior, or reached the clipped end ``edge``. Returns ``(cell, hit, nodes)``.
 
-    The window runs along a new first axis (every per-filter tensor broadcasts against it without a view).
+    ``F`` times its sign at the prior at the window's nodes is ``scan[q] . u + srv`` (:func:`scan_table`), one
+    batched matrix product; each node's value once, so no crossing is lost to round-off.
 
-    Shape: every argument (*L) (``z`` (*L, D)); ``ahead``: the pair ``(up, down)`` of node offsets (W, 1, ...)
-    -> (*L), (*L), nodes (W, *L).
+    Shape: k0, right, srv: (*L); u: (*L, D + 2); edge, offset: (*L, 1) or broadcastable; ``ahead``: the pair
+    ``(up, down)`` of node offsets (W,) -> (*L), (*L), nodes (*L, W).
     """
-    D = z.shape[-1]
-    q = (k0 + torch.where(right, *ahead)).clamp_(0, G - 1)  # (W, *L)
-    rows = torch.nn.functional.embedding(q + offset, table)
-    fq = rv - rh * q.to(rv.dtype) + pc * (rows[..., D : 2 * D] * (z - rows[..., :D])).sum(-1)  # F at the nodes
-    crossed = (fq * sign <= 0) | (q == edge)
+    q = (k0.unsqueeze(-1) + torch.where(right.unsqueeze(-1), *ahead)).clamp_(0, G - 1)  # (*L, W)
+    rows = torch.nn.functional.embedding(q + offset, scan)  # (*L, W, D + 2)
+    W, F = q.shape[-1], u.shape[-1]
+    sf = torch.baddbmm(srv.reshape(-1, 1, 1), rows.view(-1, W, F), u.reshape(-1, F, 1)).view(q.shape)
+    crossed = (sf <= 0) | (q == edge)
     if torch.compiler.is_compiling():  # inductor cannot generate a max reduction over bool
-        first, hit = crossed.to(torch.uint8).argmax(0, keepdim=True), crossed.any(0)
+        first, hit = crossed.to(torch.uint8).argmax(-1, keepdim=True), crossed.any(-1)
     else:
-        hit, first = crossed.max(0, keepdim=True)  # the first True (max returns the first maximum), and any
-        hit = hit.squeeze(0)
-    return q.gather(0, first).squeeze(0) - right.long(), hit, q
+        hit, first = crossed.max(-1, keepdim=True)  # the first True (max returns the first maximum), and any
+        hit = hit.squeeze(-1)
+    return q.gather(-1, first).squeeze(-1) - right.long(), hit, q
 
 
 _SEARCH: dict = {}
 
 
-def _search_constants(width: int, G: int, dtype: torch.dtype, device: torch.device, ndim: int):
-    """Per-call constants of :func:`iekf_phase_update_table`, made once per (width, G, dtype, device, ndim): the
-    node offsets of a window upwards (1 .. W) and downwards (0 .. 1 - W) shaped (W, 1 x ndim), and scalars."""
-    key = (width, G, dtype, device, ndim)
+def _search_constants(width: int, G: int, dtype: torch.dtype, device: torch.device):
+    """Per-call constants of :func:`iekf_phase_update_table`, made once per (width, G, dtype, device): the node
+    offsets of a window upwards (1 .. W) and downwards (0 .. 1 - W), and scalars."""
+    key = (width, G, dtype, device)
     if key not in _SEARCH:
         f, i = dict(dtype=dtype, device=device), dict(dtype=torch.long, device=device)
-        up = torch.arange(1, width + 1, device=device).view(-1, *([1] * ndim))
+        up = torch.arange(1, width + 1, device=device)
         _SEARCH[key] = ((up, 1 - up), torch.ones((), **f), torch.zeros((), **f), torch.full((), -1.0, **f),
                         torch.full((), G - 1, **i), torch.zeros((), **i), torch.full((), 1e6, **f))
     return _SEARCH[key]

@@ -72,7 +72,8 @@ def estimate_phase(
     if config.phase == "iekf":
         if mean_fn is None:
             out = iekf_phase_update_table(speed, variance, elapsed, y, tables.mean, tables.grid_offset,
-                                          tables.duration, noise_var, process_noise, max_iter=config.iekf_max_iter)
+                                          tables.duration, noise_var, process_noise, max_iter=config.iekf_max_iter,
+                                          scan=tables.mean_scan)
         else:
             out = iekf_phase_update(speed, variance, elapsed, y, mean_fn, tables.duration, noise_var, process_noise,
                                     tol=config.iekf_tol, max_iter=config.iekf_max_iter)

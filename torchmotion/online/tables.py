@@ -19,6 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from torchmotion.functional.gaussian import psd_safe_cholesky
+from torchmotion.functional.phase_filter import scan_table
 
 __all__ = ["ModelTables", "database_models"]
 
@@ -66,6 +67,7 @@ class ModelTables(nn.Module):
             appended (so one gather gives both interpolation ends) ``(M*G, 2F)``.
         mean: prior mean trajectory and its derivative ``[m | m']`` likewise ``(M*G, 4D)`` (the IEKF's table).
         mean_slopes: ``mean`` with the slopes ``dm/ds, dm'/ds`` of both interpolants appended ``(M*G, 6D)``.
+        mean_scan: ``[m' | -m' . m | -k]`` per grid point ``(M*G, D + 2)`` (the IEKF's search, ``scan_table``).
         prior_factor: ``[H mu + b | H L]`` likewise ``(M*G, 2(D + F))``.
         intent_factor: per joint ``R^-1/2 [H L | -(H mu + b)]`` per grid point (no slopes; each model's last
             point twice) ``(M*(G+1), D(m + 1))`` (intent; ``noise_rsqrt_column`` ``(M, 1, D)`` the ``R^-1/2``;
@@ -115,6 +117,8 @@ class ModelTables(nn.Module):
         # the IEKF's Newton steps also need the exact slope of the interpolated m and m' in each cell (per unit s)
         self.register_buffer("mean_slopes", torch.cat([self.mean, self.mean[:, 2 * D:] * (G - 1)], -1),
                              persistent=False)
+        # the IEKF's search for its fixed point: F at a grid node is one product with [m' | -m' . m | -k]
+        self.register_buffer("mean_scan", scan_table(self.mean, M), persistent=False)
         # for the intent: [H mu + b | H L] (the prior's Woodbury factor), interpolated like the rest
         scale_tril = psd_safe_cholesky(cov)
         HL = H @ scale_tril[:, None]  # (M, G, D, m)
