@@ -243,8 +243,9 @@ class ModelTables(nn.Module):
         wk = x.frac() * keep
         weights = torch.stack([keep - wk, wk], -1)
         k = x.long()
-        if _LITTLE_ENDIAN:  # the rows (k, k + 1) as one int64 read as two int32 (low word first): half the index
-            # memory, no broadcast over a trailing pair axis, and the bag's int32 path (measured 2x faster)
+        if _LITTLE_ENDIAN and not torch.jit.is_tracing():  # (TorchScript has no view as another dtype)
+            # the rows (k, k + 1) as one int64 read as two int32 (low word first): half the index memory, no
+            # broadcast over a trailing pair axis, and the bag's int32 path (measured 2x faster)
             pairs = (k * _PAIR + self.intent_pair_base).view(torch.int32)
         else:
             pairs = k.unsqueeze(-1) + self.intent_pairs
