@@ -120,7 +120,7 @@ class MotionPredictor(nn.Module):
         rows, row_start = init_rows(tb, cfg, B)
         return PredictorState(
             clock=torch.zeros(B, **i), count=torch.zeros(B, **i),
-            buffer=torch.zeros(B, C, D, **f), buffer_clock=torch.zeros(B, C, **i),
+            buffer=torch.zeros(B, C, D, **f), buffer_clock=torch.zeros(B, C, dtype=torch.int32, device=f["device"]),
             rows=rows, row_start=row_start, min_start=torch.zeros(B, **i),
             active=torch.zeros(B, dtype=torch.bool, device=f["device"]),
             onset=torch.zeros(B, **f), onset_clock=torch.zeros(B, **f),
@@ -180,13 +180,13 @@ class MotionPredictor(nn.Module):
         if every_valid:  # the usual case: one out-of-place write per buffer, no masks
             at = (torch.arange(B, device=y.device), torch.remainder(index, C))
             buffer = torch.index_put(state.buffer, at, y)
-            buffer_clock = torch.index_put(state.buffer_clock, at, state.clock)
+            buffer_clock = torch.index_put(state.buffer_clock, at, state.clock.to(torch.int32))
             count = index + 1
         else:
             y = torch.where(valid[:, None], y, torch.zeros_like(y))
             write = (self._slots == torch.remainder(index, C)[:, None]) & valid[:, None]
             buffer = torch.where(write[..., None], y[:, None, :], state.buffer)
-            buffer_clock = torch.where(write, state.clock[:, None], state.buffer_clock)
+            buffer_clock = torch.where(write, state.clock[:, None].to(torch.int32), state.buffer_clock)
             count = state.count + valid.long()
         return y, state._replace(clock=state.clock + 1, count=count, buffer=buffer, buffer_clock=buffer_clock)
 

@@ -17,7 +17,8 @@ class PredictorState(NamedTuple):
         clock: input samples seen (valid or not) (B,) long; the next sample has this index.
         count: valid samples seen (B,) long; index of the ring buffers.
         buffer: the last ``C`` valid samples, slot ``count % C`` (B, C, D).
-        buffer_clock: input index of each buffered sample (B, C) long.
+        buffer_clock: input index of each buffered sample (B, C) int32 (half the traffic of int64 in the step's
+            copy of the buffer; exact while ``clock < 2**31`` input samples, 248 days at 100 Hz).
         rows: onset DP rows, (B, M, X, N) (window), (B, M, N) (SPRING) or (B, M, X / every, N + 1) (staggered: the
             last column holds no path; its value records how many columns of the row may hold a live path, see
             ``torchmotion.functional.staggered_dtw``).
