@@ -152,9 +152,15 @@ def test_staggered_live_columns_follow_a_replayed_reference(lookahead, monkeypat
     monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
     monkeypatch.setattr(module, "LOOKAHEAD", lookahead)
     widths, recomputed = [], []
-    row_widths, recompute = module._row_widths, module._recompute
+    row_widths, advance = module._row_widths, module._advance_pairs
     monkeypatch.setattr(module, "_row_widths", lambda *a: widths.append(row_widths(*a)) or widths[-1])
-    monkeypatch.setattr(module, "_recompute", lambda *a: recomputed.append(a[5].numel()) or recompute(*a))
+
+    def spy(*args):  # the pairs advanced on every column after their band outgrew the window
+        if args[6] == N + 1:
+            recomputed.append(args[5].numel())
+        return advance(*args)
+
+    monkeypatch.setattr(module, "_advance_pairs", spy)
     g = torch.Generator().manual_seed(2)
     N, D, X, every, T = 60, 2, 12, 4, 90
     s = torch.arange(N, dtype=torch.float64)

@@ -54,8 +54,11 @@ __all__ = ["StaggeredTables", "staggered_tables", "staggered_update", "staggered
 LOOKAHEAD = 4
 
 
+#: live widths are recorded below this many columns (see :func:`_encode_width`; longer rows update every column)
+_CAP = 1 << 20
+
 #: the trailing-column value of a row without a live column (live width 1): empty rows, forgotten rows
-NO_LIVE_COLUMN = 3 * BIG
+NO_LIVE_COLUMN = (_CAP - 1) * BIG
 
 
 class StaggeredTables(NamedTuple):
@@ -128,9 +131,9 @@ def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: i
     min_age = math.floor(float(torch.tensor(r1, dtype=as_float))) + 2
     first_column = torch.arange(N + 1, device=device) == 0
     big = torch.tensor(BIG, dtype=reference.dtype, device=device)
+    dead = None if r3 is None or N + 1 >= _CAP else 1.1 * float(r3)
     return StaggeredTables(ref.contiguous(), pad_cost, restart, restart.view(window, K), first_offset, pick,
-                           pick_age, first_column, big, int(window), int(first_end), int(min_age),
-                           None if r3 is None else 1.1 * float(r3))
+                           pick_age, first_column, big, int(window), int(first_end), int(min_age), dead)
 
 
 def _many(cells: int) -> bool:
@@ -194,15 +197,15 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
     return new_row, new_start
 
 
-def _encode_width(width: Tensor, dtype: torch.dtype) -> Tensor:
-    """The trailing-column value that records a live width (``>= 3 BIG``: never below a real cell)."""
-    return (width + 2).to(dtype) * BIG
+def _encode_width(width: Tensor) -> Tensor:
+    """The trailing-column value that records a live width: ``(CAP - w) BIG`` (never below a real cell's ``BIG``;
+    ``BIG`` itself, as the few-cells update writes, reads as ``CAP - 1``: every column)."""
+    return (_CAP - width) * BIG
 
 
 def _row_widths(trailing: Tensor, n_columns: int) -> Tensor:
-    """Live width of each row from its trailing column (``N + 1`` where none is recorded, e.g. ``BIG``)."""
-    width = torch.round(trailing / BIG).long() - 2
-    return torch.where(width >= 1, width, n_columns).clamp_(max=n_columns)
+    """Live width of each row from its trailing column (``N + 1`` where none is recorded, e.g. ``BIG``), long."""
+    return (_CAP - torch.round(trailing / BIG)).clamp_(max=n_columns).long()
 
 
 def _split(sorted_windows: Tensor, overhead: int) -> list[tuple[int, int, int]]:
@@ -227,23 +230,32 @@ def _split(sorted_windows: Tensor, overhead: int) -> list[tuple[int, int, int]]:
 
 
 def _advance_rows(x: Tensor, s: Tensor, d: Tensor, c: Tensor, first: Tensor, big: Tensor) -> tuple[Tensor, Tensor]:
-    """The recurrence of ``spring_update`` on flat rows (same operations in the same order: the same rounding).
+    """The recurrence of ``spring_update`` on the rows of (stream, model) pairs (same operations in the same order:
+    the same rounding).
 
     Shape:
-        x, s, d, c: (R, W) (``x`` is consumed); first: (R,) the start offset of a path starting here -> (R, W).
+        x, s: (P, K, W) (``x`` is consumed); d, c: (P, 1, W); first: (P, K) the start offset of a path starting at
+        this sample -> (P, K, W) each.
     """
-    W = x.shape[-1]
+    P, K, W = x.shape
     # the diagonal predecessor of column 1 is -d(t, 1): a new path starts there (see spring_update)
-    diag = torch.cat([d[:, :1].neg(), x[:, : W - 1]], -1).add_(d, alpha=2)
+    diag = torch.cat([d[..., :1].neg().expand(P, K, 1), x[..., : W - 1]], -1).add_(d, alpha=2)
     vert = x.add_(d)
     take_diag = diag <= vert
-    diag_start = torch.cat([first.to(s.dtype)[:, None], s[:, : W - 1]], -1)
-    arrive_start = torch.where(take_diag, diag_start, s, out=diag_start)
+    # the arrivals' starts, take_diag ? diagonal : vertical, in integer arithmetic (exact, wrapping or not; a
+    # masked select costs several times more here)
+    arrive_start = torch.cat([first.to(s.dtype)[..., None], s[..., : W - 1]], -1).sub_(s).mul_(take_diag).add_(s)
     best, arg = torch.cummin(torch.minimum(diag, vert, out=diag).sub_(c), dim=-1)
     return torch.minimum(best.add_(c), big, out=best), arrive_start.gather(-1, arg)
 
 
-#: one more group of rows costs about as much as this many cells (its ~30 ops against ~10 ns a cell)
+def _last_live(new: Tensor, dead: float) -> Tensor:
+    """``1 +`` the last column below ``dead`` of each row (0: none), float; by arithmetic (no masked select)."""
+    at = torch.arange(1, new.shape[-1] + 1, dtype=new.dtype, device=new.device)
+    return (dead - new).sign_().mul_(at).amax(-1).clamp_min_(0)
+
+
+#: one more group of pairs costs about as much as this many cells (its ~30 ops against ~10 ns a cell)
 _GROUP_CELLS = 12000
 
 
@@ -251,14 +263,15 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
                       streams: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """The staggered update of many streams by live columns: new full-size rows, ``streams`` advanced.
 
-    Each row is read on its window only (its live width plus :data:`LOOKAHEAD` columns; see the module docstring
-    for why every cell below ``r3`` is then bit for bit the generic one): the rows are grouped by window, each group
-    gathered, advanced and written into a copy of ``rows``. Without ``tables.dead`` every column is updated.
+    The rows of each (stream, model) pair are read on their window only (their live width plus :data:`LOOKAHEAD`
+    columns; see the module docstring for why every cell below ``r3`` is then bit for bit the generic one): the
+    pairs are grouped by window, each group gathered, advanced and written into a copy of ``rows``. Without
+    ``tables.dead`` every column is updated.
 
     Args:
         rows, start: as :func:`staggered_update`.
         sample, index: the new sample and its index for each stream in ``streams``.
-        streams: the streams that advance (indices, each once; None: all); the other streams' rows are copied.
+        streams: the streams that advance (indices, increasing; None: all); the other streams' rows are copied.
 
     Returns:
         ``(rows, start)``: new tensors (the inputs are not modified).
@@ -267,78 +280,74 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
         rows, start: (B, M, K, N + 1); sample: (S, D); index: (S,) long; streams: (S,) long (S = B when None).
     """
     B, M, K, N1 = rows.shape
-    S, D = sample.shape
-    MK = M * K
-    big = tables.big
+    S = sample.shape[0]
     new_rows, new_start = rows.clone(), start.clone()
     if S == 0:
         return new_rows, new_start
-    flat, flat_start = rows.view(-1, N1), start.view(-1, N1)
-    out, out_start = new_rows.view(-1, N1), new_start.view(-1, N1)
-    # the rows of the advancing streams, in (stream, model, row) order: position p = (s M + m) K + k
+    # (stream, model) pairs: the K rows of a pair share their local costs (and nearly always their live width)
     if streams is None:
-        ids = torch.arange(B * MK, device=rows.device)
+        pairs = torch.arange(B * M, device=rows.device)
     else:
-        ids = (streams[:, None] * MK + torch.arange(MK, device=rows.device)).view(-1)
+        pairs = (streams[:, None] * M + torch.arange(M, device=rows.device)).view(-1)
+    # flat rows: index ops on 2-d row views take their fast paths (on (pair, row, column) views, per element)
+    views = tuple(x.view(B * M * K, N1) for x in (rows, start, new_rows, new_start))
     phase = torch.remainder(index, tables.window)
-    restart = tables.restart_rows.index_select(0, phase)[:, None].expand(S, M, K).reshape(-1)  # (S M K,)
-    first = tables.first_offset.view(tables.window, 1, K).index_select(0, phase).expand(S, M, K).reshape(-1)
+    # per stream and row: BIG where the row restarts before this sample (else 0), a new path's start offset
+    restart = tables.restart_rows.index_select(0, phase) * tables.big
+    restart = restart if bool((restart > 0).any()) else None
+    first = tables.first_offset.view(tables.window, K).index_select(0, phase)
     if tables.dead is None:
-        windows = torch.full((S * MK,), N1, dtype=torch.long, device=rows.device)
-    else:
-        windows = (_row_widths(flat[:, -1].index_select(0, ids), N1) + LOOKAHEAD).clamp_(max=N1)
-    sorted_windows, order = torch.sort(windows)
-    groups = _split(sorted_windows, _GROUP_CELLS)
-    n_columns = groups[0][2]
-    # local costs and their running sums for every (stream, model) up to the widest window
-    diff = tables.reference[..., :n_columns] - sample.t().view(D, S, 1, 1, 1)
-    d = ((diff * diff).sum(0) + tables.pad_cost[..., :n_columns]).view(S * M, n_columns)
-    c = d.cumsum(-1)
-    any_restart = bool(restart.any())
-    again, stuck = [], []
-    for begin, end, width in groups:
-        pos = order[begin:end]
-        rid = ids.index_select(0, pos)
-        pair = torch.div(pos, K, rounding_mode="floor")
-        x = flat[:, :width].index_select(0, rid)
-        if any_restart:
-            x = torch.where(restart.index_select(0, pos)[:, None], big, x)
-        new, new_s = _advance_rows(x, flat_start[:, :width].index_select(0, rid), d[:, :width].index_select(0, pair),
-                                   c[:, :width].index_select(0, pair), first.index_select(0, pos), big)
-        out[:, :width].index_copy_(0, rid, new)
-        out_start[:, :width].index_copy_(0, rid, new_s)
-        if tables.dead is not None:
-            live = new < tables.dead
-            last = torch.where(live, torch.arange(width, device=rows.device), -1).amax(-1)
-            out[:, -1].index_copy_(0, rid, _encode_width(last + 2, rows.dtype))
-            if width < N1:
-                again.append(pos)
-                stuck.append(live[:, -1])
-    if again:  # rows whose live band reached their window's last column: those on every column
-        pos = torch.cat(again).masked_select(torch.cat(stuck))
+        _advance_pairs(*views, pairs, torch.arange(S * M, device=rows.device), N1, sample, restart, first, tables)
+        return new_rows, new_start
+    rid = (pairs[:, None] * K + torch.arange(K, device=rows.device)).view(-1)
+    widths = _row_widths(views[0][:, -1].index_select(0, rid), N1).view(-1, K).amax(-1)
+    sorted_windows, order = torch.sort((widths + LOOKAHEAD).clamp_(max=N1))
+    again = []
+    for begin, end, width in _split(sorted_windows, _GROUP_CELLS // K):
+        pos = order[begin:end].sort().values  # in memory order: the gathers and writes walk the rows forward
+        stuck = _advance_pairs(*views, pairs, pos, width, sample, restart, first, tables)
+        if stuck is not None:
+            again.append(pos.masked_select(stuck))
+    if again:  # pairs whose live band reached their window's last column: those on every column
+        pos = torch.cat(again)
         if pos.numel():
-            _recompute(flat, flat_start, out, out_start, ids, pos, sample, restart, first, tables, K, M)
+            _advance_pairs(*views, pairs, pos, N1, sample, restart, first, tables)
     return new_rows, new_start
 
 
-def _recompute(flat, flat_start, out, out_start, ids, pos, sample, restart, first, tables, K, M):
-    """The rows at positions ``pos`` advanced on every column (written into ``out``)."""
-    N1 = flat.shape[-1]
-    big = tables.big
-    rid = ids.index_select(0, pos)
-    pair = torch.div(pos, K, rounding_mode="floor")
-    stream, model = torch.div(pair, M, rounding_mode="floor"), torch.remainder(pair, M)
-    D = sample.shape[1]
-    ref = tables.reference.view(D, M, N1).index_select(1, model)  # (D, R, N + 1)
-    diff = ref - sample.index_select(0, stream).t()[:, :, None]
-    d = (diff * diff).sum(0) + tables.pad_cost.view(M, N1).index_select(0, model)
+def _advance_pairs(rows, start, out, out_start, pairs, pos, width, sample, restart, first, tables):
+    """Advance the pairs ``pairs[pos]`` on their first ``width`` columns into ``out``, ``out_start``.
+
+    Returns:
+        Where a row of the pair is live on its last column (the band may go on beyond the window), None when
+        ``width`` spans the row or no live width is kept.
+
+    Shape:
+        rows, start, out, out_start: (B M K, N + 1); pairs: (S M,); pos: (P,); sample: (S, D); restart, first:
+        (S, K) or None.
+    """
+    D, _, M, K, N1 = *tables.reference.shape[:3], tables.restart_rows.shape[1], tables.reference.shape[-1]
+    P = pos.shape[0]
+    pid = pairs.index_select(0, pos)
+    rid = (pid[:, None] * K + torch.arange(K, device=pos.device)).view(-1)
+    stream, model = torch.div(pos, M, rounding_mode="floor"), torch.remainder(pos, M)
+    # local costs of the pairs' samples on their models (the layout of staggered_update: the same rounding)
+    ref = tables.reference.view(D, M, N1)[..., :width].index_select(1, model)  # (D, P, W)
+    diff = ref - sample.index_select(0, stream).t()[..., None]
+    d = ((diff * diff).sum(0) + tables.pad_cost.view(M, N1)[:, :width].index_select(0, model)).unsqueeze(1)
     c = d.cumsum(-1)
-    x = torch.where(restart.index_select(0, pos)[:, None], big, flat.index_select(0, rid))
-    new, new_s = _advance_rows(x, flat_start.index_select(0, rid), d, c, first.index_select(0, pos), big)
-    last = torch.where(new < tables.dead, torch.arange(N1, device=flat.device), -1).amax(-1)
-    new[:, -1] = _encode_width(last + 2, flat.dtype)
-    out.index_copy_(0, rid, new)
-    out_start.index_copy_(0, rid, new_s)
+    x = rows[:, :width].index_select(0, rid).view(P, K, width)
+    if restart is not None:  # restarted rows: empty (BIG) before the sample
+        x = torch.maximum(x, restart.index_select(0, stream)[..., None])
+    new, new_s = _advance_rows(x, start[:, :width].index_select(0, rid).view(P, K, width), d, c,
+                               first.index_select(0, stream), tables.big)
+    out[:, :width].index_copy_(0, rid, new.view(P * K, width))
+    out_start[:, :width].index_copy_(0, rid, new_s.view(P * K, width))
+    if tables.dead is None:
+        return None
+    last = _last_live(new, tables.dead)  # (P, K)
+    out[:, -1].index_copy_(0, rid, _encode_width(last + 1).view(-1))
+    return None if width == N1 else (last == width).any(-1)
 
 
 def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
