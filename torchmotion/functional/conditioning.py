@@ -86,7 +86,7 @@ def condition(
     # time-major (*B, T*D) noise variances
     R = noise if T == 1 else noise.unsqueeze(-2).expand(*noise.shape[:-1], T, D).reshape(*noise.shape[:-1], n)
     yb = y - b
-    nu = yb.reshape(*yb.shape[:-2], n, 1) - Hf @ mu.unsqueeze(-1)  # innovation (*B, TD, 1)
+    nu = yb.reshape(*yb.shape[:-2], n, 1) - _mm(Hf, mu.unsqueeze(-1))  # innovation (*B, TD, 1)
     if n <= SEQUENTIAL_MAX:
         return _sequential_update(mu, P, Hf, R, nu)
     # At least as many scalars as latents: the m x m information form is the smaller system. Not when tracing:
@@ -152,8 +152,8 @@ def _joint_update(mu, P, Hf, R, nu):
     Shape: ``mu`` (*B, m), ``P`` (*B, m, m), ``Hf`` (*B, n, m), ``R`` (*B, n), ``nu`` (*B, n, 1).
     """
     m = P.shape[-1]
-    HP = Hf @ P  # (*B, n, m)
-    S = HP @ Hf.mT + torch.diag_embed(R)
+    HP = _mm(Hf, P)  # (*B, n, m)
+    S = _mm(HP, Hf.mT) + torch.diag_embed(R)
     Ls = psd_safe_cholesky(S)
     if HP.shape[:-1] != nu.shape[:-1]:
         HP, nu = _broadcast_pair(HP, nu)

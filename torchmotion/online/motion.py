@@ -91,17 +91,20 @@ def condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed,
     k_target = torch.floor(reached).long().clamp(max=cfg.n_conditioning)
     need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
     pairs = need.numel() >= 64 and not torch.jit.is_tracing()
+    bounds = None
     while bool(need.any()):  # about one step in ten: the bounds below are only computed then
-        rho_sq = pred.conditioning_noise
-        last = (count - 1).to(speed.dtype)[:, None]
-        first = torch.maximum(torch.ceil(onset)[:, None], last - pred.capacity + 1)
+        if bounds is None:  # the same in every pass of the loop (a new motion crosses several 5 % marks at once)
+            rho_sq = pred.conditioning_noise
+            last = (count - 1).to(speed.dtype)[:, None]
+            first = torch.maximum(torch.ceil(onset)[:, None], last - pred.capacity + 1)
+            speed_v = speed.detach() if speed.requires_grad else speed
+            onset_v = onset.detach() if onset.requires_grad else onset
+            bounds = (onset_v[:, None], first, last, speed_v.clamp_min(1e-6))
         # the sample where model a's phase crossed (k * 5 %) under its current speed estimate
-        speed_v = speed.detach() if speed.requires_grad else speed
-        onset_v = onset.detach() if onset.requires_grad else onset
-        t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / speed_v.clamp_min(1e-6)
-        at = torch.minimum(torch.maximum(onset_v[:, None] + (t_k * tb.rate).clamp(max=1e9), first), last)
+        t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / bounds[3]
+        at = torch.minimum(torch.maximum(bounds[0] + (t_k * tb.rate).clamp(max=1e9), bounds[1]), bounds[2])
         y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long(), streams)  # (B, M, D), (B, M)
-        t_obs = ((clk.to(speed.dtype) - onset_clock[:, None]) / tb.rate).clamp_min(0.0)
+        t_obs = ((clk - onset_clock[:, None]) / tb.rate).clamp_min(0.0)  # (the sub converts clk: one op less)
         s_k = (speed * t_obs / T).clamp(0.0, 1.0)
         if pairs:  # a large batch: only the (stream, model) pairs that need it (identical results)
             B, M, m = mu.shape
