@@ -116,7 +116,9 @@ def factor_log_prob(A: Tensor, n_obs: Tensor, log_norm: Tensor) -> Tensor:
     G = torch.baddbmm(_eye(m + 1, A.dtype, A.device), A.mT, A)
     diag = psd_safe_cholesky(G).diagonal(dim1=-2, dim2=-1).reshape(*lead, m + 1)
     last = diag[..., m]
-    return -0.5 * (last * last + 2.0 * diag[..., :m].log().sum(-1) + n_obs * log_norm - 1.0)
+    # -(l^2 + 2 sum log diag(Lc) + n_obs log_norm - 1) / 2, in fewer ops
+    quad = torch.addcmul(n_obs * log_norm, last, last)
+    return torch.add(quad, diag[..., :m].log().sum(-1), alpha=2.0).sub_(1.0).mul_(-0.5)
 
 
 _EYE: dict = {}

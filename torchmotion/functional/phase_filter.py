@@ -368,8 +368,8 @@ def iekf_phase_update_table(
         cell = cell.reshape(-1).index_copy(0, left, far).view_as(cell)
         end = end.reshape(-1).index_copy(0, left, far_nodes[..., -1]).view_as(end)
         hit = hit.reshape(-1).index_copy(0, left, far_hit).view_as(hit)
-    cell = cell.clamp(0, G - 2)
-    # the root inside the cell found, with its graph
+    # the root inside the cell found (in [0, G - 2]: a node above k0 >= 0 less one, or one at most k0 <= G - 2),
+    # with its graph
     rows = torch.nn.functional.embedding(cell + grid_offset, table)
     mk, dmk, inc, dinc = rows[..., :D], rows[..., D : 2 * D], rows[..., 2 * D : 3 * D], rows[..., 3 * D :]
     e = obs - mk

@@ -56,7 +56,11 @@ def read_buffer(buffer: Tensor, buffer_clock: Tensor, index: Tensor,
         return buffer.gather(1, slot.unsqueeze(-1).expand(*slot.shape, D)), buffer_clock.gather(1, slot)
     if streams is not None:  # rows of the flattened (B * C) buffer
         slot = slot + (streams * C).view(-1, *([1] * (slot.dim() - 1)))
-    return torch.nn.functional.embedding(slot, buffer.view(-1, D)), buffer_clock.take(slot)
+    if slot.numel() < 256:  # (two ops fewer)
+        return torch.nn.functional.embedding(slot, buffer.view(-1, D)), buffer_clock.take(slot)
+    # index_select of the flat clock: several times faster than take for many indices
+    clk = buffer_clock.reshape(-1).index_select(0, slot.reshape(-1)).view(slot.shape)
+    return torch.nn.functional.embedding(slot, buffer.view(-1, D)), clk
 
 
 def estimate_phase(
