@@ -70,7 +70,8 @@ class StaggeredTables(NamedTuple):
         pad_cost: ``0`` on real reference samples, ``BIG`` on padding and the trailing column ``(M, 1, N + 1)``.
         restart: ``restart[p, 0, k, 0]``: row ``k`` restarts before the sample with index ``i``, ``i % X = p``
             ``(X, 1, K, 1)`` bool.
-        restart_rows: the same as ``(X, K)``.
+        restart_rows: the same as ``(X, K)``. restart_cost: ``BIG`` where a row restarts, else 0, ``(X, 1, K, 1)``
+            in the rows' dtype.
         first_offset: ``first_offset[p, 0, k, 0]``: the start offset, in row ``k``, of a path that starts at a
             sample with index ``i % X = p``: ``(p - k every) mod X`` ``(X, 1, K, 1)`` uint8 (int16 from ``X > 256``).
         pick: the row read by the rule after ``c`` samples, ``c % X = p``: ``pick[p] = p // every`` ``(X, 1, 1, 1)``.
@@ -87,6 +88,7 @@ class StaggeredTables(NamedTuple):
     pad_cost: Tensor
     restart: Tensor
     restart_rows: Tensor
+    restart_cost: Tensor
     first_offset: Tensor
     pick: Tensor
     pick_age: Tensor
@@ -132,8 +134,9 @@ def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: i
     first_column = torch.arange(N + 1, device=device) == 0
     big = torch.tensor(BIG, dtype=reference.dtype, device=device)
     dead = None if r3 is None or N + 1 >= _CAP else 1.1 * float(r3)
-    return StaggeredTables(ref.contiguous(), pad_cost, restart, restart.view(window, K), first_offset, pick,
-                           pick_age, first_column, big, int(window), int(first_end), int(min_age), dead)
+    restart_cost = (restart * big).to(reference.dtype)
+    return StaggeredTables(ref.contiguous(), pad_cost, restart, restart.view(window, K), restart_cost, first_offset,
+                           pick, pick_age, first_column, big, int(window), int(first_end), int(min_age), dead)
 
 
 def _many(cells: int) -> bool:
@@ -178,16 +181,16 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
     diff = tables.reference - sample.t().view(D, B, 1, 1, 1)
     d = (diff * diff).sum(0) + tables.pad_cost  # (B, M, 1, N + 1)
     c = d.cumsum(-1)
-    restarted = torch.where(tables.restart.index_select(0, phase), big, rows)
+    restarted = torch.maximum(rows, tables.restart_cost.index_select(0, phase))  # (rows <= BIG)
     # diagonal predecessors: the row shifted right (its trailing column, never on a path, wraps to column 0)
     diag = restarted.roll(1, -1).add_(d, alpha=2)
     vert = restarted + d
     take_diag = diag <= vert
-    first = tables.first_column
+    arrive = torch.minimum(diag, vert, out=diag)  # take_diag ? diag : vert (a masked select costs more)
+    arrive_start = torch.where(take_diag, start.roll(1, -1), start)
     # a new path starts at (t, 1) and wins there (rows >= 0): cost d(t, 1), start offset of this sample
-    arrive = torch.where(first, d, torch.where(take_diag, diag, vert))
-    arrive_start = torch.where(first, tables.first_offset.index_select(0, phase),
-                               torch.where(take_diag, start.roll(1, -1), start))
+    arrive[..., 0] = d[..., 0]
+    arrive_start[..., 0] = tables.first_offset.index_select(0, phase)[..., 0]
     best, arg = torch.cummin(arrive.sub_(c), dim=-1)
     new_row = torch.minimum(best.add_(c), big)
     new_start = arrive_start.gather(-1, arg)  # (the offsets' uint8 promotes to the starts' dtype)
@@ -229,7 +232,7 @@ def _split(sorted_windows: Tensor, overhead: int) -> list[tuple[int, int, int]]:
         end, top = at + 1, int(sorted_windows[at])
 
 
-def _advance_rows(x: Tensor, s: Tensor, d: Tensor, c: Tensor, first: Tensor, big: Tensor) -> tuple[Tensor, Tensor]:
+def _advance_rows(x: Tensor, s: Tensor, d: Tensor, c: Tensor, first: Tensor) -> tuple[Tensor, Tensor]:
     """The recurrence of ``spring_update`` on the rows of (stream, model) pairs (same operations in the same order:
     the same rounding).
 
@@ -246,7 +249,8 @@ def _advance_rows(x: Tensor, s: Tensor, d: Tensor, c: Tensor, first: Tensor, big
     # masked select costs several times more here)
     arrive_start = torch.cat([first.to(s.dtype)[..., None], s[..., : W - 1]], -1).sub_(s).mul_(take_diag).add_(s)
     best, arg = torch.cummin(torch.minimum(diag, vert, out=diag).sub_(c), dim=-1)
-    return torch.minimum(best.add_(c), big, out=best), arrive_start.gather(-1, arg)
+    # (not clamped to BIG: a cost above BIG is as dead, and every cell is at most c_j, a path starting here)
+    return best.add_(c), arrive_start.gather(-1, arg)
 
 
 def _last_live(new: Tensor, dead: float) -> Tensor:
@@ -293,7 +297,7 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
     views = tuple(x.view(B * M * K, N1) for x in (rows, start, new_rows, new_start))
     phase = torch.remainder(index, tables.window)
     # per stream and row: BIG where the row restarts before this sample (else 0), a new path's start offset
-    restart = tables.restart_rows.index_select(0, phase) * tables.big
+    restart = tables.restart_cost.view(tables.window, K).index_select(0, phase)
     restart = restart if bool((restart > 0).any()) else None
     first = tables.first_offset.view(tables.window, K).index_select(0, phase)
     if tables.dead is None:
@@ -340,7 +344,7 @@ def _advance_pairs(rows, start, out, out_start, pairs, pos, width, sample, resta
     if restart is not None:  # restarted rows: empty (BIG) before the sample
         x = torch.maximum(x, restart.index_select(0, stream)[..., None])
     new, new_s = _advance_rows(x, start[:, :width].index_select(0, rid).view(P, K, width), d, c,
-                               first.index_select(0, stream), tables.big)
+                               first.index_select(0, stream))
     out[:, :width].index_copy_(0, rid, new.view(P * K, width))
     out_start[:, :width].index_copy_(0, rid, new_s.view(P * K, width))
     if tables.dead is None:
