@@ -160,22 +160,36 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
         return StepOutput(active, detected, ended, onset, onset_clock, phase, speed, log_post, selected,
                           mean, std, nis, valid)
     a1 = active[:, None]
-    # where with a scalar: one op per field instead of where + full_like
+    # where with a cached 0-dim fill: one op per field (a Python scalar costs a scalar_tensor op each)
+    nan_t, none_t = _fills(speed.dtype, speed.device)
     return StepOutput(
         active=active,
         detected=detected,
         ended=ended,
-        onset=torch.where(active, onset, -1),
-        onset_time=torch.where(active, onset_clock, nan),
-        phase=torch.where(a1, phase, nan),
-        speed=torch.where(a1, speed, nan),
-        log_posterior=torch.where(a1, log_post, nan),
-        selected=torch.where(active, selected, -1),
-        mean=torch.where(a1, mean, nan),
-        std=torch.where(a1, std, nan),
-        nis=torch.where(active, nis, nan),
+        onset=torch.where(active, onset, none_t),
+        onset_time=torch.where(active, onset_clock, nan_t),
+        phase=torch.where(a1, phase, nan_t),
+        speed=torch.where(a1, speed, nan_t),
+        log_posterior=torch.where(a1, log_post, nan_t),
+        selected=torch.where(active, selected, none_t),
+        mean=torch.where(a1, mean, nan_t),
+        std=torch.where(a1, std, nan_t),
+        nis=torch.where(active, nis, nan_t),
         valid_sample=valid,
     )
+
+
+_FILLS: dict = {}
+
+
+def _fills(dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
+    """0-dim NaN (``dtype``) and -1 (long) of the outputs of idle streams, made once (outside inference mode)."""
+    key = (dtype, device)
+    if key not in _FILLS:
+        with torch.inference_mode(False):
+            _FILLS[key] = (torch.tensor(float("nan"), dtype=dtype, device=device),
+                           torch.tensor(-1, dtype=torch.long, device=device))
+    return _FILLS[key]
 
 
 def flat_index(selected: Tensor, M: int) -> Tensor:
