@@ -156,8 +156,8 @@ def test_staggered_live_columns_follow_a_replayed_reference(lookahead, monkeypat
     monkeypatch.setattr(module, "_row_widths", lambda *a: widths.append(row_widths(*a)) or widths[-1])
 
     def spy(*args):  # the pairs advanced on every column after their band outgrew the window
-        if args[6] == N + 1:
-            recomputed.append(args[5].numel())
+        if args[2] == N + 1:
+            recomputed.append(args[1].numel())
         return advance(*args)
 
     monkeypatch.setattr(module, "_advance_pairs", spy)

@@ -253,14 +253,30 @@ def _advance_rows(x: Tensor, s: Tensor, d: Tensor, c: Tensor, first: Tensor) -> 
     return best.add_(c), arrive_start.gather(-1, arg)
 
 
-def _last_live(new: Tensor, dead: float) -> Tensor:
-    """``1 +`` the last column below ``dead`` of each row (0: none), float; by arithmetic (no masked select)."""
-    at = torch.arange(1, new.shape[-1] + 1, dtype=new.dtype, device=new.device)
+def _last_live(new: Tensor, at: Tensor, dead: float) -> Tensor:
+    """``1 +`` the last column below ``dead`` of each row (0: none), float; by arithmetic (no masked select).
+
+    ``at``: ``1, 2, ..., W`` in the rows' dtype.
+    """
     return (dead - new).sign_().mul_(at).amax(-1).clamp_min_(0)
 
 
-#: one more group of pairs costs about as much as this many cells (its ~30 ops against ~10 ns a cell)
-_GROUP_CELLS = 12000
+#: one more group of pairs costs about as much as this many cells (its ~60 ops against ~10-15 ns a cell)
+_GROUP_CELLS = 24000
+
+
+class _Batch(NamedTuple):
+    """What every group of one large-batch update reads (see :func:`staggered_advance`)."""
+
+    rows: Tensor  # (B M K, N + 1) the input rows, flat
+    start: Tensor
+    out: Tensor  # the new rows, flat
+    out_start: Tensor
+    row_ids: Tensor  # (S M, K) flat row of each advancing pair's rows
+    sample: Tensor  # (D, S) the advancing streams' samples
+    restart: Tensor | None  # (S, K) BIG where the row restarts before this sample, else 0 (None: no restart)
+    first: Tensor  # (S, K) the start offset of a path that starts at this sample
+    at: Tensor  # 1, 2, ..., N + 1 in the rows' dtype
 
 
 def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
@@ -288,70 +304,68 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
     new_rows, new_start = rows.clone(), start.clone()
     if S == 0:
         return new_rows, new_start
+    device = rows.device
     # (stream, model) pairs: the K rows of a pair share their local costs (and nearly always their live width)
-    if streams is None:
-        pairs = torch.arange(B * M, device=rows.device)
-    else:
-        pairs = (streams[:, None] * M + torch.arange(M, device=rows.device)).view(-1)
-    # flat rows: index ops on 2-d row views take their fast paths (on (pair, row, column) views, per element)
-    views = tuple(x.view(B * M * K, N1) for x in (rows, start, new_rows, new_start))
+    first_row = torch.arange(0, B * M * K, K, device=device) if streams is None else (
+        streams[:, None] * (M * K) + torch.arange(0, M * K, K, device=device)).view(-1)
     phase = torch.remainder(index, tables.window)
-    # per stream and row: BIG where the row restarts before this sample (else 0), a new path's start offset
     restart = tables.restart_cost.view(tables.window, K).index_select(0, phase)
-    restart = restart if bool((restart > 0).any()) else None
-    first = tables.first_offset.view(tables.window, K).index_select(0, phase)
+    # flat rows: index ops on 2-d row views take their fast paths (on (pair, row, column) views, per element)
+    batch = _Batch(rows.view(-1, N1), start.view(-1, N1), new_rows.view(-1, N1), new_start.view(-1, N1),
+                   first_row[:, None] + torch.arange(K, device=device), sample.t(),
+                   restart if bool((restart > 0).any()) else None,
+                   tables.first_offset.view(tables.window, K).index_select(0, phase),
+                   torch.arange(1, N1 + 1, dtype=rows.dtype, device=device))
     if tables.dead is None:
-        _advance_pairs(*views, pairs, torch.arange(S * M, device=rows.device), N1, sample, restart, first, tables)
+        _advance_pairs(batch, torch.arange(S * M, device=device), N1, tables)
         return new_rows, new_start
-    rid = (pairs[:, None] * K + torch.arange(K, device=rows.device)).view(-1)
-    widths = _row_widths(views[0][:, -1].index_select(0, rid), N1).view(-1, K).amax(-1)
-    sorted_windows, order = torch.sort((widths + LOOKAHEAD).clamp_(max=N1))
+    widths = _row_widths(batch.rows[:, -1].index_select(0, batch.row_ids.view(-1)), N1).view(-1, K).amax(-1)
+    sorted_windows, order = torch.sort(widths.add_(LOOKAHEAD).clamp_(max=N1))
     again = []
     for begin, end, width in _split(sorted_windows, _GROUP_CELLS // K):
         pos = order[begin:end].sort().values  # in memory order: the gathers and writes walk the rows forward
-        stuck = _advance_pairs(*views, pairs, pos, width, sample, restart, first, tables)
+        stuck = _advance_pairs(batch, pos, width, tables)
         if stuck is not None:
             again.append(pos.masked_select(stuck))
     if again:  # pairs whose live band reached their window's last column: those on every column
         pos = torch.cat(again)
         if pos.numel():
-            _advance_pairs(*views, pairs, pos, N1, sample, restart, first, tables)
+            _advance_pairs(batch, pos, N1, tables)
     return new_rows, new_start
 
 
-def _advance_pairs(rows, start, out, out_start, pairs, pos, width, sample, restart, first, tables):
-    """Advance the pairs ``pairs[pos]`` on their first ``width`` columns into ``out``, ``out_start``.
+def _advance_pairs(batch: _Batch, pos: Tensor, width: int, tables: StaggeredTables) -> Tensor | None:
+    """Advance the advancing pairs at positions ``pos`` on their first ``width`` columns into ``batch.out``.
 
     Returns:
         Where a row of the pair is live on its last column (the band may go on beyond the window), None when
         ``width`` spans the row or no live width is kept.
 
     Shape:
-        rows, start, out, out_start: (B M K, N + 1); pairs: (S M,); pos: (P,); sample: (S, D); restart, first:
-        (S, K) or None.
+        pos: (P,) -> (P,) bool.
     """
-    D, _, M, K, N1 = *tables.reference.shape[:3], tables.restart_rows.shape[1], tables.reference.shape[-1]
-    P = pos.shape[0]
-    pid = pairs.index_select(0, pos)
-    rid = (pid[:, None] * K + torch.arange(K, device=pos.device)).view(-1)
+    D, _, M, _, N1 = tables.reference.shape
+    P, K = pos.shape[0], batch.row_ids.shape[1]
+    rid = batch.row_ids.index_select(0, pos).view(-1)
     stream, model = torch.div(pos, M, rounding_mode="floor"), torch.remainder(pos, M)
     # local costs of the pairs' samples on their models (the layout of staggered_update: the same rounding)
-    ref = tables.reference.view(D, M, N1)[..., :width].index_select(1, model)  # (D, P, W)
-    diff = ref - sample.index_select(0, stream).t()[..., None]
-    d = ((diff * diff).sum(0) + tables.pad_cost.view(M, N1)[:, :width].index_select(0, model)).unsqueeze(1)
+    diff = tables.reference.view(D, M, N1)[..., :width].index_select(1, model) - batch.sample.index_select(
+        1, stream)[..., None]  # (D, P, W)
+    d = torch.mul(diff, diff, out=diff).sum(0).add_(tables.pad_cost.view(M, N1)[:, :width].index_select(0, model))
+    d = d.unsqueeze(1)
     c = d.cumsum(-1)
-    x = rows[:, :width].index_select(0, rid).view(P, K, width)
-    if restart is not None:  # restarted rows: empty (BIG) before the sample
-        x = torch.maximum(x, restart.index_select(0, stream)[..., None])
-    new, new_s = _advance_rows(x, start[:, :width].index_select(0, rid).view(P, K, width), d, c,
-                               first.index_select(0, stream))
-    out[:, :width].index_copy_(0, rid, new.view(P * K, width))
-    out_start[:, :width].index_copy_(0, rid, new_s.view(P * K, width))
+    x = batch.rows[:, :width].index_select(0, rid).view(P, K, width)
+    if batch.restart is not None:  # restarted rows: empty (BIG) before the sample
+        x = torch.maximum(x, batch.restart.index_select(0, stream)[..., None])
+    new, new_s = _advance_rows(x, batch.start[:, :width].index_select(0, rid).view(P, K, width), d, c,
+                               batch.first.index_select(0, stream))
+    batch.out[:, :width].index_copy_(0, rid, new.view(-1, width))
+    batch.out_start[:, :width].index_copy_(0, rid, new_s.view(-1, width))
     if tables.dead is None:
         return None
-    last = _last_live(new, tables.dead)  # (P, K)
-    out[:, -1].index_copy_(0, rid, _encode_width(last + 1).view(-1))
-    return None if width == N1 else (last == width).any(-1)
+    last = _last_live(new, batch.at[:width], tables.dead)  # (P, K)
+    batch.out[:, -1].index_copy_(0, rid, _encode_width(last.add_(1)).view(-1))
+    return None if width == N1 else (last > width).any(-1)
 
 
 def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
