@@ -7,13 +7,15 @@ sample index ``i`` with ``i % X = k every`` -- are exact: at an evaluation after
 
 Layout (``N + 1`` columns: a trailing one that never holds a path, the last real column's right neighbour):
 
-* ``rows`` (B, M, K, N + 1): ``D(t, j)``; the trailing column holds ``BIG`` or, written by the large-batch update,
-  ``(w + 2) BIG`` with ``w`` the row's *live width* (below).
+* ``rows`` (B, M, K, N + 1): ``D(t, j)`` (for large batches, cells that cannot hold a live path may hold any larger
+  cost, see below); the trailing column holds ``BIG`` (no live width known, as the few-cells update writes) or
+  ``(2**20 - w) BIG`` with ``w`` the row's *live width*, written by the large-batch update.
 * ``start`` (B, M, K, N + 1), any integer dtype: the start of each cell's best path as an **offset** from the row's
   last restart index. Every path of row ``k`` starts at or after that restart, and the row restarts every ``X``
   samples, so offsets lie in ``[0, X)`` (``uint8`` for ``X <= 256``) and never change once written: a path that
-  starts at sample ``t`` has offset ``(t - k every) mod X``. The row read after ``c`` samples restarted at
-  ``c - X``: its absolute starts are ``c - X + offset``.
+  starts at sample ``t`` has offset ``(t - k every) mod X``. The row read after ``c`` samples (``every`` dividing
+  ``c``, as the rule runs) restarted at ``c - X``: its absolute starts are ``c - X + offset``. (Indices count the
+  samples a stream consumed: a skipped sample does not advance them.)
 
 Large batches (from ``streaming_dtw._MANY_CELLS`` cells) skip the columns where no path can cost less than
 ``dead = 1.1 r3``. Writing ``G`` for the generic rows (every column updated) and ``S`` for the stored ones, the
@@ -32,7 +34,8 @@ window. Beyond the window the cells keep their stored values, ``>= dead`` by (W)
 last new cell costs at least ``dead`` the cells beyond it are reached only horizontally from it or from stored
 cells ``>= dead`` (by (W)), so by (E) their generic costs are at least ``r3``, and (E) holds. Rows whose last window
 cell is below ``dead`` are recomputed on every column. The new live width is ``2 +`` the last column below
-``dead`` (``1``: none), which is (W).
+``dead`` (``1``: none), which is (W). The rows of a (stream, model) pair share their local costs and, nearly always,
+their live width: pairs are grouped by window (the largest of their rows'), and each group is advanced at once.
 """
 
 from __future__ import annotations
@@ -68,16 +71,13 @@ class StaggeredTables(NamedTuple):
         reference: the references laid out for one broadcast subtraction, ``(D, 1, M, 1, N + 1)`` (``N + 1``: a
             trailing column that never holds a path, so the last real column has a right neighbour).
         pad_cost: ``0`` on real reference samples, ``BIG`` on padding and the trailing column ``(M, 1, N + 1)``.
-        restart: ``restart[p, 0, k, 0]``: row ``k`` restarts before the sample with index ``i``, ``i % X = p``
-            ``(X, 1, K, 1)`` bool.
-        restart_rows: the same as ``(X, K)``. restart_cost: ``BIG`` where a row restarts, else 0, ``(X, 1, K, 1)``
-            in the rows' dtype.
+        restart_rows: ``restart_rows[p, k]``: row ``k`` restarts before the sample with index ``i``, ``i % X = p``
+            ``(X, K)`` bool. restart_cost: ``BIG`` where a row restarts, else 0, ``(X, 1, K, 1)`` in the rows' dtype.
         first_offset: ``first_offset[p, 0, k, 0]``: the start offset, in row ``k``, of a path that starts at a
             sample with index ``i % X = p``: ``(p - k every) mod X`` ``(X, 1, K, 1)`` uint8 (int16 from ``X > 256``).
         pick: the row read by the rule after ``c`` samples, ``c % X = p``: ``pick[p] = p // every`` ``(X, 1, 1, 1)``.
         pick_age: that row restarted at ``c - pick_age[p]`` (``X`` when ``every`` divides ``c``) ``(X,)`` long.
-        first_column: True on column 0 ``(N + 1,)``. big: ``BIG`` as a 0-dim tensor of the rows' dtype (a Python
-            scalar costs a conversion in every op).
+        big: ``BIG`` as a 0-dim tensor of the rows' dtype (a Python scalar costs a conversion in every op).
         window: ``X``. first_end: first admissible end column ``j2`` (0-based, ``j2 > r2``).
         min_age: least admissible ``i2 - i1 + 1`` (``i2 - i1 > r1``).
         dead: ``1.1 r3`` (None: no ``r3`` given): for large batches the update skips the columns where no path
@@ -86,13 +86,11 @@ class StaggeredTables(NamedTuple):
 
     reference: Tensor
     pad_cost: Tensor
-    restart: Tensor
     restart_rows: Tensor
     restart_cost: Tensor
     first_offset: Tensor
     pick: Tensor
     pick_age: Tensor
-    first_column: Tensor
     big: Tensor
     window: int
     first_end: int
@@ -124,19 +122,18 @@ def staggered_tables(reference: Tensor, reference_mask: Tensor | None, window: i
     pad_cost = torch.where(real, 0.0, BIG).to(reference.dtype).view(M, 1, N + 1)
     p = torch.arange(window, device=device)
     k = torch.arange(K, device=device)
-    restart = ((p[:, None] % every == 0) & (p[:, None] // every == k)).view(window, 1, K, 1)
+    restart = (p[:, None] % every == 0) & (p[:, None] // every == k)  # (X, K)
     first_offset = torch.remainder(p[:, None] - k * every, window).to(start_dtype(window)).view(window, 1, K, 1)
     pick = (p // every).view(window, 1, 1, 1)
     pick_age = torch.where(p % every == 0, window, p % every)
     as_float = torch.get_default_dtype()
     first_end = math.floor(float(torch.tensor(r2, dtype=as_float))) + 1
     min_age = math.floor(float(torch.tensor(r1, dtype=as_float))) + 2
-    first_column = torch.arange(N + 1, device=device) == 0
     big = torch.tensor(BIG, dtype=reference.dtype, device=device)
     dead = None if r3 is None or N + 1 >= _CAP else 1.1 * float(r3)
-    restart_cost = (restart * big).to(reference.dtype)
-    return StaggeredTables(ref.contiguous(), pad_cost, restart, restart.view(window, K), restart_cost, first_offset,
-                           pick, pick_age, first_column, big, int(window), int(first_end), int(min_age), dead)
+    restart_cost = (restart * big).to(reference.dtype).view(window, 1, K, 1)
+    return StaggeredTables(ref.contiguous(), pad_cost, restart, restart_cost, first_offset,
+                           pick, pick_age, big, int(window), int(first_end), int(min_age), dead)
 
 
 def _many(cells: int) -> bool:
