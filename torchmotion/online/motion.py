@@ -17,6 +17,7 @@ from torchmotion.online.steps import (
     condition_pairs,
     estimate_intent,
     estimate_phase,
+    fills,
     mean_function,
     predict_at,
     read_buffer,
@@ -161,7 +162,7 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
                           mean, std, nis, valid)
     a1 = active[:, None]
     # where with a cached 0-dim fill: one op per field (a Python scalar costs a scalar_tensor op each)
-    nan_t, none_t = _fills(speed.dtype, speed.device)
+    nan_t, none_t = fills(speed.dtype, speed.device)
     return StepOutput(
         active=active,
         detected=detected,
@@ -177,19 +178,6 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
         nis=torch.where(active, nis, nan_t),
         valid_sample=valid,
     )
-
-
-_FILLS: dict = {}
-
-
-def _fills(dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
-    """0-dim NaN (``dtype``) and -1 (long) of the outputs of idle streams, made once (outside inference mode)."""
-    key = (dtype, device)
-    if key not in _FILLS:
-        with torch.inference_mode(False):
-            _FILLS[key] = (torch.tensor(float("nan"), dtype=dtype, device=device),
-                           torch.tensor(-1, dtype=torch.long, device=device))
-    return _FILLS[key]
 
 
 def flat_index(selected: Tensor, M: int) -> Tensor:

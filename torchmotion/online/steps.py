@@ -145,9 +145,29 @@ def condition_on(
         y = y.unsqueeze(1).expand(-1, tables.n_models, -1)
     # a (1,)-shaped process noise keeps condition() from reading a (trainable) scalar back to Python
     q = rho_sq.reshape(1) if torch.is_tensor(rho_sq) else rho_sq
-    mu_n, Sigma_n, nis = condition(mu, Sigma, H.unsqueeze(-3), b.unsqueeze(-2), tables.noise, y.unsqueeze(-2), q)
-    return (torch.where(mask[..., None], mu_n, mu), torch.where(mask[..., None, None], Sigma_n, Sigma),
-            torch.where(mask, nis, torch.full_like(nis, float("nan"))))
+    # (B, M) as one batch axis: condition()'s products are then plain bmm (no broadcasting matmul: ~15 ops fewer)
+    B, M, m = mu.shape
+    D = b.shape[-1]
+    noise = tables.noise if B == 1 else tables.noise.repeat(B, 1)
+    mu_n, Sigma_n, nis = condition(mu.reshape(B * M, m), Sigma.reshape(B * M, m, m), H.reshape(B * M, 1, D, m),
+                                   b.reshape(B * M, 1, D), noise, y.reshape(B * M, 1, D), q)
+    return (torch.where(mask[..., None], mu_n.view(B, M, m), mu),
+            torch.where(mask[..., None, None], Sigma_n.view(B, M, m, m), Sigma),
+            torch.where(mask, nis.view(B, M), fills(nis.dtype, nis.device)[0]))
+
+
+_FILLS: dict = {}
+
+
+def fills(dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
+    """0-dim NaN (``dtype``) and -1 (long), made once (outside inference mode): ``torch.where`` with them costs
+    one op, with a Python scalar two (its scalar_tensor)."""
+    key = (dtype, device)
+    if key not in _FILLS:
+        with torch.inference_mode(False):
+            _FILLS[key] = (torch.tensor(float("nan"), dtype=dtype, device=device),
+                           torch.tensor(-1, dtype=torch.long, device=device))
+    return _FILLS[key]
 
 
 def condition_pairs(
