@@ -134,10 +134,17 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
         for got_m, full in zip(staggered_match(rows, start, count, min_start, fused, some), (best, st, model)):
             assert torch.equal(got_m, full[some])  # a subset of the streams, in any order: their results alone
         hit = cost < r3
-        assert torch.equal(best < r3, hit)
-        assert torch.equal(best[hit], cost[hit])
-        assert torch.equal(model[hit], best_model[hit])
-        assert torch.equal(st[hit], ref.start.gather(-1, best_model[:, None])[:, 0][hit])
+        ref_start = ref.start.gather(-1, best_model[:, None])[:, 0]
+        results = [(best, st, model, torch.arange(B))]
+        if many_cells:  # only the columns below the recorded live widths read: the same decisions
+            results += [(*staggered_match(rows, start, count, min_start, fused, live=True), torch.arange(B)),
+                        (*staggered_match(rows, start, count, min_start, fused, some, live=True), some)]
+        for best, st, model, which in results:
+            h = hit[which]
+            assert torch.equal(best < r3, h)
+            assert torch.equal(best[h], cost[which][h])
+            assert torch.equal(model[h], best_model[which][h])
+            assert torch.equal(st[h], ref_start[which][h])
         found += int(hit.sum())
     assert found > 10
     if many_cells:  # the skipped columns were exercised

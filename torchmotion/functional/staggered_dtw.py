@@ -288,7 +288,8 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
     Args:
         rows, start: as :func:`staggered_update`.
         sample, index: the new sample and its index for each stream in ``streams``.
-        streams: the streams that advance (indices, increasing; None: all); the other streams' rows are copied.
+        streams: the streams that advance (indices, each once; increasing is fastest; None: all); the other
+            streams' rows are copied.
 
     Returns:
         ``(rows, start)``: new tensors (the inputs are not modified).
@@ -366,24 +367,26 @@ def _advance_pairs(batch: _Batch, pos: Tensor, width: int, tables: StaggeredTabl
 
 
 def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
-                    streams: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+                    streams: Tensor | None = None, live: bool = False) -> tuple[Tensor, Tensor, Tensor]:
     """The onset rule on the staggered row restarted ``X`` samples ago, the best match over all models at once.
 
     The row read after ``count`` samples is the one restarted at sample index ``count - X`` (when ``every`` divides
     ``count``, as the rule runs): it holds exactly the windowed DTW's last row and the start offset (from
-    ``count - X``) of each cell's best path. The candidates
-    are those of :func:`~torchmotion.functional.streaming_dtw.spring_match` (local minima, ``j2 > r2``,
-    ``i2 - i1 > r1``, the start in the window and not before ``min_start``) except the cost condition: the lowest
-    candidate over models and ends is returned, and it satisfies ``cost < r3`` exactly when some candidate does,
-    so the caller's ``cost < r3`` decides as ``spring_match`` would, with the same cost, start and model (ties:
-    the first model, then the first end).
+    ``count - X``) of each cell's best path. The candidates are those of
+    :func:`~torchmotion.functional.streaming_dtw.spring_match` (local minima, ``j2 > r2``, ``i2 - i1 > r1``, the
+    start in the window and not before ``min_start``) except the cost condition: the lowest candidate over models
+    and ends is returned, and it satisfies ``cost < r3`` exactly when some candidate does, so the caller's
+    ``cost < r3`` decides as ``spring_match`` would, with the same cost, start and model (ties: the first model,
+    then the first end).
 
     Args:
         streams: evaluate only these streams (indices; their results in this order), None: all.
+        live: read only the columns below the rows' live widths (where large-batch updates record them; a row
+            records none otherwise): the columns from ``w - 1`` on cost at least ``dead > r3`` and hold no match.
 
     Returns:
-        ``(cost, start, model)`` of the lowest candidate (``BIG`` cost where there is none); ``start`` in count
-        units.
+        ``(cost, start, model)`` of the lowest candidate (a cost of at least ``BIG`` where there is none);
+        ``start`` in count units.
 
     Shape:
         rows, start: (B, M, K, N + 1); count, min_start: (B,); streams: (S,) long -> (B,) or (S,) each,
@@ -392,27 +395,36 @@ def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tenso
     M = rows.shape[1]
     N = rows.shape[-1] - 1
     j0 = tables.first_end
+    if live:  # the last candidate end and its right neighbour below every row's live width
+        trailing = rows[..., -1] if streams is None else rows[..., -1].index_select(0, streams)
+        N = min(N, int(_row_widths(trailing, N + 1).max()) - 1)
+        if N <= j0:  # no row live past the first admissible end: no candidate
+            S = rows.shape[0] if streams is None else streams.shape[0]
+            none = torch.zeros(S, dtype=torch.long, device=rows.device)
+            return tables.big.expand(S), none, none
     n = N - j0
     if streams is None:
         B = rows.shape[0]
         phase = torch.remainder(count, tables.window)
         pick = tables.pick.index_select(0, phase)
         # columns j0 - 1 .. N of the picked row: each candidate end j0 .. N - 1 with both neighbours
-        row = rows[..., j0 - 1 :].gather(2, pick.expand(B, M, 1, n + 2))
+        row = rows[..., j0 - 1 : N + 1].gather(2, pick.expand(B, M, 1, n + 2))
         cand_start = start[..., j0:N].gather(2, pick.expand(B, M, 1, n))
     else:  # only the picked rows of those streams are read
         B = streams.shape[0]
         count, min_start = count.index_select(0, streams), min_start.index_select(0, streams)
         phase = torch.remainder(count, tables.window)
         k = tables.pick.view(-1).index_select(0, phase)
-        row = rows[streams, :, k, j0 - 1 :].unsqueeze(2)
+        row = rows[streams, :, k, j0 - 1 : N + 1].unsqueeze(2)
         cand_start = start[streams, :, k, j0:N].unsqueeze(2)
     cand = row[..., 1:-1]
     age = tables.pick_age.index_select(0, phase)
     restarted = count - age  # the picked row's restart: start = restarted + offset
-    # offsets: in the window (>= 0 always), not before min_start, at least min_age samples old
-    ok = ((cand < row[..., :-2]) & (cand <= row[..., 2:]) & (cand_start <= (age - tables.min_age).view(B, 1, 1, 1))
-          & (cand_start >= (min_start - restarted).view(B, 1, 1, 1)))
-    best, flat = torch.where(ok, cand, tables.big).view(B, -1).min(-1)
+    # not a candidate: not a local minimum, too young (offsets count from the restart), before min_start (or
+    # before the window: offsets are >= 0)
+    bad = ((cand >= row[..., :-2]) | (cand > row[..., 2:]) | (cand_start > (age - tables.min_age).view(B, 1, 1, 1))
+           | (cand_start < (min_start - restarted).view(B, 1, 1, 1)))
+    # BIG added where bad (a masked select costs more): candidates keep their cost, the others cost >= BIG
+    best, flat = torch.add(cand, bad, alpha=BIG).view(B, -1).min(-1)
     offset = cand_start.view(B, -1).gather(1, flat[:, None])[:, 0]
     return best, restarted + offset, torch.div(flat, n, rounding_mode="floor")

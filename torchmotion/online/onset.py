@@ -199,7 +199,7 @@ def _detect_few(rows: Tensor, row_start: Tensor, count: Tensor, min_start: Tenso
     if few.numel() == 0:
         return OnsetDecision(torch.zeros(B, dtype=torch.bool, device=count.device), torch.zeros(B, **real),
                              torch.zeros(B, dtype=torch.long, device=count.device), torch.full((B,), BIG, **real))
-    best, start, model = staggered_match(rows, row_start, count, min_start, fused, few)
+    best, start, model = staggered_match(rows, row_start, count, min_start, fused, few, live=True)
     found = best < r3
     detected = torch.zeros(B, dtype=torch.bool, device=count.device).index_copy_(0, few, found)
     cost = torch.full((B,), BIG, **real).index_copy_(0, few, torch.where(found, best, fused.big))
@@ -226,11 +226,13 @@ def detect_onset(
     elif config.onset_rows == "staggered":
         fused, r3_tensor = _staggered(tables, config)
         if fused is not None:
-            if _many(rows.numel()):
+            many = _many(rows.numel())
+            if many:
                 few = check.nonzero()[:, 0]
                 if few.numel() < check.numel():  # many streams, not all of them due: evaluate only those
                     return _detect_few(rows, row_start, count, min_start, few, fused, r3_tensor)
-            best_cost, start, model = staggered_match(rows, row_start, count, min_start, fused)
+            # (many streams: their rows record live widths, the columns past them hold no match)
+            best_cost, start, model = staggered_match(rows, row_start, count, min_start, fused, live=many)
             found = best_cost < r3_tensor
             return OnsetDecision(check & found, start.to(rows.dtype), model, torch.where(found, best_cost, fused.big))
         rows, row_start = rows[..., :-1], row_start[..., :-1]
