@@ -336,14 +336,15 @@ def iekf_phase_update_table(
     k0 = u0.long().clamp_(max=G - 2)
     row = torch.nn.functional.embedding(k0 + grid_offset, table)
     md = torch.addcmul(row[..., : 2 * D], (u0 - k0).unsqueeze(-1), row[..., 2 * D :])
-    right = pcv * (md[..., D:] * (zv - md[..., :D])).sum(-1) > 0  # F(v^-) > 0: v grows
+    # F(v^-) = P c m' . (z - m) > 0: v grows (P c > 0 once time has elapsed; before, the prior is kept anyway)
+    right = (md[..., D:] * (zv - md[..., :D])).sum(-1) > 0
     sign = torch.where(right, one, minus_one)
     edge = torch.where(right, last, first_node).unsqueeze(-1)  # past the last node, the clipped end (s = 1 or 0)
     # sign F at node q, sign (rv - rh q + pc m'_q . (z - m_q)), is one product [m'_q | -m'_q . m_q | -q] . u + sign rv
     # with u = sign [pc z | pc | rh] (the scan table's rows; one batched product for the window's nodes)
     if scan is None:
         scan = scan_table(table, M)
-    u = torch.cat([pcv.unsqueeze(-1) * zv, pcv.unsqueeze(-1), rhv.unsqueeze(-1)], -1) * sign.unsqueeze(-1)
+    u = torch.cat([pcv.unsqueeze(-1) * zv, torch.stack([pcv, rhv], -1)], -1) * sign.unsqueeze(-1)
     search = (sign * rv, u, edge, grid_offset.unsqueeze(-1))
     cell, hit, scanned = _first_crossing(scan, G, k0, right, ahead, *search)
     iterations = 1
@@ -387,7 +388,7 @@ def iekf_phase_update_table(
     # Covariance with the Jacobian at the final estimate (m, m' of the same cell), as in iekf_phase_update.
     wd = w.unsqueeze(-1)
     jac = torch.addcmul(dmk, wd, dinc) * ratio.unsqueeze(-1)  # m' at the estimate; m only where clipped
-    denom = r + p_prior * (jac * jac).sum(-1)
+    denom = torch.addcmul(r, p_prior, (jac * jac).sum(-1))
     p_post = p_prior * r / denom
     # The projected gain's extra variance where the estimate is clipped. At an interior fixed point the
     # unconstrained update returns it (v_unc = v), so there is none: only the clipped ends compute it.
