@@ -52,9 +52,10 @@ from torchmotion.functional.streaming_dtw import BIG
 __all__ = ["StaggeredTables", "staggered_tables", "staggered_update", "staggered_advance", "staggered_match",
            "start_dtype", "LOOKAHEAD", "NO_LIVE_COLUMN"]
 
-#: columns read beyond a row's live width (the live band's front moves about a column a sample; rows whose band
-#: moved further are recomputed on every column)
-LOOKAHEAD = 4
+#: columns read beyond a row's live width: a live band's front moves about a column a sample (at most two for
+#: streams a little faster than the model); rows whose band moved further are recomputed on every column (at 1,000
+#: paper-like streams: 0.4 times a step, 7 pairs, against 10k cells a step more with 4 columns)
+LOOKAHEAD = 2
 
 
 #: live widths are recorded below this many columns (see :func:`_encode_width`; longer rows update every column)
