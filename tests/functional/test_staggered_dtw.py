@@ -235,3 +235,13 @@ def test_offsets_fit_their_dtype():
     offset = fused.first_offset.view(12, 3).long()
     p, k = torch.arange(12)[:, None], torch.arange(3)
     assert torch.equal(offset, (p - 4 * k) % 12) and torch.all(offset[fused.restart_rows] == 0)
+
+
+def test_advance_without_streams_copies_the_rows():
+    reference = torch.cumsum(torch.ones(2, 6, 1), 1)
+    fused = staggered_tables(reference, None, 12, 4, 8.0, 1.0, 10.0)
+    rows, start = torch.rand(3, 2, 3, 7), torch.randint(0, 12, (3, 2, 3, 7), dtype=torch.uint8)
+    new_rows, new_start = staggered_advance(rows, start, torch.zeros(0, 1), torch.zeros(0, dtype=torch.long), fused,
+                                            torch.zeros(0, dtype=torch.long))
+    assert torch.equal(new_rows, rows) and torch.equal(new_start, start)
+    assert new_rows.data_ptr() != rows.data_ptr() and new_start.data_ptr() != start.data_ptr()  # new tensors
