@@ -318,8 +318,7 @@ def iekf_phase_update_table(
         elapsed = elapsed.unsqueeze(-1)
     M, D = grid_offset.shape[0], observation.shape[-1]
     G = table.shape[0] // M
-    ahead, one, zero, minus_one, last, first_node, far = _search_constants(2 * window + 1, G, speed.dtype,
-                                                                          speed.device)
+    ahead, one, zero, minus_one, big, far = _search_constants(2 * window + 1, G, speed.dtype, speed.device)
     ratio = elapsed / duration
     tiny = torch.finfo(speed.dtype).tiny
     moving, safe = ratio > 0, ratio.clamp_min(tiny)
@@ -339,13 +338,14 @@ def iekf_phase_update_table(
     # F(v^-) = P c m' . (z - m) > 0: v grows (P c > 0 once time has elapsed; before, the prior is kept anyway)
     right = (md[..., D:] * (zv - md[..., :D])).sum(-1) > 0
     sign = torch.where(right, one, minus_one)
-    edge = torch.where(right, last, first_node).unsqueeze(-1)  # past the last node, the clipped end (s = 1 or 0)
-    # sign F at node q, sign (rv - rh q + pc m'_q . (z - m_q)), is one product [m'_q | -m'_q . m_q | -q] . u + sign rv
-    # with u = sign [pc z | pc | rh] (the scan table's rows; one batched product for the window's nodes)
+    # sign F at node q, sign (rv - rh q + pc m'_q . (z - m_q)), is one product [m'_q | -m'_q . m_q | -q | e_q] . u
+    # + sign rv with u = sign [pc z | pc | rh | BIG] (the scan table's rows; one batched product for the window's
+    # nodes); e_q = -1 at the last node and +1 at the first make it -BIG at the clipped end ahead (s = 1 going up,
+    # s = 0 going down; nodes past it repeat it): the scan stops there
     if scan is None:
         scan = scan_table(table, M)
-    u = torch.cat([pcv.unsqueeze(-1) * zv, torch.stack([pcv, rhv], -1)], -1) * sign.unsqueeze(-1)
-    search = (sign * rv, u, edge, grid_offset.unsqueeze(-1))
+    u = torch.cat([pcv.unsqueeze(-1) * zv, torch.stack([pcv, rhv, big.expand_as(pcv)], -1)], -1) * sign.unsqueeze(-1)
+    search = (sign * rv, u, grid_offset.unsqueeze(-1))
     cell, hit, scanned = _first_crossing(scan, G, k0, right, ahead, *search)
     iterations = 1
     # Not within the window: scan on from its end, wider (8 windows, then every node: at most three passes), only
@@ -355,8 +355,7 @@ def iekf_phase_update_table(
             break
         if iterations == 1:
             end = scanned[..., -1]
-            search = (search[0], search[1].expand(*right.shape, D + 2), edge.expand(*right.shape, 1),
-                      search[3].expand(*right.shape, 1))
+            search = (search[0], search[1].expand(*right.shape, D + 3), search[2].expand(*right.shape, 1))
         iterations += 1
         wider = _search_constants(width, G, speed.dtype, speed.device)[0]
         if torch.jit.is_tracing():
@@ -404,34 +403,38 @@ def iekf_phase_update_table(
 
 
 def scan_table(table: Tensor, n_models: int) -> Tensor:
-    """The rows ``[m'_q | -m'_q . m_q | -k]`` of every grid node ``q`` (``k`` its index in its model's grid) from
-    the table ``[m | m' | ...]`` of :func:`iekf_phase_update_table` (``ModelTables.mean_scan``).
+    """The rows ``[m'_q | -m'_q . m_q | -k | e_q]`` of every grid node ``q`` (``k`` its index in its model's grid,
+    ``e_q`` +1 at the first node, -1 at the last, else 0) from the table ``[m | m' | ...]`` of
+    :func:`iekf_phase_update_table` (``ModelTables.mean_scan``).
 
     Shape:
-        table: (M*G, 4D) -> (M*G, D + 2).
+        table: (M*G, 4D) -> (M*G, D + 3).
     """
     D = table.shape[-1] // 4
     G = table.shape[0] // n_models
     m, dm = table[:, :D], table[:, D : 2 * D]
-    k = torch.arange(G, dtype=table.dtype, device=table.device).repeat(n_models)
-    return torch.cat([dm, -(dm * m).sum(-1, keepdim=True), -k.unsqueeze(-1)], -1)
+    k = torch.arange(G, dtype=table.dtype, device=table.device)
+    ends = torch.zeros(G, dtype=table.dtype, device=table.device)
+    ends[0], ends[-1] = 1.0, -1.0
+    nodes = torch.stack([-k, ends], -1).repeat(n_models, 1)
+    return torch.cat([dm, -(dm * m).sum(-1, keepdim=True), nodes], -1)
 
 
-def _first_crossing(scan, G, k0, right, ahead, srv, u, edge, offset):
+def _first_crossing(scan, G, k0, right, ahead, srv, u, offset):
     """The cell before the first grid node ``ahead`` of ``k0`` (upwards where ``right``, else downwards) where ``F``
-    has lost the sign it has at the prior, or reached the clipped end ``edge``. Returns ``(cell, hit, nodes)``.
+    has lost the sign it has at the prior, or reached the clipped end. Returns ``(cell, hit, nodes)``.
 
     ``F`` times its sign at the prior at the window's nodes is ``scan[q] . u + srv`` (:func:`scan_table`), one
     batched matrix product; each node's value once, so no crossing is lost to round-off.
 
-    Shape: k0, right, srv: (*L); u: (*L, D + 2); edge, offset: (*L, 1) or broadcastable; ``ahead``: the pair
+    Shape: k0, right, srv: (*L); u: (*L, D + 3); offset: (*L, 1) or broadcastable; ``ahead``: the pair
     ``(up, down)`` of node offsets (W,) -> (*L), (*L), nodes (*L, W).
     """
     q = (k0.unsqueeze(-1) + torch.where(right.unsqueeze(-1), *ahead)).clamp_(0, G - 1)  # (*L, W)
     rows = torch.nn.functional.embedding(q + offset, scan)  # (*L, W, D + 2)
     W, F = q.shape[-1], u.shape[-1]
     sf = torch.baddbmm(srv.reshape(-1, 1, 1), rows.view(-1, W, F), u.reshape(-1, F, 1)).view(q.shape)
-    crossed = (sf <= 0) | (q == edge)
+    crossed = sf <= 0
     if torch.compiler.is_compiling():  # inductor cannot generate a max reduction over bool
         first, hit = crossed.to(torch.uint8).argmax(-1, keepdim=True), crossed.any(-1)
     else:
@@ -448,8 +451,9 @@ def _search_constants(width: int, G: int, dtype: torch.dtype, device: torch.devi
     offsets of a window upwards (1 .. W) and downwards (0 .. 1 - W), and scalars."""
     key = (width, G, dtype, device)
     if key not in _SEARCH:
-        f, i = dict(dtype=dtype, device=device), dict(dtype=torch.long, device=device)
+        f = dict(dtype=dtype, device=device)
         up = torch.arange(1, width + 1, device=device)
+        # BIG: far beyond any |F| (it marks the clipped ends in the search's product), finite in float32
         _SEARCH[key] = ((up, 1 - up), torch.ones((), **f), torch.zeros((), **f), torch.full((), -1.0, **f),
-                        torch.full((), G - 1, **i), torch.zeros((), **i), torch.full((), 1e6, **f))
+                        torch.full((), 1e30, **f), torch.full((), 1e6, **f))
     return _SEARCH[key]
