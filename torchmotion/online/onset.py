@@ -165,7 +165,9 @@ def advance_idle_rows(
     Args:
         idle: the streams whose rows advance (B,) bool (those not inside a motion, with a valid sample).
         few: the indices of the idle streams when they are few enough to be updated alone (the predictor's
-            choice), None: every stream's rows are updated, masked by ``idle`` unless all are idle.
+            choice), None: every stream's rows are updated, masked by ``idle`` unless all are idle. (Many staggered
+            streams: the new rows are one copy of ``rows`` with only the idle streams' live columns advanced, either
+            way.)
 
     Returns:
         ``(rows, row_start, owned)``: ``owned`` when ``rows`` is a tensor made here (never the caller's), which
