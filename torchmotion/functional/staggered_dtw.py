@@ -150,8 +150,9 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
 
     The restart, the padding mask and the local-cost layout come from ``tables``; the recurrence is the one of
     ``spring_update`` (same operations in the same order, so the same rounding). For large batches (from
-    ``streaming_dtw._MANY_CELLS`` cells) with ``tables.dead`` set, :func:`staggered_advance` runs instead: every
-    cell below ``r3`` is still bit for bit the same (value and start), so the onset rule decides alike.
+    ``streaming_dtw._MANY_CELLS`` cells) :func:`staggered_advance` runs instead; with ``tables.dead`` set it updates
+    only the columns that may hold a live path: every cell below ``r3`` is still bit for bit the same (value and
+    start), so the onset rule decides alike.
 
     Args:
         rows, start: the rows ``D(t-1, .)`` and the start offset of each cell's best path (``BIG`` / any when
@@ -191,7 +192,7 @@ def staggered_update(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor,
     arrive_start[..., 0] = tables.first_offset.index_select(0, phase)[..., 0]
     best, arg = torch.cummin(arrive.sub_(c), dim=-1)
     new_row = torch.minimum(best.add_(c), big)
-    new_start = arrive_start.gather(-1, arg)  # (the offsets' uint8 promotes to the starts' dtype)
+    new_start = arrive_start.gather(-1, arg)  # (in the starts' dtype)
     if valid is not None:
         keep = valid.view(B, 1, 1, 1)
         new_row, new_start = torch.where(keep, new_row, rows), torch.where(keep, new_start, start)
