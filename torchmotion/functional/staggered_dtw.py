@@ -276,6 +276,8 @@ class _Batch(NamedTuple):
     restart: Tensor | None  # (S, K) BIG where the row restarts before this sample, else 0 (None: no restart)
     first: Tensor  # (S, K) the start offset of a path that starts at this sample
     at: Tensor  # 1, 2, ..., N + 1 in the rows' dtype
+    live: Tensor  # (S M, K) `_last_live` of each advancing pair's rows, written by its group (its trailing column
+    # is written once, after every group)
 
 
 def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
@@ -315,7 +317,8 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
                    first_row[:, None] + torch.arange(K, device=device), sample.t(),
                    restart if bool((restart > 0).any()) else None,
                    tables.first_offset.view(tables.window, K).index_select(0, phase),
-                   torch.arange(1, N1 + 1, dtype=rows.dtype, device=device))
+                   torch.arange(1, N1 + 1, dtype=rows.dtype, device=device),
+                   torch.empty(S * M, K, dtype=rows.dtype, device=device))
     if tables.dead is None:
         _advance_pairs(batch, torch.arange(S * M, device=device), N1, tables)
         return new_rows, new_start
@@ -331,6 +334,9 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
         pos = torch.cat(again)
         if pos.numel():
             _advance_pairs(batch, pos, N1, tables)
+    # the new live widths, 1 + the last column below `dead` (a row without: 1)
+    batch.out[:, -1].index_copy_(0, batch.row_ids.view(-1),
+                                 _encode_width(batch.live.view(-1).add_(1)))
     return new_rows, new_start
 
 
@@ -364,8 +370,8 @@ def _advance_pairs(batch: _Batch, pos: Tensor, width: int, tables: StaggeredTabl
     if tables.dead is None:
         return None
     last = _last_live(new, batch.at[:width], tables.dead)  # (P, K)
-    batch.out[:, -1].index_copy_(0, rid, _encode_width(last.add_(1)).view(-1))
-    return None if width == N1 else (last > width).any(-1)
+    batch.live.index_copy_(0, pos, last)
+    return None if width == N1 else (last >= width).any(-1)  # live on the window's last column
 
 
 def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
