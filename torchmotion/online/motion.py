@@ -91,7 +91,9 @@ def condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed,
     reached = (phase.detach() if phase.requires_grad else phase) / cfg.conditioning_every + 1e-9
     k_target = torch.floor(reached).long().clamp(max=cfg.n_conditioning)
     need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
-    pairs = need.numel() >= 64 and not torch.jit.is_tracing()
+    if need.numel() >= 64 and not torch.jit.is_tracing():  # a large batch: the pairs that need it, listed
+        return _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffer, buffer_clock,
+                                 count, onset, onset_clock, streams)
     bounds = None
     while bool(need.any()):  # about one step in ten: the bounds below are only computed then
         if bounds is None:  # the same in every pass of the loop (a new motion crosses several 5 % marks at once)
@@ -107,22 +109,77 @@ def condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed,
         y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long(), streams)  # (B, M, D), (B, M)
         t_obs = ((clk - onset_clock[:, None]) / tb.rate).clamp_min(0.0)  # (the sub converts clk: one op less)
         s_k = (speed * t_obs / T).clamp(0.0, 1.0)
-        if pairs:  # a large batch: only the (stream, model) pairs that need it (identical results)
-            B, M, m = mu.shape
-            idx = torch.nonzero(need.reshape(-1)).squeeze(-1)
-            mu_p, Sigma_p, nis_p = condition_pairs(
-                tb, mu.reshape(-1, m).index_select(0, idx), Sigma.reshape(-1, m, m).index_select(0, idx),
-                s_k.reshape(-1).index_select(0, idx), y_k.reshape(B * M, -1).index_select(0, idx), rho_sq,
-                torch.remainder(idx, M))
-            mu = mu.reshape(-1, m).index_copy(0, idx, mu_p).view(B, M, m)
-            Sigma = Sigma.reshape(-1, m, m).index_copy(0, idx, Sigma_p).view(B, M, m, m)
-            nis = nis.reshape(-1).index_copy(0, idx, nis_p).view(B, M)
-        else:
-            mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
-            nis = torch.where(need, nis_k, nis)
+        mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
+        nis = torch.where(need, nis_k, nis)
         n_cond = n_cond + need.long()
         need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
     return mu, Sigma, n_cond, nis
+
+
+def _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffer, buffer_clock, count,
+                      onset, onset_clock, streams):
+    """:func:`condition_progress` of a large batch: the (stream, model) pairs that need it, gathered once.
+
+    Every pending 5 % mark of every such pair is located and read from the buffer in one pass (the marks depend
+    on the speed and the mark's number, not on the conditioning before them); only the Kalman updates run in
+    sequence, one per mark, on the pairs with that many marks pending. The pairs are sorted by their number of
+    pending marks, so those of the j-th update are a prefix. Same updates, in the same order per pair, as one
+    masked pass per mark (results identical to round-off).
+    """
+    if not bool(need.any()):
+        return mu, Sigma, n_cond, nis
+    tb, cfg = pred.tables, pred.config
+    T = tb.duration
+    B, M, m = mu.shape
+    pend = (k_target - n_cond) * need  # marks pending per pair (0 where none or not running)
+    idx = torch.nonzero(need.reshape(-1)).squeeze(-1)
+    counts, order = pend.reshape(-1).index_select(0, idx).sort(descending=True)
+    counts = counts.tolist()
+    J = counts[0]  # updates in sequence: the most marks any pair has pending
+    if J > 1:
+        idx = idx.index_select(0, order)
+    sizes = [sum(1 for c in counts if c > j) for j in range(J)]  # pairs in the j-th update (a prefix)
+    # the pending marks of every pair: n_cond + 1 ... n_cond + J, as (B, J, M) (the buffer reads per stream row)
+    mark = n_cond[:, None, :] + torch.arange(1, J + 1, device=n_cond.device)[:, None] if J > 1 else n_cond + 1
+    last = (count - 1).to(speed.dtype)[:, None]
+    first = torch.maximum(torch.ceil(onset)[:, None], last - pred.capacity + 1)
+    speed_v = speed.detach() if speed.requires_grad else speed
+    onset_v = (onset.detach() if onset.requires_grad else onset)[:, None]
+    oc = onset_clock[:, None]
+    if J > 1:  # one more axis for the marks
+        last, first, onset_v, oc = last[..., None], first[..., None], onset_v[..., None], oc[..., None]
+        speed_v, speed_m = speed_v[:, None], speed[:, None]
+    else:
+        speed_m = speed
+    # the sample where model a's phase crosses each mark under its current speed estimate
+    t_k = mark.to(speed.dtype) * cfg.conditioning_every * T / speed_v.clamp_min(1e-6)
+    at = torch.minimum(torch.maximum(onset_v + (t_k * tb.rate).clamp(max=1e9), first), last)
+    y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long().view(B, -1), streams)
+    t_obs = ((clk.view(at.shape) - oc) / tb.rate).clamp_min(0.0)
+    s_k = (speed_m * t_obs / T).clamp(0.0, 1.0)  # (B, J, M) or (B, M)
+    # entries of the j-th update in the flat (B, J, M): pair (b, a) at b J M + j M + a
+    base = idx if J == 1 else idx + torch.div(idx, M, rounding_mode="floor") * ((J - 1) * M)
+    s_k, y_k = s_k.reshape(-1), y_k.reshape(-1, y_k.shape[-1])
+    model = torch.remainder(idx, M)
+    rho_sq = pred.conditioning_noise
+    mu_c, Sigma_c = mu.reshape(-1, m).index_select(0, idx), Sigma.reshape(-1, m, m).index_select(0, idx)
+    done = []  # (mu, Sigma, nis) of the pairs finished after each update, last rows first
+    for j, n in enumerate(sizes):
+        e = base[:n] if j == 0 else base[:n] + j * M
+        mu_c, Sigma_c, nis_c = condition_pairs(tb, mu_c[:n], Sigma_c[:n], s_k.index_select(0, e),
+                                               y_k.index_select(0, e), rho_sq, model[:n])
+        n_next = sizes[j + 1] if j + 1 < J else 0
+        if n_next < n:
+            done.append((mu_c[n_next:], Sigma_c[n_next:], nis_c[n_next:]))
+    if len(done) > 1:
+        done.reverse()
+        mu_p, Sigma_p, nis_p = (torch.cat(parts) for parts in zip(*done))
+    else:
+        mu_p, Sigma_p, nis_p = done[0]
+    mu = mu.reshape(-1, m).index_copy(0, idx, mu_p).view(B, M, m)
+    Sigma = Sigma.reshape(-1, m, m).index_copy(0, idx, Sigma_p).view(B, M, m, m)
+    nis = nis.reshape(-1).index_copy(0, idx, nis_p).view(B, M)
+    return mu, Sigma, n_cond + pend, nis
 
 
 def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu, Sigma,

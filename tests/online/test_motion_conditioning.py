@@ -1,0 +1,69 @@
+"""condition_progress of a large batch (the pending marks of the pairs that need it, listed) against one stream at a
+time (the masked pass per mark), with pairs that have 0 to 5 marks pending and streams left out of the step."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from tests.online.helpers import paper_like_database
+from torchmotion.online import MotionPredictor
+from torchmotion.online.motion import condition_progress, model_phase
+
+
+@pytest.fixture(scope="module")
+def pred():
+    return MotionPredictor(paper_like_database("ppca")[1])
+
+
+def _inputs(pred, B: int, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    tb, cfg = pred.tables, pred.config
+    st = pred.initial_state(B)
+    dtype = st.speed.dtype
+    M, C, D = tb.n_models, st.buffer.shape[1], tb.n_joints
+    count = 150 + torch.randint(0, 60, (B,), generator=g)
+    onset = (count - 100 - torch.randint(0, 30, (B,), generator=g)).to(dtype) + 0.3
+    clock_shift = torch.randint(0, 5, (B,), generator=g)  # input samples skipped before (clock != count)
+    slots = torch.arange(C)
+    # the count index held in slot c: the last C counts, slot = index % C
+    held = count[:, None] - 1 - torch.remainder(count[:, None] - 1 - slots, C)
+    buffer = torch.randn(B, C, D, generator=g, dtype=dtype)
+    buffer_clock = (held + clock_shift[:, None]).to(torch.int32)
+    onset_clock = onset + clock_shift.to(dtype)
+    speed = (0.8 + 0.45 * torch.rand(B, M, generator=g, dtype=dtype))
+    elapsed = ((count - 1).to(dtype) - onset) / tb.rate  # seconds
+    phase = model_phase(tb, speed, elapsed)
+    k_target = torch.floor(phase / cfg.conditioning_every + 1e-9).long()
+    n_cond = (k_target - torch.randint(0, 6, (B, M), generator=g)).clamp_min(0)
+    run = torch.rand(B, generator=g) < 0.8
+    # some prior conditioning: distinct means per pair
+    mu = st.mu + 0.01 * torch.randn(st.mu.shape, generator=g, dtype=dtype)
+    nis = torch.rand(B, M, generator=g, dtype=dtype)
+    return dict(run=run, speed=speed, phase=phase, mu=mu, Sigma=st.Sigma, n_cond=n_cond, nis=nis, elapsed=elapsed,
+                buffer=buffer, buffer_clock=buffer_clock, count=count, onset=onset, onset_clock=onset_clock)
+
+
+@pytest.mark.parametrize("left_out", [False, True])
+def test_large_batch_equals_one_stream_at_a_time(pred, left_out):
+    B = 40  # 120 pairs: the listed path
+    x = _inputs(pred, B)
+    streams = None
+    if left_out:  # the predictor passes a subset of the streams, reading the whole buffer by row
+        streams = torch.arange(B - 1, -1, -1)
+        x["buffer"], x["buffer_clock"] = x["buffer"].flip(0), x["buffer_clock"].flip(0)
+    pending = ((x["phase"] / pred.config.conditioning_every + 1e-9).floor().long() - x["n_cond"]) * x["run"][:, None]
+    assert set(pending.unique().tolist()) >= {0, 1, 2, 3, 4}  # several updates in sequence, uneven per pair
+    batched = condition_progress(pred, **x, streams=streams)
+    for b in range(B):
+        one = {k: v[b : b + 1] for k, v in x.items() if k not in ("buffer", "buffer_clock")}
+        if left_out:
+            one.update(buffer=x["buffer"], buffer_clock=x["buffer_clock"])
+            single = condition_progress(pred, **one, streams=streams[b : b + 1])
+        else:
+            one.update(buffer=x["buffer"][b : b + 1], buffer_clock=x["buffer_clock"][b : b + 1])
+            single = condition_progress(pred, **one)
+        for name, u, v in zip(("mu", "Sigma", "n_cond", "nis"), batched, single):
+            torch.testing.assert_close(u[b : b + 1], v, rtol=1e-5, atol=1e-6, msg=lambda m, n=name: f"{n} {b}: {m}")
+    assert torch.equal(batched[2], torch.where(x["run"][:, None], x["n_cond"] + pending, x["n_cond"]))
+    assert not torch.equal(batched[0], x["mu"])  # something was conditioned
