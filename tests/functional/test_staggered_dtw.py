@@ -245,3 +245,34 @@ def test_advance_without_streams_copies_the_rows():
                                             torch.zeros(0, dtype=torch.long))
     assert torch.equal(new_rows, rows) and torch.equal(new_start, start)
     assert new_rows.data_ptr() != rows.data_ptr() and new_start.data_ptr() != start.data_ptr()  # new tensors
+
+
+@pytest.mark.parametrize("lookahead", [0, module.LOOKAHEAD])
+def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
+    """Every advanced row's trailing column records 1 + its last column below ``dead`` (brute force over the whole
+    row; with no lookahead the bands outgrow their windows: those rows recomputed, their widths written again);
+    the other streams' rows are copied unchanged."""
+    monkeypatch.setattr(module, "LOOKAHEAD", lookahead)
+    reference, mask, lengths, walk, X, every = _problem(torch.float64)
+    B, T = walk.shape[0], walk.shape[1]
+    r3 = 4.0
+    fused = staggered_tables(reference, mask, X, every, 2 * X / 3, 0.4 * X, r3)
+    K, N = X // every, reference.shape[1]
+    rows = torch.full((B, 3, K, N + 1), BIG, dtype=torch.float64)
+    rows[..., -1] = NO_LIVE_COLUMN
+    start = torch.zeros(B, 3, K, N + 1, dtype=torch.uint8)
+    count = torch.zeros(B, dtype=torch.long)
+    g = torch.Generator().manual_seed(5)
+    live_rows = 0
+    for t in range(T):
+        streams = (torch.rand(B, generator=g) < 0.7).nonzero()[:, 0]
+        new_rows, new_start = staggered_advance(rows, start, walk[streams, t], count[streams], fused, streams)
+        kept = torch.ones(B, dtype=torch.bool).index_fill_(0, streams, False)
+        assert torch.equal(new_rows[kept], rows[kept]) and torch.equal(new_start[kept], start[kept])
+        cells = new_rows[streams, ..., :N]
+        last = torch.where(cells < fused.dead, torch.arange(1, N + 1, dtype=torch.float64), 0.0).amax(-1)
+        assert torch.equal(new_rows[streams, ..., N], (module._CAP - (last + 1)) * BIG)
+        live_rows += int((last > 0).sum())
+        rows, start = new_rows, new_start
+        count.index_add_(0, streams, torch.ones_like(streams))
+    assert live_rows > 50
