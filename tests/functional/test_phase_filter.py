@@ -324,3 +324,25 @@ def test_scan_table_gives_the_stationarity_function_at_the_nodes():
     again = iekf_phase_update_table(v, P, t, z, other, offset, T, r, 1e-3)
     fresh = iekf_phase_update_table(v, P, t, z, other, offset, T, r, 1e-3, scan=scan_table(other, 2))
     assert torch.equal(again.speed, fresh.speed) and not torch.equal(again.speed, inside.speed)
+
+
+@pytest.mark.parametrize("max_iter", [1, 2, 3])
+def test_table_update_of_a_batch_is_that_of_each_filter(max_iter):
+    """The later passes take only the filters left (gathered, and fewer again before the third): every filter
+    of the batch gets what it gets alone, with the same number of passes (window 1: filters needing 1 to 3)."""
+    v, P, t, z, T, r = random_filters(n=60, seed=5)
+    v[:6] = torch.tensor([0.3, 1.7], dtype=v.dtype)  # priors far from the fixed point: the wider passes
+    table, offset = mean_table()
+    batch = iekf_phase_update_table(v, P, t, z, table, offset, T, r, 1e-3, window=1, max_iter=max_iter)
+    passes = []
+    for i in range(len(v)):
+        one = iekf_phase_update_table(v[i:i + 1], P[i:i + 1], t[i:i + 1], z[i:i + 1], table, offset, T, r, 1e-3,
+                                      window=1, max_iter=max_iter)
+        torch.testing.assert_close(batch.speed[i:i + 1], one.speed, atol=1e-12, rtol=0)
+        torch.testing.assert_close(batch.variance[i:i + 1], one.variance, atol=1e-12, rtol=0)
+        passes.append(one.iterations)
+    assert batch.iterations == max(passes)
+    if max_iter == 3:  # every filter found its cell: the same nodes scanned in the same order as one wide window
+        assert set(passes) == {1, 2, 3}
+        wide = iekf_phase_update_table(v, P, t, z, table, offset, T, r, 1e-3, window=8)
+        torch.testing.assert_close(batch.speed, wide.speed, atol=1e-12, rtol=0)

@@ -351,24 +351,36 @@ def iekf_phase_update_table(
     iterations = 1
     # Not within the window: scan on from its end, wider (8 windows, then every node: at most three passes), only
     # the few filters left (gathered; the whole batch when tracing).
-    for width in (8 * ahead[0].shape[0], G):
-        if iterations >= max_iter or bool(hit.all()):
-            break
-        if iterations == 1:
-            end = scanned[..., -1]
-            search = (search[0], search[1].expand(*right.shape, D + 3), search[2].expand(*right.shape, 1))
-        iterations += 1
-        wider = _search_constants(width, G, speed.dtype, speed.device)[0]
-        if torch.jit.is_tracing():
+    widths = (8 * ahead[0].shape[0], G)
+    if torch.jit.is_tracing():
+        for width in widths:
+            if iterations >= max_iter or bool(hit.all()):
+                break
+            if iterations == 1:
+                end = scanned[..., -1]
+                search = (search[0], search[1].expand(*right.shape, D + 3), search[2].expand(*right.shape, 1))
+            iterations += 1
+            wider = _search_constants(width, G, speed.dtype, speed.device)[0]
             far, far_hit, far_nodes = _first_crossing(scan, G, end, right, wider, *search)
             cell, end, hit = torch.where(hit, cell, far), torch.where(hit, end, far_nodes[..., -1]), hit | far_hit
-            continue
+    elif iterations < max_iter and not bool(hit.all()):
+        # the filters left, gathered once (flat indices ``left``); only the cells found go back to the batch
         left = torch.nonzero(~hit.reshape(-1)).squeeze(-1)
-        take = [x.reshape(-1, *x.shape[right.dim():]).index_select(0, left) for x in (end, right, *search)]
-        far, far_hit, far_nodes = _first_crossing(scan, G, take[0], take[1], wider, *take[2:])
-        cell = cell.reshape(-1).index_copy(0, left, far).view_as(cell)
-        end = end.reshape(-1).index_copy(0, left, far_nodes[..., -1]).view_as(end)
-        hit = hit.reshape(-1).index_copy(0, left, far_hit).view_as(hit)
+        end, rgt, srv = (x.reshape(-1).index_select(0, left) for x in (scanned[..., -1], right, search[0]))
+        uu = search[1].reshape(-1, D + 3).index_select(0, left)
+        off = grid_offset.index_select(0, torch.remainder(left, M)).unsqueeze(-1)
+        cell_flat = cell.reshape(-1)
+        for width in widths:
+            iterations += 1
+            wider = _search_constants(width, G, speed.dtype, speed.device)[0]
+            far, far_hit, far_nodes = _first_crossing(scan, G, end, rgt, wider, srv, uu, off)
+            cell_flat = cell_flat.index_copy(0, left, far)
+            if width == G or iterations >= max_iter or bool(far_hit.all()):
+                break
+            keep = torch.nonzero(~far_hit).squeeze(-1)
+            left, end, rgt, srv, uu, off = (x.index_select(0, keep) for x in (left, far_nodes[..., -1], rgt, srv,
+                                                                              uu, off))
+        cell = cell_flat.view_as(cell)
     # the root inside the cell found (in [0, G - 2]: a node above k0 >= 0 less one, or one at most k0 <= G - 2),
     # with its graph
     rows = torch.nn.functional.embedding(cell + grid_offset, table)
