@@ -212,20 +212,41 @@ def test_staggered_live_columns_follow_a_replayed_reference(lookahead, monkeypat
     assert int(every_width[59].view(B, 2, K)[3].max()) == 1 and int(every_width[61].view(B, 2, K)[3, 1].max()) > 9
 
 
+def _split_sorted(sorted_windows, overhead):
+    """The groups on the sorted windows, ``(begin, end, window)`` (the rule of ``_split``, row by row)."""
+    end, top = sorted_windows.shape[0], int(sorted_windows[-1])
+    ranks = torch.arange(1, end + 1)
+    groups = []
+    while True:
+        best, at = (top - sorted_windows[:end]).mul_(ranks[:end]).max(0)
+        if int(best) <= overhead:
+            return groups + [(0, end, top)]
+        at = int(at)
+        groups.append((at + 1, end, top))
+        end, top = at + 1, int(sorted_windows[at])
+
+
 def test_groups_cover_the_rows_at_their_windows():
     g = torch.Generator().manual_seed(0)
-    for n, overhead in ((1, 0), (50, 0), (400, 30), (400, 10**9)):
-        windows = torch.sort(torch.randint(1, 200, (n,), generator=g)).values
-        groups = module._split(windows, overhead)
+    for n, overhead in ((1, 0), (50, 0), (400, 30), (400, 10**9), (300, 200)):
+        windows = torch.randint(1, 200, (n,), generator=g)
+        if n == 300:  # few values, many ties
+            windows = 1 + 40 * torch.randint(0, 5, (n,), generator=g)
+        groups = module._split(torch.bincount(windows, minlength=200), overhead)
         covered = torch.zeros(n, dtype=torch.long)
-        for begin, end, width in groups:
-            assert begin < end and width == int(windows[end - 1])  # every row at least its window, the widest
-            covered[begin:end] += 1
+        for low, width in groups:
+            inside = (windows > low) & (windows <= width)
+            assert inside.any() and int(windows[inside].max()) == width  # every row at least its window
+            covered += inside
         assert torch.all(covered == 1)
-        cells = sum((end - begin) * width for begin, end, width in groups)
-        assert cells <= n * int(windows[-1]) and (overhead < 10**9 or len(groups) == 1)
+        cells = sum(int(((windows > low) & (windows <= width)).sum()) * width for low, width in groups)
+        assert cells <= n * int(windows.max()) and (overhead < 10**9 or len(groups) == 1)
         if overhead == 0 and n > 1:
-            assert len(groups) > 1 and cells < n * int(windows[-1])
+            assert len(groups) > 1 and cells < n * int(windows.max())
+        # the same groups as the rule applied row by row to the sorted windows
+        ordered = torch.sort(windows).values
+        reference = [(width, end - begin) for begin, end, width in _split_sorted(ordered, overhead)]
+        assert reference == [(width, int(((windows > low) & (windows <= width)).sum())) for low, width in groups]
 
 
 def test_offsets_fit_their_dtype():

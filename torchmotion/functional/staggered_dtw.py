@@ -210,25 +210,28 @@ def _row_widths(trailing: Tensor, n_columns: int) -> Tensor:
     return (_CAP - torch.round(trailing / BIG)).clamp_(max=n_columns).long()
 
 
-def _split(sorted_windows: Tensor, overhead: int) -> list[tuple[int, int, int]]:
-    """Groups ``(begin, end, window)`` of the sorted windows: each group is computed at its largest window.
+def _split(counts: Tensor, overhead: int) -> list[tuple[int, int]]:
+    """Groups ``(low, window)`` of the windows counted in ``counts`` (``counts[v]``: how many have window ``v``):
+    each group holds the windows in ``(low, window]`` and is computed at ``window``.
 
     The top group is peeled off where that saves the most cells, while the saving exceeds ``overhead`` cells (the
-    cost of one more group's ops): a few groups, most cells of the narrow rows skipped.
+    cost of one more group's ops): a few groups, most cells of the narrow rows skipped. (On the windows sorted,
+    rows ``[0, i]`` at window ``w[i]`` instead of ``top`` save ``(i + 1) (top - w[i])``, the most at the last ``i``
+    of each window value ``v``: ``C(v) (top - v)`` with ``C`` the cumulated counts; the first best ``v`` is the
+    sorted rows' first best ``i``. Grouping by value needs no sort, and the groups list each row in memory order.)
     """
-    end = sorted_windows.shape[0]
-    top = int(sorted_windows[-1])
-    ranks = torch.arange(1, end + 1, device=sorted_windows.device)
+    cum = counts.cumsum(0)  # C(v): the windows <= v
+    values = torch.arange(counts.shape[0], device=counts.device)
+    top = int(values.masked_select(counts > 0).max())
     groups = []
     while True:
-        # rows [0, i] at window w[i] instead of `top`: saving (i + 1) (top - w[i])
-        best, at = (top - sorted_windows[:end]).mul_(ranks[:end]).max(0)
+        best, at = (top - values[:top]).mul_(cum[:top]).max(0)
         if int(best) <= overhead:
-            groups.append((0, end, top))
+            groups.append((-1, top))
             return groups
         at = int(at)
-        groups.append((at + 1, end, top))
-        end, top = at + 1, int(sorted_windows[at])
+        groups.append((at, top))
+        top = at
 
 
 def _advance_rows(x: Tensor, s: Tensor, d: Tensor, c: Tensor, first: Tensor) -> tuple[Tensor, Tensor]:
@@ -323,10 +326,14 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
         _advance_pairs(batch, torch.arange(S * M, device=device), N1, tables)
         return new_rows, new_start
     widths = _row_widths(batch.rows[:, -1].index_select(0, batch.row_ids.view(-1)), N1).view(-1, K).amax(-1)
-    sorted_windows, order = torch.sort(widths.add_(LOOKAHEAD).clamp_(max=N1))
+    windows = widths.add_(LOOKAHEAD).clamp_(max=N1)
+    groups = _split(torch.bincount(windows, minlength=N1 + 1), _GROUP_CELLS // K)
     again = []
-    for begin, end, width in _split(sorted_windows, _GROUP_CELLS // K):
-        pos = order[begin:end].sort().values  # in memory order: the gathers and writes walk the rows forward
+    for low, width in groups:
+        # in memory order: the gathers and writes walk the rows forward
+        inside = windows > low if width == groups[0][1] else windows <= width if low < 0 else (
+            (windows > low) & (windows <= width))
+        pos = inside.nonzero()[:, 0]
         stuck = _advance_pairs(batch, pos, width, tables)
         if stuck is not None:
             again.append(pos.masked_select(stuck))
