@@ -152,7 +152,7 @@ def single_stream(pred, db, dtype, n: int, quick: bool) -> None:
 
     def iekf():  # what the predictor runs: the fixed point found in the tables
         iekf_phase_update_table(state.speed, state.variance, elapsed, y, tb.mean, tb.grid_offset, tb.duration,
-                                noise_var, pred.process_noise)
+                                noise_var, pred.process_noise, scan=tb.mean_scan)
 
     def intent():
         estimate_intent(tb, cfg, state.speed, state.buffer, state.buffer_clock, state.count, state.onset,
@@ -200,7 +200,7 @@ def single_stream(pred, db, dtype, n: int, quick: bool) -> None:
 
         t0 = time.perf_counter()
         compiled = torch.compile(pred.step, dynamic=False)
-        first = along_motions(compiled, 1)
+        along_motions(compiled, 1)  # compiles, and runs the first motion
         compile_s = time.perf_counter() - t0
         comp = along_motions(compiled, 2 if quick else 6)
         print(f"full step inside a motion, compiled:{stats(comp)}   (compile + first motion {compile_s:.1f} s)")

@@ -317,7 +317,7 @@ def test_scan_table_gives_the_stationarity_function_at_the_nodes():
     inside = iekf_phase_update_table(v, P, t, z, table, offset, T, r, 1e-3)
     given = iekf_phase_update_table(v, P, t, z, table, offset, T, r, 1e-3, scan=scan)
     assert torch.equal(inside.speed, given.speed) and torch.equal(inside.variance, given.variance)
-    # the table made inside is cached per table, and made anew once the table is modified in place
+    # the table made inside follows the table, also once it is modified in place
     other = table.clone()
     iekf_phase_update_table(v, P, t, z, other, offset, T, r, 1e-3)
     other[:, 2:4] *= 1.5

@@ -28,8 +28,12 @@ def test_tables_match_exact_basis(kind):
         assert torch.all(H[..., k:] == 0)
         torch.testing.assert_close(dH[..., :k], dHe, atol=5e-3 * dHe.abs().max(), rtol=0)
         torch.testing.assert_close(db, dbe, atol=5e-3 * dbe.abs().max().clamp_min(1), rtol=0)
-        # the intent's table: H mu + b and H L interpolated, equal to the products of the interpolated basis
-        mean_f, W = tables.interp_prior_factor(s, torch.tensor(i))
+        # the intent's table: R^-1/2 [H L | -(H mu + b)] interpolated, equal to the products of the interpolated
+        # basis (model i at phases s: speed 1, s T rate samples after the onset)
+        dt = (s * tables.duration[i] * tables.rate)[None]
+        A = tables.interp_intent_factor(torch.ones(1, tables.n_models, dtype=s.dtype), dt, torch.ones_like(dt)[None])
+        rs = tables.noise[i].rsqrt()[:, None]
+        W, mean_f = A[0, i, ..., :-1] / rs, -A[0, i, ..., -1] / rs[:, 0]
         torch.testing.assert_close(mean_f, (H @ tables.prior_mean[i]) + b, atol=1e-9 * b.abs().max(), rtol=1e-9)
         torch.testing.assert_close(W, H @ tables.prior_scale_tril[i], atol=1e-9 * scale, rtol=1e-9)
         mean = tables.interp_mean(s[:, None].expand(-1, tables.n_models))[:, i]
@@ -64,8 +68,8 @@ def test_spread_table_is_evenly_spread_by_span():
 
 
 def _intent_reference(tables, config, speed, buffer, buffer_clock, count, onset, onset_clock):
-    """The intent as the paper writes it: residuals and Woodbury factors interpolated separately, R^-1 applied to
-    the (masked) Gram matrix of [W | r] (the predictor's former path)."""
+    """The intent as the paper writes it: residuals and Woodbury factors from the interpolated basis, R^-1 applied
+    to the (masked) Gram matrix of [W | r]."""
     from torchmotion.functional.intent import evenly_spread, intent_log_posterior, masked_residual_log_prob
     from torchmotion.online.steps import read_buffer
 
@@ -76,7 +80,9 @@ def _intent_reference(tables, config, speed, buffer, buffer_clock, count, onset,
     obs, clk = read_buffer(buffer, buffer_clock, index)
     t = ((clk.to(speed.dtype) - onset_clock[:, None]) / tables.rate).clamp_min(0.0)
     s = speed[..., None] * t[:, None] / tables.duration[:, None]
-    mean, W = tables.interp_prior_factor(s, tables.model_index[:, None])
+    H, b = tables.interp_basis(s, tables.model_index[:, None])  # (B, M, L, D, m), (B, M, L, D)
+    mean = (H @ tables.prior_mean[:, None, :, None])[..., 0] + b
+    W = H @ tables.prior_scale_tril[:, None]
     ll = masked_residual_log_prob(obs[:, None] - mean, mask[:, None], W, tables.noise)
     return intent_log_posterior(ll, tables.log_prior)
 

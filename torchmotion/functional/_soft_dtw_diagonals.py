@@ -85,7 +85,7 @@ def soft_backward_diagonals(dp, P, gamma: float, sym2: bool, begin: str | None, 
     ``line`` is ``(R, B)`` (``end="rows"``: the last column), ``(C, B)`` (``end="cols"``: the last
     row) or ignored for a fixed end (the corner gets weight 1).
     """
-    n_rows, n_cols, B = dp.shape[0] - 1, dp.shape[1] - 1, dp.shape[2]
+    n_rows, n_cols = dp.shape[0] - 1, dp.shape[1] - 1
     R, d = P[1:, 1:], dp[1:, 1:]
     inv = 1.0 / gamma
     # pi_*[i, j]: probability that the path into (i, j) came by that step (padded predecessors are +inf);

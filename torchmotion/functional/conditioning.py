@@ -151,7 +151,6 @@ def _joint_update(mu, P, Hf, R, nu):
 
     Shape: ``mu`` (*B, m), ``P`` (*B, m, m), ``Hf`` (*B, n, m), ``R`` (*B, n), ``nu`` (*B, n, 1).
     """
-    m = P.shape[-1]
     HP = _mm(Hf, P)  # (*B, n, m)
     S = _mm(HP, Hf.mT) + torch.diag_embed(R)
     Ls = psd_safe_cholesky(S)

@@ -29,7 +29,6 @@ from typing import Callable, NamedTuple
 
 import torch
 from torch import Tensor
-from torch.utils.weak import WeakIdKeyDictionary
 
 __all__ = ["PhaseFilterResult", "iekf_phase_update", "iekf_phase_update_table", "scan_table", "DEFAULT_P0",
            "DEFAULT_V0"]
@@ -343,8 +342,8 @@ def iekf_phase_update_table(
     # + sign rv with u = sign [pc z | pc | rh | BIG] (the scan table's rows; one batched product for the window's
     # nodes); e_q = -1 at the last node and +1 at the first make it -BIG at the clipped end ahead (s = 1 going up,
     # s = 0 going down; nodes past it repeat it): the scan stops there
-    if scan is None:
-        scan = _cached_scan(table, M)
+    if scan is None:  # (hot paths pass it: ModelTables.mean_scan)
+        scan = scan_table(table, M)
     u = torch.cat([pcv.unsqueeze(-1) * zv, torch.stack([pcv, rhv, big.expand_as(pcv)], -1)], -1) * sign.unsqueeze(-1)
     search = (sign * rv, u, grid_offset.unsqueeze(-1))
     cell, hit, scanned = _first_crossing(scan, G, k0, right, ahead, *search)
@@ -431,19 +430,6 @@ def scan_table(table: Tensor, n_models: int) -> Tensor:
     ends[0], ends[-1] = 1.0, -1.0
     nodes = torch.stack([-k, ends], -1).repeat(n_models, 1)
     return torch.cat([dm, -(dm * m).sum(-1, keepdim=True), nodes], -1)
-
-
-_SCANS = WeakIdKeyDictionary()
-
-
-def _cached_scan(table: Tensor, n_models: int) -> Tensor:
-    """:func:`scan_table` of ``table``, made once per table (while it is alive and not modified in place)."""
-    version = 0 if table.is_inference() else table._version  # (inference tensors keep no version counter)
-    hit = _SCANS.get(table)
-    if hit is None or hit[0] != version or hit[1] != n_models:
-        with torch.inference_mode(False), torch.no_grad():  # a plain tensor, usable under autograd later
-            hit = _SCANS[table] = (version, n_models, scan_table(table, n_models))
-    return hit[2]
 
 
 def _first_crossing(scan, G, k0, right, ahead, srv, u, offset):

@@ -74,7 +74,7 @@ def _terminal(R: torch.Tensor, gamma, end: str | None):
 
 def _backward_rows(d, R, tau, gamma, sym2: bool, begin: str | None):
     """Expected alignment ``E (rows, cols, B)`` and ``dcost/dd``; autograd-safe (no in-place on inputs)."""
-    n_rows, n_cols = d.shape[0], d.shape[1]
+    n_rows = d.shape[0]
     w = 2.0 if sym2 else 1.0
     Pd = torch.exp((R[1:, 1:] - R[:-1, :-1] - w * d[1:, 1:]) / gamma)  # into (i, j) from (i-1, j-1)
     Pv = torch.exp((R[1:] - R[:-1] - d[1:]) / gamma)  # into (i, j) from (i-1, j)

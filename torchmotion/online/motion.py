@@ -87,7 +87,6 @@ def condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed,
         as :func:`advance_motion`; phase: (B, M).
     """
     tb, cfg = pred.tables, pred.config
-    T = tb.duration
     reached = (phase.detach() if phase.requires_grad else phase) / cfg.conditioning_every + 1e-9
     k_target = torch.floor(reached).long().clamp(max=cfg.n_conditioning)
     need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
@@ -98,22 +97,49 @@ def condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed,
     while bool(need.any()):  # about one step in ten: the bounds below are only computed then
         if bounds is None:  # the same in every pass of the loop (a new motion crosses several 5 % marks at once)
             rho_sq = pred.conditioning_noise
-            last = (count - 1).to(speed.dtype)[:, None]
-            first = torch.maximum(torch.ceil(onset)[:, None], last - pred.capacity + 1)
-            speed_v = speed.detach() if speed.requires_grad else speed
-            onset_v = onset.detach() if onset.requires_grad else onset
-            bounds = (onset_v[:, None], first, last, speed_v.clamp_min(1e-6))
-        # the sample where model a's phase crossed (k * 5 %) under its current speed estimate
-        t_k = (n_cond + 1).to(speed.dtype) * cfg.conditioning_every * T / bounds[3]
-        at = torch.minimum(torch.maximum(bounds[0] + (t_k * tb.rate).clamp(max=1e9), bounds[1]), bounds[2])
-        y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long(), streams)  # (B, M, D), (B, M)
-        t_obs = ((clk - onset_clock[:, None]) / tb.rate).clamp_min(0.0)  # (the sub converts clk: one op less)
-        s_k = (speed * t_obs / T).clamp(0.0, 1.0)
+            bounds = _mark_bounds(pred, speed, count, onset, onset_clock)
+        y_k, s_k = _mark_samples(pred, n_cond + 1, speed, bounds, buffer, buffer_clock, streams)
         mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
         nis = torch.where(need, nis_k, nis)
         n_cond = n_cond + need.long()
         need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
     return mu, Sigma, n_cond, nis
+
+
+def _mark_bounds(pred, speed, count, onset, onset_clock) -> tuple[Tensor, ...]:
+    """What locating any 5 % mark reads, per stream: ``(onset, first, last, speed, onset_clock)`` as columns
+    (onset, first and last buffered sample in count units; the speed detached and kept from 0).
+
+    Shape:
+        speed: (B, M); count, onset, onset_clock: (B,) -> (B, 1) each, speed (B, M).
+    """
+    last = (count - 1).to(speed.dtype)[:, None]
+    first = torch.maximum(torch.ceil(onset)[:, None], last - pred.capacity + 1)
+    speed_v = speed.detach() if speed.requires_grad else speed
+    onset_v = onset.detach() if onset.requires_grad else onset
+    return onset_v[:, None], first, last, speed_v.clamp_min(1e-6), onset_clock[:, None]
+
+
+def _mark_samples(pred, mark, speed, bounds, buffer, buffer_clock, streams) -> tuple[Tensor, Tensor]:
+    """The buffered sample where each model's phase crossed its mark ``k`` (``k`` times 5 %) under its current
+    speed estimate, and the phase of that sample: ``(y_k, s_k)``.
+
+    Shape:
+        mark: (B, M) or (B, J, M) long (J marks per pair); speed and ``bounds`` broadcast to it -> y_k (B, M, D) or
+        (B, J M, D), s_k like ``mark``.
+    """
+    tb, T = pred.tables, pred.tables.duration
+    onset, first, last, speed_v, onset_clock = bounds
+    t_k = mark.to(speed.dtype) * pred.config.conditioning_every * T / speed_v
+    at = torch.minimum(torch.maximum(onset + (t_k * tb.rate).clamp(max=1e9), first), last)
+    index = torch.round(at).long()
+    if index.dim() > 2:  # (B, J, M): the buffer reads per stream row
+        index = index.view(index.shape[0], -1)
+    y_k, clk = read_buffer(buffer, buffer_clock, index, streams)
+    if clk.dim() != at.dim():
+        clk = clk.view(at.shape)
+    t_obs = ((clk - onset_clock) / tb.rate).clamp_min(0.0)  # (the sub converts clk: one op less)
+    return y_k, (speed * t_obs / T).clamp(0.0, 1.0)
 
 
 def _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffer, buffer_clock, count,
@@ -128,8 +154,7 @@ def _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffe
     """
     if not bool(need.any()):
         return mu, Sigma, n_cond, nis
-    tb, cfg = pred.tables, pred.config
-    T = tb.duration
+    tb = pred.tables
     B, M, m = mu.shape
     pend = (k_target - n_cond) * need  # marks pending per pair (0 where none or not running)
     idx = torch.nonzero(need.reshape(-1)).squeeze(-1)
@@ -141,22 +166,10 @@ def _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffe
     sizes = [sum(1 for c in counts if c > j) for j in range(J)]  # pairs in the j-th update (a prefix)
     # the pending marks of every pair: n_cond + 1 ... n_cond + J, as (B, J, M) (the buffer reads per stream row)
     mark = n_cond[:, None, :] + torch.arange(1, J + 1, device=n_cond.device)[:, None] if J > 1 else n_cond + 1
-    last = (count - 1).to(speed.dtype)[:, None]
-    first = torch.maximum(torch.ceil(onset)[:, None], last - pred.capacity + 1)
-    speed_v = speed.detach() if speed.requires_grad else speed
-    onset_v = (onset.detach() if onset.requires_grad else onset)[:, None]
-    oc = onset_clock[:, None]
+    bounds = _mark_bounds(pred, speed, count, onset, onset_clock)
     if J > 1:  # one more axis for the marks
-        last, first, onset_v, oc = last[..., None], first[..., None], onset_v[..., None], oc[..., None]
-        speed_v, speed_m = speed_v[:, None], speed[:, None]
-    else:
-        speed_m = speed
-    # the sample where model a's phase crosses each mark under its current speed estimate
-    t_k = mark.to(speed.dtype) * cfg.conditioning_every * T / speed_v.clamp_min(1e-6)
-    at = torch.minimum(torch.maximum(onset_v + (t_k * tb.rate).clamp(max=1e9), first), last)
-    y_k, clk = read_buffer(buffer, buffer_clock, torch.round(at).long().view(B, -1), streams)
-    t_obs = ((clk.view(at.shape) - oc) / tb.rate).clamp_min(0.0)
-    s_k = (speed_m * t_obs / T).clamp(0.0, 1.0)  # (B, J, M) or (B, M)
+        bounds = tuple(x.unsqueeze(1) for x in bounds)
+    y_k, s_k = _mark_samples(pred, mark, speed[:, None] if J > 1 else speed, bounds, buffer, buffer_clock, streams)
     # entries of the j-th update in the flat (B, J, M): pair (b, a) at b J M + j M + a
     base = idx if J == 1 else idx + torch.div(idx, M, rounding_mode="floor") * ((J - 1) * M)
     s_k, y_k = s_k.reshape(-1), y_k.reshape(-1, y_k.shape[-1])

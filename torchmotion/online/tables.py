@@ -72,15 +72,13 @@ class ModelTables(nn.Module):
         mean: prior mean trajectory and its derivative ``[m | m']`` likewise ``(M*G, 4D)`` (the IEKF's table).
         mean_slopes: ``mean`` with the slopes ``dm/ds, dm'/ds`` of both interpolants appended ``(M*G, 6D)``.
         mean_scan: ``[m' | -m' . m | -k]`` per grid point ``(M*G, D + 2)`` (the IEKF's search, ``scan_table``).
-        prior_factor: ``[H mu + b | H L]`` likewise ``(M*G, 2(D + F))``.
         intent_factor: per joint ``R^-1/2 [H L | -(H mu + b)]`` per grid point (no slopes; each model's last
             point twice) ``(M*(G+1), D(m + 1))`` (intent; ``noise_rsqrt_column`` ``(M, 1, D)`` the ``R^-1/2``;
             ``intent_pairs``, ``intent_pair_base``, ``grid_per_sample`` constants of its interpolation).
         prior_mean ``(M, m)``, prior_covariance ``(M, m, m)``, prior_scale_tril ``(M, m, m)``,
         noise ``(M, D)`` (``Sigma_y``), duration ``(M,)``, sigma_avg ``(M,)``, log_prior ``(M,)``,
         reference ``(M, N, D)`` (means at the stream rate over ``T_nom``), reference_mask ``(M, N)``;
-        per-call constants of the hot path (not saved): ``sigma_avg_sq``, ``noise_inv``, ``noise_log_norm``,
-        ``duration_column``, ``model_index``, ``model_column``, ``grid_offset_column``.
+        per-call constants of the hot path (not saved): ``sigma_avg_sq``, ``noise_log_norm``, ``model_index``.
     """
 
     def __init__(self, database, grid_size: int = 1001, dtype: torch.dtype | None = None) -> None:
@@ -123,11 +121,9 @@ class ModelTables(nn.Module):
                              persistent=False)
         # the IEKF's search for its fixed point: F at a grid node is one product with [m' | -m' . m | -k]
         self.register_buffer("mean_scan", scan_table(self.mean, M), persistent=False)
-        # for the intent: [H mu + b | H L] (the prior's Woodbury factor), interpolated like the rest
+        # for the intent: H L, the prior's Woodbury factor (Sigma_x = L L^T)
         scale_tril = psd_safe_cholesky(cov)
         HL = H @ scale_tril[:, None]  # (M, G, D, m)
-        self.register_buffer("prior_factor", self._with_slopes(torch.cat(
-            [mean[..., :D], HL.reshape(M, G, F)], -1)), persistent=False)
         # the intent's hot path: per joint d, R_d^-1/2 [(H L)_d | -m_d], the rows of the factor R^-1/2 [W | y - m]
         # but for y (one interpolation gives it whole: no concatenation). Each model's last grid point twice (G + 1
         # rows: the cell of x = G - 1 needs no clamp).
@@ -144,18 +140,13 @@ class ModelTables(nn.Module):
         self.register_buffer("prior_covariance", cov)
         self.register_buffer("prior_scale_tril", scale_tril)
         self.register_buffer("noise", noise)
-        self.register_buffer("noise_inv", noise.reciprocal(), persistent=False)
         self.register_buffer("noise_log_norm", noise.log().sum(-1) + D * math.log(2.0 * math.pi), persistent=False)
         self.register_buffer("duration", duration)
         self.register_buffer("sigma_avg", sigma_avg)
         self.register_buffer("sigma_avg_sq", sigma_avg**2, persistent=False)
         # per-call constants of the intent, made once
-        self.register_buffer("duration_column", duration[:, None], persistent=False)
         self.register_buffer("grid_per_sample", (G - 1) / (duration * self.rate), persistent=False)  # dx/(v dt)
         self.register_buffer("model_index", torch.arange(M), persistent=False)
-        self.register_buffer("model_column", torch.arange(M)[:, None], persistent=False)
-        self.register_buffer("grid_offset_column", torch.arange(M)[:, None] * G, persistent=False)
-        self._noise_log_norm = noise.log().sum(-1) + D * math.log(2.0 * math.pi)  # R = sigma_avg^2 I (per step: one op less)
         self.register_buffer("log_prior", log_prior.to(dtype))
         # DTW references: each model's prior mean sampled at the stream rate over its nominal duration.
         lengths = [int(round(float(T) * self.rate)) + 1 for T in duration]
@@ -176,15 +167,14 @@ class ModelTables(nn.Module):
         slope = torch.cat([values[:, 1:] - values[:, :-1], torch.zeros_like(values[:, :1])], 1)
         return torch.cat([values, slope], -1).reshape(M * G, 2 * Fv)
 
-    def _interp(self, table: Tensor, s: Tensor, model: Tensor | None, offset: Tensor | None = None) -> Tensor:
+    def _interp(self, table: Tensor, s: Tensor, model: Tensor | None) -> Tensor:
         """Linear interpolation of ``table`` at ``s`` for model ``model`` (every model along the last axis
         of ``s`` when None): one ``index_select`` of both ends and one ``addcmul`` (few ops: hot path)."""
         G = self.grid_size
         x = s.clamp(0.0, 1.0) * (G - 1)
         i0 = x.long().clamp_(max=G - 2)  # floor: x >= 0
         w = (x - i0).unsqueeze(-1)
-        if offset is None:  # first row of each model (a precomputed offset saves the product)
-            offset = self.grid_offset if model is None else model * G
+        offset = self.grid_offset if model is None else model * G  # first row of each model
         rows = torch.nn.functional.embedding(i0 + offset, table)
         half = table.shape[-1] // 2
         return torch.addcmul(rows[..., :half], w, rows[..., half:])
@@ -203,11 +193,6 @@ class ModelTables(nn.Module):
         md = torch.addcmul(rows[..., : 2 * D], (x - i0).unsqueeze(-1), rows[..., 2 * D : 4 * D])
         return md[..., :D], md[..., D:], rows[..., 4 * D : 5 * D], rows[..., 5 * D :]
 
-    @property
-    def noise_terms(self) -> tuple[Tensor, Tensor]:
-        """``(1 / noise, sum(log noise) + D log 2 pi)`` per model (the intent's log-density)."""
-        return self.noise_inv, self.noise_log_norm
-
     def interp_mean(self, s: Tensor) -> Tensor:
         """Prior mean ``m(s)`` and ``m'(s)`` of every model at its own phase.
 
@@ -215,16 +200,6 @@ class ModelTables(nn.Module):
             s: (*B, M) -> (*B, M, 2D) as ``[m | m']``.
         """
         return self._interp(self.mean, s, None)
-
-    def interp_prior_factor(self, s: Tensor, model: Tensor) -> tuple[Tensor, Tensor]:
-        """Prior mean ``H(s) mu + b(s)`` and Woodbury factor ``H(s) L`` (``Sigma_x = L L^T``) of model ``model``.
-
-        Shape:
-            s: (*S); model: broadcastable to (*S), long -> mean (*S, D), W (*S, D, m).
-        """
-        D = self.n_joints
-        out = self._interp(self.prior_factor, s, model, self.grid_offset_column if model is self.model_column else None)
-        return out[..., :D], out[..., D:].unflatten(-1, (D, self.n_latent))
 
     def interp_intent_factor(self, speed: Tensor, dt: Tensor, keep: Tensor) -> Tensor:
         """``R^-1/2 [H(s) L | -m(s)]`` of every model at the phases ``s = v dt / (rate T)`` of samples ``dt``
