@@ -303,3 +303,27 @@ def test_large_batch_conditions_only_the_pairs_that_need_it(db, monkeypatch):
             for field, x, y in zip(batched._fields, batched, single):
                 nan_equal(x[b : b + 1], y, msg=lambda m, f=field: f"{f}: {m}")
     assert bool(batched.active.any(1).all())  # every stream followed a motion
+
+
+@pytest.mark.parametrize("onset", ["dtw", "soft_dtw"])
+def test_float32_stream_a_week_old_decides_as_a_fresh_one(db, onset):
+    """Past 2**24 samples (46.6 h at 100 Hz) float32 no longer holds an absolute sample index: the onset clocks are
+    float64 and every time since the onset a float64 difference, so a float32 predictor a week into its stream
+    decides and predicts exactly as a fresh one, its onsets shifted by the samples already seen."""
+    _, database = db
+    config = OnlineConfig(onset=onset, onset_rows="window" if onset == "soft_dtw" else "staggered")
+    pred = MotionPredictor(database, config, dtype=torch.float32)
+    Y = played(database["squat"], 1.1)[0].float()[None]
+    shift = 30 * 2_000_000  # 6e7 samples, 7 days at 100 Hz: a multiple of the window keeps the rule's phase
+    fresh = pred.initial_state(1)
+    late = fresh._replace(clock=fresh.clock + shift, count=fresh.count + shift, min_start=fresh.min_start + shift)
+    with torch.no_grad():
+        a, b = pred.run(Y, fresh), pred.run(Y, late)
+    assert bool(a.detected.any()) and bool(a.ended.any())
+    active = a.active
+    assert torch.equal(b.active, active)
+    assert torch.equal(b.onset[active], a.onset[active] + shift)
+    assert b.onset_time.dtype == torch.float64
+    assert torch.equal(b.onset_time[active], a.onset_time[active] + shift)
+    for name in ("phase", "speed", "log_posterior", "selected", "mean", "std", "nis", "detected", "ended"):
+        nan_equal(getattr(b, name), getattr(a, name), rtol=0, atol=0)

@@ -191,7 +191,8 @@ def soft_streaming_dtw_onset(
     rule weighs every end).
 
     Shape:
-        rows: (*B, M, X, N); count: (*B,) -> cost, start (float), end (expected, float), found: (*B, M).
+        rows: (*B, M, X, N); count: (*B,) -> cost, start (float64: an absolute index), end (expected, float),
+        found: (*B, M).
     """
     X, N = rows.shape[-2:]
     starts = slot_starts(count, X)
@@ -204,7 +205,10 @@ def soft_streaming_dtw_onset(
     flat = logits.flatten(-2)
     lse = torch.logsumexp(flat, -1)
     prob = torch.exp(flat - lse.unsqueeze(-1)).unflatten(-1, (X, N))
-    start = (prob.sum(-1) * starts.unsqueeze(-2).to(rows.dtype)).sum(-1)
+    # the expected start as the newest index less the expected age (small: exact in float32 however long the
+    # stream), added in float64 (absolute indices pass float32's 2**24 after 46.6 h at 100 Hz)
+    age = (count.unsqueeze(-1) - 1 - starts).unsqueeze(-2).to(rows.dtype)
+    start = (count - 1).to(torch.float64).unsqueeze(-1) - (prob.sum(-1) * age).sum(-1)
     end = (prob.sum(-2) * j.to(rows.dtype)).sum(-1)
     found = lse > -BIG / 2  # some admissible cell holds a real path
     cost = torch.where(found, -gamma * lse, torch.full_like(lse, BIG))

@@ -113,7 +113,7 @@ def _mark_bounds(pred, speed, count, onset, onset_clock) -> tuple[Tensor, ...]:
     Shape:
         speed: (B, M); count, onset, onset_clock: (B,) -> (B, 1) each, speed (B, M).
     """
-    last = (count - 1).to(speed.dtype)[:, None]
+    last = (count - 1).to(onset.dtype)[:, None]  # (absolute indices: float64 in the state)
     first = torch.maximum(torch.ceil(onset)[:, None], last - pred.capacity + 1)
     speed_v = speed.detach() if speed.requires_grad else speed
     onset_v = onset.detach() if onset.requires_grad else onset
@@ -138,7 +138,7 @@ def _mark_samples(pred, mark, speed, bounds, buffer, buffer_clock, streams) -> t
     y_k, clk = read_buffer(buffer, buffer_clock, index, streams)
     if clk.dim() != at.dim():
         clk = clk.view(at.shape)
-    t_obs = ((clk - onset_clock) / tb.rate).clamp_min(0.0)  # (the sub converts clk: one op less)
+    t_obs = ((clk - onset_clock).to(speed.dtype) / tb.rate).clamp_min(0.0)  # (the difference in float64)
     return y_k, (speed * t_obs / T).clamp(0.0, 1.0)
 
 
@@ -212,7 +212,7 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
         return StepOutput(
             active=active, detected=detected, ended=ended,
             onset=torch.full((B,), -1, dtype=torch.long, device=speed.device),
-            onset_time=torch.full((B,), nan, **f), phase=torch.full((B, M), nan, **f),
+            onset_time=torch.full((B,), nan, dtype=onset_clock.dtype, device=speed.device), phase=torch.full((B, M), nan, **f),
             speed=torch.full((B, M), nan, **f), log_posterior=torch.full((B, M), nan, **f),
             selected=torch.full((B,), -1, dtype=torch.long, device=speed.device),
             mean=torch.full((B, D), nan, **f), std=torch.full((B, D), nan, **f), nis=torch.full((B,), nan, **f),

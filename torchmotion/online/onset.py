@@ -40,7 +40,8 @@ __all__ = ["OnsetDecision", "init_rows", "update_rows", "advance_idle_rows", "re
 
 
 class OnsetDecision(NamedTuple):
-    """Per stream: ``detected`` (B,) bool, ``start`` in count units (B,) (float), ``model`` (B,) long, ``cost`` (B,)."""
+    """Per stream: ``detected`` (B,) bool, ``start`` in count units (B,) float64 (an absolute index: see
+    ``PredictorState.onset``), ``model`` (B,) long, ``cost`` (B,)."""
 
     detected: Tensor
     start: Tensor
@@ -205,7 +206,7 @@ def _detect_few(rows: Tensor, row_start: Tensor, count: Tensor, min_start: Tenso
     found = best < r3
     detected = torch.zeros(B, dtype=torch.bool, device=count.device).index_copy_(0, few, found)
     cost = torch.full((B,), BIG, **real).index_copy_(0, few, torch.where(found, best, fused.big))
-    start_all = torch.zeros(B, **real).index_copy_(0, few, start.to(rows.dtype))
+    start_all = torch.zeros(B, dtype=torch.float64, device=count.device).index_copy_(0, few, start.double())
     model_all = torch.zeros(B, dtype=torch.long, device=count.device).index_copy_(0, few, model)
     return OnsetDecision(detected, start_all, model_all, cost)
 
@@ -236,7 +237,7 @@ def detect_onset(
             # (many streams: their rows record live widths, the columns past them hold no match)
             best_cost, start, model = staggered_match(rows, row_start, count, min_start, fused, live=many)
             found = best_cost < r3_tensor
-            return OnsetDecision(check & found, start.to(rows.dtype), model, torch.where(found, best_cost, fused.big))
+            return OnsetDecision(check & found, start.double(), model, torch.where(found, best_cost, fused.big))
         rows, row_start = rows[..., :-1], row_start[..., :-1]
         # the row restarted at sample index count - X holds exactly the paths starting in the window
         k = torch.div(torch.remainder(count, config.window), config.every, rounding_mode="floor")
@@ -251,6 +252,6 @@ def detect_onset(
         match = spring_match(rows, row_start, count - 1, config.window, config.r1, config.r2, r3, min_start)
     cost = torch.where(match.found, match.cost, torch.full_like(match.cost, BIG))
     best_cost, model = cost.min(-1)
-    start = match.start.gather(-1, model[:, None])[:, 0].to(rows.dtype)
+    start = match.start.gather(-1, model[:, None])[:, 0].double()
     detected = check & (best_cost < r3)
     return OnsetDecision(detected, start, model, best_cost)

@@ -117,13 +117,14 @@ class MotionPredictor(nn.Module):
         B, M, D, m, C = batch_size, tb.n_models, tb.n_joints, tb.n_latent, self.capacity
         f = dict(dtype=tb.prior_mean.dtype, device=tb.prior_mean.device)
         i = dict(dtype=torch.long, device=tb.prior_mean.device)
+        c = dict(dtype=torch.float64, device=tb.prior_mean.device)  # absolute sample indices (see PredictorState)
         rows, row_start = init_rows(tb, cfg, B)
         return PredictorState(
             clock=torch.zeros(B, **i), count=torch.zeros(B, **i),
             buffer=torch.zeros(B, C, D, **f), buffer_clock=torch.zeros(B, C, dtype=torch.int32, device=f["device"]),
             rows=rows, row_start=row_start, min_start=torch.zeros(B, **i),
             active=torch.zeros(B, dtype=torch.bool, device=f["device"]),
-            onset=torch.zeros(B, **f), onset_clock=torch.zeros(B, **f),
+            onset=torch.zeros(B, **c), onset_clock=torch.zeros(B, **c),
             speed=torch.full((B, M), cfg.initial_speed, **f), variance=torch.full((B, M), cfg.initial_variance, **f),
             log_posterior=tb.log_prior.expand(B, M).clone(), selected=torch.zeros(B, **i),
             mu=tb.prior_mean.expand(B, M, m).clone(), Sigma=tb.prior_covariance.expand(B, M, m, m).clone(),
@@ -229,10 +230,11 @@ class MotionPredictor(nn.Module):
         tb, cfg = self.tables, self.config
         detected = dec.detected
         d1 = detected[:, None]
-        new_onset_clock = state.clock.to(y.dtype) - (state.count.to(y.dtype) - dec.start)
+        # (float64 integers, exact: dec.start is float64 too)
+        new_onset_clock = state.clock - (state.count - dec.start)
         if cfg.onset != "soft_dtw":  # exact input index of the start sample (gaps of NaN samples)
             _, clk = read_buffer(new.buffer, new.buffer_clock, dec.start.long()[:, None])
-            new_onset_clock = clk[:, 0].to(y.dtype)
+            new_onset_clock = clk[:, 0].to(torch.float64)
         return new._replace(
             active=new.active | detected,
             onset=torch.where(detected, dec.start, new.onset),
@@ -255,7 +257,8 @@ class MotionPredictor(nn.Module):
             ``(new, ended, elapsed, phase)``: ``phase`` is every stream's per-model phase when all of them ran
             (else None: the output computes it).
         """
-        elapsed = ((state.clock.to(y.dtype) - new.onset_clock) / self.tables.rate).clamp_min(0.0)
+        # the difference of two absolute indices taken in float64 (exact), then the model's dtype
+        elapsed = ((state.clock - new.onset_clock).to(y.dtype) / self.tables.rate).clamp_min(0.0)
         if one:
             run, any_run = new.active, every_valid and now_active
         else:
@@ -332,7 +335,7 @@ class MotionPredictor(nn.Module):
         ahead = torch.as_tensor(ahead, dtype=state.speed.dtype).expand(B, -1) if torch.as_tensor(ahead).dim() <= 1 \
             else torch.as_tensor(ahead, dtype=state.speed.dtype)
         sel = state.selected
-        now = ((state.clock - 1).to(ahead.dtype) - state.onset_clock) / tb.rate
+        now = ((state.clock - 1) - state.onset_clock).to(ahead.dtype) / tb.rate
         v_sel = state.speed.gather(-1, sel[:, None])
         s = (v_sel * (now[:, None] + ahead) / tb.duration[sel][:, None]).clamp(0.0, 1.0)
         H, b = tb.interp_basis(s, sel[:, None])
@@ -343,7 +346,7 @@ class MotionPredictor(nn.Module):
         """``(ahead (B, n_points) seconds, distribution)`` of the rest of the motion (up to phase 1)."""
         tb = self.tables
         sel = state.selected
-        now = ((state.clock - 1).to(state.speed.dtype) - state.onset_clock) / tb.rate
+        now = ((state.clock - 1) - state.onset_clock).to(state.speed.dtype) / tb.rate
         v_sel = state.speed.gather(-1, sel[:, None])[:, 0].clamp_min(1e-6)
         remaining = (tb.duration[sel] / v_sel - now).clamp_min(0.0)
         ahead = remaining[:, None] * torch.linspace(0, 1, n_points, dtype=now.dtype, device=now.device)

@@ -27,8 +27,10 @@ class PredictorState(NamedTuple):
             int64 starts' memory traffic; int16 from ``X > 256``); (B, 0) for window rows.
         min_start: earliest admissible onset (count units): the end of the last motion (B,) long.
         active: inside a motion (B,) bool.
-        onset: onset in count units (fractional for soft-DTW) (B,).
-        onset_clock: onset in input-sample units (fractional for soft-DTW) (B,).
+        onset: onset in count units (fractional for soft-DTW) (B,) float64.
+        onset_clock: onset in input-sample units (fractional for soft-DTW) (B,) float64.
+            Both are absolute indices, float64 whatever the models' dtype: float32 holds integers exactly only to
+            2**24 (46.6 h at 100 Hz); every time since the onset is a difference taken in float64, then cast.
         speed, variance: phase-speed posterior per model (B, M).
         log_posterior: intent (B, M). selected: the selected model (B,) long.
         mu, Sigma: latent posterior of every model, each conditioned at its own progress (B, M, m), (B, M, m, m).

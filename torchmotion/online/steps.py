@@ -87,7 +87,7 @@ def estimate_phase(
     index = (count - 1).unsqueeze(-1) - torch.arange(L - 1, -1, -1, device=count.device)
     mask = index >= torch.ceil(onset).long().unsqueeze(-1)
     obs, clk = read_buffer(buffer, buffer_clock, index.clamp_min(0), streams)
-    t = ((clk.to(y.dtype) - onset_clock.unsqueeze(-1)) / tables.rate).clamp_min(0.0)
+    t = ((clk - onset_clock.unsqueeze(-1)).to(y.dtype) / tables.rate).clamp_min(0.0)
     # MHE wants (L, B, M) phases: move the horizon to the front as an extra batch axis.
     def fn(s: Tensor):  # s (B, L, M)
         m, dm = mean_fn(s.transpose(0, 1))[:2]
@@ -116,7 +116,9 @@ def estimate_intent(
         rows = torch.nn.functional.embedding(last - first, spread)
         index, keep = first.unsqueeze(-1) + rows[..., :L], rows[..., L:]
     obs, clk = read_buffer(buffer, buffer_clock, index, streams)
-    dt = clk - onset_clock.unsqueeze(-1)  # (B, L) samples since the onset (a float: onset_clock's dtype)
+    # (B, L) samples since the onset: a difference of absolute indices in onset_clock's dtype (float64 in the
+    # state: exact), then the models' dtype
+    dt = (clk - onset_clock.unsqueeze(-1)).to(speed.dtype)
     keepf = keep.to(speed.dtype).unsqueeze(1)  # (B, 1, L), 1.0 or 0.0
     A = tables.interp_intent_factor(speed, dt, keepf)  # R^-1/2 [W | -m] (B, M, L, D, m + 1), zero where masked
     # + R^-1/2 y in the residual column (a view of the tensor made just above: in place, nothing saved needs it)
