@@ -297,3 +297,42 @@ def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
         rows, start = new_rows, new_start
         count.index_add_(0, streams, torch.ones_like(streams))
     assert live_rows > 50
+
+
+def test_advance_forgets_rows_and_keeps_the_others(monkeypatch):
+    """Forgotten streams come back empty (as ``reset_rows`` leaves them), the streams neither advanced nor forgotten
+    keep their rows, and the advanced rows decide alike: below ``r3`` the cells (values and starts) and every live
+    width equal those of the copying update, whose new rows start as a copy of the input."""
+    reference, mask, lengths, walk, X, every = _problem(torch.float64)
+    B, T, N = walk.shape[0], walk.shape[1], reference.shape[1]
+    r3 = 4.0
+    fused = staggered_tables(reference, mask, X, every, 2 * X / 3, 0.4 * X, r3)
+    rows = torch.full((B, 3, X // every, N + 1), BIG, dtype=torch.float64)
+    rows[..., -1] = NO_LIVE_COLUMN
+    start = torch.zeros(rows.shape, dtype=torch.uint8)
+    count = torch.zeros(B, dtype=torch.long)
+    g = torch.Generator().manual_seed(7)
+    forgotten = kept_streams = live = 0
+    for t in range(T):
+        advance = torch.rand(B, generator=g) < 0.6
+        forget = ~advance & (torch.rand(B, generator=g) < 0.7)
+        streams = advance.nonzero()[:, 0]
+        before = rows.clone(), start.clone()
+        copied = staggered_advance(rows, start, walk[streams, t], count[streams], fused, streams)
+        new_rows, new_start = staggered_advance(rows, start, walk[streams, t], count[streams], fused, streams, forget)
+        assert torch.equal(rows, before[0]) and torch.equal(start, before[1])  # inputs not modified
+        assert torch.all(new_rows[forget][..., :N] == BIG) and torch.all(new_rows[forget][..., N] == NO_LIVE_COLUMN)
+        assert torch.all(new_start[forget] == 0)
+        kept = ~advance & ~forget
+        assert torch.equal(new_rows[kept], rows[kept]) and torch.equal(new_start[kept], start[kept])
+        exact = copied[0][streams] < r3
+        live += int(exact.sum())
+        assert torch.equal(new_rows[streams] < r3, exact)
+        assert torch.equal(new_rows[streams][exact], copied[0][streams][exact])
+        assert torch.equal(new_start[streams][exact], copied[1][streams][exact])
+        assert torch.equal(new_rows[streams][..., N], copied[0][streams][..., N])  # the same live widths
+        forgotten, kept_streams = forgotten + int(forget.sum()), kept_streams + int(kept.sum())
+        # go on from the forgetting update: a forgotten stream restarts from empty rows, as after reset_rows
+        rows, start = new_rows, new_start
+        count.index_add_(0, streams, torch.ones_like(streams))
+    assert forgotten > 20 and kept_streams > 10 and live > 50

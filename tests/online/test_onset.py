@@ -142,3 +142,51 @@ def test_reset_rows_forgets_exactly_the_ended_streams(monkeypatch):
         mine = rows.clone()  # a tensor the caller owns: filled in place, the same values
         filled, _ = reset_rows(cfg, mine, start, ended, owned=True)
         assert torch.equal(filled, new) and (filled is mine) == many_cells
+
+
+def test_rows_of_streams_inside_a_motion_may_be_forgotten(monkeypatch):
+    """Many staggered streams: the rows of the streams ``inside`` a motion come back empty instead of copied; the
+    idle streams decide exactly as when every row is carried, through motions that end (``reset_rows``) and
+    samples that are skipped."""
+    from torchmotion.online.onset import advance_idle_rows, reset_rows
+
+    monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
+    data, database = paper_like_database("ppca")
+    recs = motion_recordings(data)[:6]
+    T = min(min(r.values.shape[0] for r in recs), 300)
+    Y = torch.stack([r.values[:T] for r in recs]).double()
+    B = Y.shape[0]
+    cfg = OnlineConfig()
+    tables = MotionPredictor(database).tables
+    g = torch.Generator().manual_seed(1)
+    # motions of 40 samples, at random times, per stream (inside: no row update, reset at the end)
+    inside_at = torch.zeros(B, T, dtype=torch.bool)
+    for b in range(B):
+        for begin in torch.randint(0, T - 40, (2,), generator=g).tolist():
+            inside_at[b, begin : begin + 40] = True
+    skipped = torch.rand(B, T, generator=g) < 0.05
+    carried, forgetting = init_rows(tables, cfg, B), init_rows(tables, cfg, B)
+    count, min_start = torch.zeros(B, dtype=torch.long), torch.zeros(B, dtype=torch.long)
+    n_found = n_forgotten = 0
+    for t in range(T):
+        inside, valid = inside_at[:, t], ~skipped[:, t]
+        idle = valid & ~inside
+        carried = advance_idle_rows(tables, cfg, *carried, Y[:, t], count, idle, None, None)[:2]
+        forgetting = advance_idle_rows(tables, cfg, *forgetting, Y[:, t], count, idle, None, None, inside)[:2]
+        n_forgotten += int(torch.all(forgetting[0][inside][..., :-1] == BIG, -1).all(-1).all(-1).sum())
+        count = count + valid.long()
+        check = idle & (torch.remainder(count, cfg.every) == 0)
+        a = detect_onset(tables, cfg, *carried, count, min_start, check, None)
+        b = detect_onset(tables, cfg, *forgetting, count, min_start, check, None)
+        assert torch.equal(a.detected, b.detected)
+        hit = a.detected
+        assert torch.equal(a.start[hit], b.start[hit]) and torch.equal(a.cost[hit], b.cost[hit])
+        assert torch.equal(a.model[hit], b.model[hit])
+        n_found += int(hit.sum())
+        if t + 1 < T:  # motions that end here: rows reset, later matches start after them
+            ended = inside & ~inside_at[:, t + 1]
+            if bool(ended.any()):
+                carried = reset_rows(cfg, *carried, ended)
+                forgetting = reset_rows(cfg, *forgetting, ended)
+                min_start = torch.where(ended, count, min_start)
+    assert n_found > 3 and n_forgotten > 100

@@ -284,29 +284,38 @@ class _Batch(NamedTuple):
 
 
 def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
-                      streams: Tensor | None = None) -> tuple[Tensor, Tensor]:
+                      streams: Tensor | None = None, forget: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """The staggered update of many streams by live columns: new full-size rows, ``streams`` advanced.
 
     The rows of each (stream, model) pair are read on their window only (their live width plus :data:`LOOKAHEAD`
     columns; see the module docstring for why every cell below ``r3`` is then bit for bit the generic one): the
-    pairs are grouped by window, each group gathered, advanced and written into a copy of ``rows``. Without
+    pairs are grouped by window, each group gathered, advanced and written into the new rows. Without
     ``tables.dead`` every column is updated.
+
+    The new rows are a copy of ``rows`` unless every stream advances or is forgotten: then they start empty (one
+    write instead of a read and a write of every row) and the advanced rows hold ``BIG`` past their windows, any
+    cost ``>= dead`` being allowed there (the module docstring's (F) and (W); the generic costs there are at least
+    ``r3``, so (E) holds).
 
     Args:
         rows, start: as :func:`staggered_update`.
         sample, index: the new sample and its index for each stream in ``streams``.
         streams: the streams that advance (indices, each once; increasing is fastest; None: all); the other
             streams' rows are copied.
+        forget: the streams (not in ``streams``) whose rows nothing reads before they are emptied (the predictor's
+            streams inside a motion): their new rows are empty (``BIG``, no live column, start offsets 0), as
+            :func:`~torchmotion.online.onset.reset_rows` leaves them, instead of copied. None: none.
 
     Returns:
         ``(rows, start)``: new tensors (the inputs are not modified).
 
     Shape:
-        rows, start: (B, M, K, N + 1); sample: (S, D); index: (S,) long; streams: (S,) long (S = B when None).
+        rows, start: (B, M, K, N + 1); sample: (S, D); index: (S,) long; streams: (S,) long (S = B when None);
+        forget: (B,) bool.
     """
     B, M, K, N1 = rows.shape
     S = sample.shape[0]
-    new_rows, new_start = rows.clone(), start.clone()
+    new_rows, new_start = _new_rows(rows, start, streams, forget)
     if S == 0:
         return new_rows, new_start
     device = rows.device
@@ -344,6 +353,23 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
     # the new live widths, 1 + the last column below `dead` (a row without: 1)
     batch.out[:, -1].index_copy_(0, batch.row_ids.view(-1),
                                  _encode_width(batch.live.view(-1).add_(1)))
+    return new_rows, new_start
+
+
+def _new_rows(rows: Tensor, start: Tensor, streams: Tensor | None, forget: Tensor | None) -> tuple[Tensor, Tensor]:
+    """The tensors :func:`staggered_advance` writes into: a copy of the inputs, or (every stream advanced or
+    forgotten but a few) empty rows with those few streams' rows copied."""
+    B = rows.shape[0]
+    if streams is not None and forget is None:
+        return rows.clone(), start.clone()
+    new_rows = torch.full_like(rows, BIG)
+    new_rows[..., -1] = NO_LIVE_COLUMN  # (the advanced rows' trailing column is written after their update)
+    new_start = torch.zeros_like(start)
+    if streams is not None:  # the streams neither advanced nor forgotten keep their rows
+        kept = (~forget).index_fill_(0, streams, False).nonzero()[:, 0]
+        if kept.numel():
+            new_rows.view(B, -1).index_copy_(0, kept, rows.view(B, -1).index_select(0, kept))
+            new_start.view(B, -1).index_copy_(0, kept, start.view(B, -1).index_select(0, kept))
     return new_rows, new_start
 
 

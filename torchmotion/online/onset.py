@@ -159,7 +159,7 @@ def update_rows(
 
 def advance_idle_rows(
     tables: ModelTables, config: OnlineConfig, rows: Tensor, row_start: Tensor, sample: Tensor, index: Tensor,
-    idle: Tensor, few: Tensor | None, gamma: Tensor | None,
+    idle: Tensor, few: Tensor | None, gamma: Tensor | None, inside: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, bool]:
     """The predictor's onset rows after a sample: those of the ``idle`` streams advanced, the others kept.
 
@@ -169,13 +169,16 @@ def advance_idle_rows(
             choice), None: every stream's rows are updated, masked by ``idle`` unless all are idle. (Many staggered
             streams: the new rows are one copy of ``rows`` with only the idle streams' live columns advanced, either
             way.)
+        inside: the streams inside a motion (B,) bool, or None. Nothing reads their rows before :func:`reset_rows`
+            empties them at the motion's end, so many staggered streams get them back empty right away: the new
+            rows are then written once (empty, then the idle streams' live columns) instead of copied.
 
     Returns:
         ``(rows, row_start, owned)``: ``owned`` when ``rows`` is a tensor made here (never the caller's), which
         :func:`reset_rows` may then fill in place.
 
     Shape:
-        rows, row_start: as :func:`init_rows`; sample: (B, D); index, idle: (B,); few: (S,) long.
+        rows, row_start: as :func:`init_rows`; sample: (B, D); index, idle, inside: (B,); few: (S,) long.
     """
     fused = _staggered(tables, config)[0] if config.onset_rows == "staggered" else None
     if fused is not None and _many(rows.numel()):  # new rows in one copy, only the idle streams' live columns read
@@ -183,7 +186,7 @@ def advance_idle_rows(
             few = None if bool(idle.all()) else idle.nonzero()[:, 0]
         if few is not None:
             sample, index = sample.index_select(0, few), index.index_select(0, few)
-        return (*staggered_advance(rows, row_start, sample, index, fused, few), True)
+        return (*staggered_advance(rows, row_start, sample, index, fused, few, inside), True)
     if few is None:
         rows, row_start = update_rows(tables, config, rows, row_start, sample, index,
                                       None if bool(idle.all()) else idle, gamma)
