@@ -295,13 +295,18 @@ def test_table_update_is_the_exact_fixed_point_with_the_implicit_gradient(window
 def test_scan_table_gives_the_stationarity_function_at_the_nodes():
     """The search's one product per node, [m'_q | -m'_q . m_q | -k | e_q] . [pc z | pc | r h | 0] + r v^-, is
     F(v_q) = r (v^- - v_q) + P c m'_q . (z - m_q) at the node's speed v_q = k h; e_q marks the clipped ends (+1 at
-    s = 0, -1 at s = 1); and a precomputed table gives the same update as the one made inside."""
+    s = 0, -1 at s = 1); the rows lie padded by G zero rows on each side, then reversed (node q of model a at
+    G + a G + q and 2 n - 1 - (G + a G + q), n = (M + 2) G); and a precomputed table gives the same update as the
+    one made inside."""
     from torchmotion.functional.phase_filter import scan_table
 
     table, offset = mean_table()
     G, D = table.shape[0] // 2, 2
     scan = scan_table(table, 2)
-    assert scan.shape == (2 * G, D + 3)
+    n = 4 * G
+    assert scan.shape == (2 * n, D + 3)
+    assert torch.all(scan[:G] == 0) and torch.all(scan[3 * G : n] == 0)
+    torch.testing.assert_close(scan[n:], scan[:n].flip(0), rtol=0, atol=0)
     g = torch.Generator().manual_seed(2)
     z = 20 * torch.randn(D, generator=g, dtype=torch.float64)
     r, pc, h, v_prior = 2.0, 0.01, 1.0 / (G - 1) / 0.6, 1.1
@@ -310,8 +315,9 @@ def test_scan_table_gives_the_stationarity_function_at_the_nodes():
         k = torch.arange(G, dtype=torch.float64)
         direct = r * (v_prior - k * h) + pc * (rows[:, D : 2 * D] * (z - rows[:, :D])).sum(-1)
         u = torch.cat([pc * z, torch.tensor([pc, r * h, 0.0], dtype=torch.float64)])
-        torch.testing.assert_close(scan[a * G : (a + 1) * G] @ u + r * v_prior, direct, rtol=1e-12, atol=1e-10)
-        ends = scan[a * G : (a + 1) * G, -1]
+        nodes = scan[G + a * G : G + (a + 1) * G]
+        torch.testing.assert_close(nodes @ u + r * v_prior, direct, rtol=1e-12, atol=1e-10)
+        ends = nodes[:, -1]
         assert ends[0] == 1 and ends[-1] == -1 and torch.all(ends[1:-1] == 0)
     v, P, t, z, T, r = random_filters()
     inside = iekf_phase_update_table(v, P, t, z, table, offset, T, r, 1e-3)

@@ -318,7 +318,8 @@ def iekf_phase_update_table(
         elapsed = elapsed.unsqueeze(-1)
     M, D = grid_offset.shape[0], observation.shape[-1]
     G = table.shape[0] // M
-    ahead, one, zero, minus_one, big, far = _search_constants(2 * window + 1, G, speed.dtype, speed.device)
+    width = 2 * window + 1
+    one, zero, minus_one, big, far = _search_constants(speed.dtype, speed.device)
     ratio = elapsed / duration
     tiny = torch.finfo(speed.dtype).tiny
     moving, safe = ratio > 0, ratio.clamp_min(tiny)
@@ -341,44 +342,45 @@ def iekf_phase_update_table(
     # sign F at node q, sign (rv - rh q + pc m'_q . (z - m_q)), is one product [m'_q | -m'_q . m_q | -q | e_q] . u
     # + sign rv with u = sign [pc z | pc | rh | BIG] (the scan table's rows; one batched product for the window's
     # nodes); e_q = -1 at the last node and +1 at the first make it -BIG at the clipped end ahead (s = 1 going up,
-    # s = 0 going down; nodes past it repeat it): the scan stops there
+    # s = 0 going down): the scan stops there
     if scan is None:  # (hot paths pass it: ModelTables.mean_scan)
         scan = scan_table(table, M)
     u = torch.cat([pcv.unsqueeze(-1) * zv, torch.stack([pcv, rhv, big.expand_as(pcv)], -1)], -1) * sign.unsqueeze(-1)
-    search = (sign * rv, u, grid_offset.unsqueeze(-1))
-    cell, hit, scanned = _first_crossing(scan, G, k0, right, ahead, *search)
+    step = sign.long()  # cells per node ahead: +1 up, -1 down
+    search = (sign * rv, u, grid_offset)
+    cell, hit = _first_crossing(scan, G, k0, right, step, width, *search)
     iterations = 1
-    # Not within the window: scan on from its end, wider (8 windows, then every node: at most three passes), only
-    # the few filters left (gathered; the whole batch when tracing).
-    widths = (8 * ahead[0].shape[0], G)
+    # Not within the window: scan on from its last node, wider (8 windows, then every node: at most three passes),
+    # only the few filters left (gathered; the whole batch when tracing).
+    widths = (8 * width, G)
     if torch.jit.is_tracing():
-        for width in widths:
+        end = k0
+        for wider in widths:
             if iterations >= max_iter or bool(hit.all()):
                 break
             if iterations == 1:
-                end = scanned[..., -1]
-                search = (search[0], search[1].expand(*right.shape, D + 3), search[2].expand(*right.shape, 1))
+                search = (search[0], search[1].expand(*right.shape, D + 3), search[2].expand(*right.shape))
+            end = _last_node(end, right, step, width, G)
             iterations += 1
-            wider = _search_constants(width, G, speed.dtype, speed.device)[0]
-            far, far_hit, far_nodes = _first_crossing(scan, G, end, right, wider, *search)
-            cell, end, hit = torch.where(hit, cell, far), torch.where(hit, end, far_nodes[..., -1]), hit | far_hit
+            far, far_hit = _first_crossing(scan, G, end, right, step, wider, *search)
+            cell, hit, width = torch.where(hit, cell, far), hit | far_hit, wider
     elif iterations < max_iter and not bool(hit.all()):
         # the filters left, gathered once (flat indices ``left``); only the cells found go back to the batch
         left = torch.nonzero(~hit.reshape(-1)).squeeze(-1)
-        end, rgt, srv = (x.reshape(-1).index_select(0, left) for x in (scanned[..., -1], right, search[0]))
+        end, rgt, stp, srv = (x.reshape(-1).index_select(0, left) for x in (k0, right, step, search[0]))
         uu = search[1].reshape(-1, D + 3).index_select(0, left)
-        off = grid_offset.index_select(0, torch.remainder(left, M)).unsqueeze(-1)
+        off = grid_offset.index_select(0, torch.remainder(left, M))
         cell_flat = cell.reshape(-1)
-        for width in widths:
+        for wider in widths:
             iterations += 1
-            wider = _search_constants(width, G, speed.dtype, speed.device)[0]
-            far, far_hit, far_nodes = _first_crossing(scan, G, end, rgt, wider, srv, uu, off)
+            end = _last_node(end, rgt, stp, width, G)
+            far, far_hit = _first_crossing(scan, G, end, rgt, stp, wider, srv, uu, off)
             cell_flat = cell_flat.index_copy(0, left, far)
-            if width == G or iterations >= max_iter or bool(far_hit.all()):
+            if wider == G or iterations >= max_iter or bool(far_hit.all()):
                 break
             keep = torch.nonzero(~far_hit).squeeze(-1)
-            left, end, rgt, srv, uu, off = (x.index_select(0, keep) for x in (left, far_nodes[..., -1], rgt, srv,
-                                                                              uu, off))
+            left, end, rgt, stp, srv, uu, off = (x.index_select(0, keep) for x in (left, end, rgt, stp, srv, uu, off))
+            width = wider
         cell = cell_flat.view_as(cell)
     # the root inside the cell found (in [0, G - 2]: a node above k0 >= 0 less one, or one at most k0 <= G - 2),
     # with its graph
@@ -415,12 +417,17 @@ def iekf_phase_update_table(
 
 
 def scan_table(table: Tensor, n_models: int) -> Tensor:
-    """The rows ``[m'_q | -m'_q . m_q | -k | e_q]`` of every grid node ``q`` (``k`` its index in its model's grid,
-    ``e_q`` +1 at the first node, -1 at the last, else 0) from the table ``[m | m' | ...]`` of
-    :func:`iekf_phase_update_table` (``ModelTables.mean_scan``).
+    """The search table of :func:`iekf_phase_update_table` (``ModelTables.mean_scan``): the rows
+    ``[m'_q | -m'_q . m_q | -k | e_q]`` of every grid node ``q`` (``k`` its index in its model's grid, ``e_q`` +1 at
+    the first node, -1 at the last, else 0) from the table ``[m | m' | ...]``, laid out so that every window of
+    nodes the search reads is one contiguous block of rows, upwards or downwards: the models' rows in order with
+    ``G`` zero rows before and after, then all of that again in reverse order.
+
+    Node ``q`` of model ``a`` is row ``G + a G + q``, and row ``2 n - 1 - (G + a G + q)`` of the reversed half
+    (``n = (M + 2) G`` rows per half).
 
     Shape:
-        table: (M*G, 4D) -> (M*G, D + 3).
+        table: (M*G, 4D) -> (2 (M + 2) G, D + 3).
     """
     D = table.shape[-1] // 4
     G = table.shape[0] // n_models
@@ -429,43 +436,58 @@ def scan_table(table: Tensor, n_models: int) -> Tensor:
     ends = torch.zeros(G, dtype=table.dtype, device=table.device)
     ends[0], ends[-1] = 1.0, -1.0
     nodes = torch.stack([-k, ends], -1).repeat(n_models, 1)
-    return torch.cat([dm, -(dm * m).sum(-1, keepdim=True), nodes], -1)
+    rows = torch.cat([dm, -(dm * m).sum(-1, keepdim=True), nodes], -1)
+    pad = rows.new_zeros(G, D + 3)
+    half = torch.cat([pad, rows, pad])
+    return torch.cat([half, half.flip(0)])
 
 
-def _first_crossing(scan, G, k0, right, ahead, srv, u, offset):
-    """The cell before the first grid node ``ahead`` of ``k0`` (upwards where ``right``, else downwards) where ``F``
-    has lost the sign it has at the prior, or reached the clipped end. Returns ``(cell, hit, nodes)``.
+def _first_crossing(scan, G, k, right, step, width, srv, u, offset):
+    """The cell before the first of the ``width`` grid nodes ahead of cell ``k`` (nodes ``k + 1 ...`` upwards
+    where ``right``, ``k, k - 1 ...`` downwards) where ``F`` has lost the sign it has at the prior, or reached the
+    clipped end; and whether there is one. Returns ``(cell, hit)`` (``cell = k`` without one).
 
-    ``F`` times its sign at the prior at the window's nodes is ``scan[q] . u + srv`` (:func:`scan_table`), one
-    batched matrix product; each node's value once, so no crossing is lost to round-off.
+    ``F`` times its sign at the prior at the window's nodes is ``scan[q] . u + srv`` (:func:`scan_table`): one
+    embedding reads each window's rows as one block, one batched matrix product gives every node's value once, so
+    no crossing is lost to round-off. The window may run past the model's clipped end (into the padding or the
+    next model's rows): the end node is a crossing, so nothing past it is ever chosen.
 
-    Shape: k0, right, srv: (*L); u: (*L, D + 3); offset: (*L, 1) or broadcastable; ``ahead``: the pair
-    ``(up, down)`` of node offsets (W,) -> (*L), (*L), nodes (*L, W).
+    Shape: k, right, step (+1 or -1, long), srv: (*L); u: (*L, D + 3); offset: the first row of each filter's model,
+    broadcastable to (*L) -> (*L), (*L).
     """
-    q = (k0.unsqueeze(-1) + torch.where(right.unsqueeze(-1), *ahead)).clamp_(0, G - 1)  # (*L, W)
-    rows = torch.nn.functional.embedding(q + offset, scan)  # (*L, W, D + 2)
-    W, F = q.shape[-1], u.shape[-1]
-    sf = torch.baddbmm(srv.reshape(-1, 1, 1), rows.view(-1, W, F), u.reshape(-1, F, 1)).view(q.shape)
+    F = u.shape[-1]
+    n = scan.shape[0] // 2  # rows of one direction
+    ok = k + offset
+    start = torch.where(right, ok + (G + 1), (2 * n - 1 - G) - ok)
+    windows = scan.as_strided((2 * n - width + 1, width * F), (F, 1))  # row i: rows i ... i + width - 1
+    rows = torch.nn.functional.embedding(start, windows)  # (*L, width F)
+    sf = torch.baddbmm(srv.reshape(-1, 1, 1), rows.view(-1, width, F), u.reshape(-1, F, 1)).view(start.shape + (width,))
     crossed = sf <= 0
     if torch.compiler.is_compiling():  # inductor cannot generate a max reduction over bool
-        first, hit = crossed.to(torch.uint8).argmax(-1, keepdim=True), crossed.any(-1)
+        first, hit = crossed.to(torch.uint8).argmax(-1), crossed.any(-1)
     else:
-        hit, first = crossed.max(-1, keepdim=True)  # the first True (max returns the first maximum), and any
-        hit = hit.squeeze(-1)
-    return q.gather(-1, first).squeeze(-1) - right.long(), hit, q
+        hit, first = crossed.max(-1)  # the first True (max returns the first maximum), and any
+    return k + step * first, hit
+
+
+def _last_node(k, right, step, width, G):
+    """The last node a window of ``width`` nodes from cell ``k`` reads, the next window's ``k`` (``k + width`` up,
+    ``k - width + 1`` down; kept in ``[0, G - 2]``, which it only leaves when ``F`` is NaN).
+
+    Shape: k, right, step: (*L) -> (*L).
+    """
+    return (k + step * (width - 1) + right.long()).clamp_(0, G - 2)
 
 
 _SEARCH: dict = {}
 
 
-def _search_constants(width: int, G: int, dtype: torch.dtype, device: torch.device):
-    """Per-call constants of :func:`iekf_phase_update_table`, made once per (width, G, dtype, device): the node
-    offsets of a window upwards (1 .. W) and downwards (0 .. 1 - W), and scalars."""
-    key = (width, G, dtype, device)
+def _search_constants(dtype: torch.dtype, device: torch.device):
+    """Scalars of :func:`iekf_phase_update_table`, made once per (dtype, device): 1, 0, -1, BIG, 1e6."""
+    key = (dtype, device)
     if key not in _SEARCH:
         f = dict(dtype=dtype, device=device)
-        up = torch.arange(1, width + 1, device=device)
         # BIG: far beyond any |F| (it marks the clipped ends in the search's product), finite in float32
-        _SEARCH[key] = ((up, 1 - up), torch.ones((), **f), torch.zeros((), **f), torch.full((), -1.0, **f),
+        _SEARCH[key] = (torch.ones((), **f), torch.zeros((), **f), torch.full((), -1.0, **f),
                         torch.full((), 1e30, **f), torch.full((), 1e6, **f))
     return _SEARCH[key]
