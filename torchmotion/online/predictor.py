@@ -213,8 +213,11 @@ class MotionPredictor(nn.Module):
             idle = valid & ~state.active
             any_idle = bool(idle.any())
         if any_idle:
+            # (the rows of streams inside a motion are read by nothing until reset_rows empties them: many
+            # staggered streams get them back empty, written once instead of copied)
             rows, row_start, rows_owned = advance_idle_rows(tb, cfg, new.rows, new.row_start, y, index, idle,
-                                                            self._compact(idle), gamma)
+                                                            self._compact(idle), gamma,
+                                                            None if one else state.active)
             new = new._replace(rows=rows, row_start=row_start)
             check = idle & (torch.remainder(count, cfg.every) == 0)
             if bool(check.any()):
