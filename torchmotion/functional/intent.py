@@ -113,7 +113,12 @@ def factor_log_prob(A: Tensor, n_obs: Tensor, log_norm: Tensor) -> Tensor:
     m = A.shape[-1] - 1
     lead, n = A.shape[:-3], A.shape[-3] * A.shape[-2]
     A = A.reshape(-1, n, m + 1)  # (prod B, T*D, m + 1): bmm, not the broadcasting matmul (fewer ops)
-    G = torch.baddbmm(_eye(m + 1, A.dtype, A.device), A.mT, A)
+    if A.shape[0] >= 64:  # many: + I in place on the fresh product (bmm's backward does not need its output), the
+        # same sums as baddbmm with I (which took twice bmm's time for 1,000 streams); few: one op
+        G = torch.bmm(A.mT, A)
+        G.diagonal(dim1=-2, dim2=-1).add_(1.0)
+    else:
+        G = torch.baddbmm(_eye(m + 1, A.dtype, A.device), A.mT, A)
     diag = psd_safe_cholesky(G).diagonal(dim1=-2, dim2=-1).reshape(*lead, m + 1)
     last = diag[..., m]
     # -(l^2 + 2 sum log diag(Lc) + n_obs log_norm - 1) / 2, in fewer ops
