@@ -270,8 +270,8 @@ def test_advance_without_streams_copies_the_rows():
 
 @pytest.mark.parametrize("lookahead", [0, module.LOOKAHEAD])
 def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
-    """Every advanced row's trailing column records 1 + its last column below ``dead`` (brute force over the whole
-    row; with no lookahead the bands outgrow their windows: those rows recomputed, their widths written again);
+    """Every advanced row's trailing column records 1 + the last column below ``dead`` in any row of its (stream,
+    model) pair (brute force over the whole rows; with no lookahead the bands outgrow their windows: those rows recomputed, their widths written again);
     the other streams' rows are copied unchanged."""
     monkeypatch.setattr(module, "LOOKAHEAD", lookahead)
     reference, mask, lengths, walk, X, every = _problem(torch.float64)
@@ -292,7 +292,8 @@ def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
         assert torch.equal(new_rows[kept], rows[kept]) and torch.equal(new_start[kept], start[kept])
         cells = new_rows[streams, ..., :N]
         last = torch.where(cells < fused.dead, torch.arange(1, N + 1, dtype=torch.float64), 0.0).amax(-1)
-        assert torch.equal(new_rows[streams, ..., N], (module._CAP - (last + 1)) * BIG)
+        pair_last = last.amax(-1, keepdim=True).expand_as(last)  # the last live column in any row of the pair
+        assert torch.equal(new_rows[streams, ..., N], (module._CAP - (pair_last + 1)) * BIG)
         live_rows += int((last > 0).sum())
         rows, start = new_rows, new_start
         count.index_add_(0, streams, torch.ones_like(streams))
@@ -300,7 +301,7 @@ def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
 
 
 def test_advance_forgets_rows_and_keeps_the_others(monkeypatch):
-    """Forgotten streams come back empty (as ``reset_rows`` leaves them), the streams neither advanced nor forgotten
+    """Forgotten streams come back empty (BIG, no live width recorded), the streams neither advanced nor forgotten
     keep their rows, and the advanced rows decide alike: below ``r3`` the cells (values and starts) and every live
     width equal those of the copying update, whose new rows start as a copy of the input."""
     reference, mask, lengths, walk, X, every = _problem(torch.float64)
@@ -321,8 +322,7 @@ def test_advance_forgets_rows_and_keeps_the_others(monkeypatch):
         copied = staggered_advance(rows, start, walk[streams, t], count[streams], fused, streams)
         new_rows, new_start = staggered_advance(rows, start, walk[streams, t], count[streams], fused, streams, forget)
         assert torch.equal(rows, before[0]) and torch.equal(start, before[1])  # inputs not modified
-        assert torch.all(new_rows[forget][..., :N] == BIG) and torch.all(new_rows[forget][..., N] == NO_LIVE_COLUMN)
-        assert torch.all(new_start[forget] == 0)
+        assert torch.all(new_rows[forget] == BIG) and torch.all(new_start[forget] == 0)
         kept = ~advance & ~forget
         assert torch.equal(new_rows[kept], rows[kept]) and torch.equal(new_start[kept], start[kept])
         exact = copied[0][streams] < r3

@@ -30,12 +30,13 @@ its first ``w + LOOKAHEAD`` columns only (its *window*; the whole row if that is
 generic recurrence: a cell below ``r3`` is reached from predecessors below ``r3`` (costs only grow along a path),
 exact by (E), while an arrival from a non-exact predecessor costs at least ``dead`` by (F) -- ``0.1 r3`` above any
 cell it could change, far more than the rounding of the ``c_j + (A_k - c_k)`` form -- so (E) and (F) hold on the
-window. Beyond the window the cells keep their stored values, ``>= dead`` by (W), so (F) holds; and when the window's
-last new cell costs at least ``dead`` the cells beyond it are reached only horizontally from it or from stored
-cells ``>= dead`` (by (W)), so by (E) their generic costs are at least ``r3``, and (E) holds. Rows whose last window
-cell is below ``dead`` are recomputed on every column. The new live width is ``2 +`` the last column below
-``dead`` (``1``: none), which is (W). The rows of a (stream, model) pair share their local costs and, nearly always,
-their live width: pairs are grouped by window (the largest of their rows'), and each group is advanced at once.
+window. Beyond the window the cells keep their stored values, ``>= dead`` by (W), or are set to ``BIG`` (where the new
+rows start empty), so (F) holds; and when the window's last new cell costs at least ``dead`` the cells beyond it are
+reached only horizontally from it or from stored cells ``>= dead`` (by (W)), so by (E) their generic costs are at
+least ``r3``, and (E) holds. Rows whose last window cell is below ``dead`` are recomputed on every column. The new
+live width of every row of a (stream, model) pair is ``2 +`` the last column below ``dead`` in any of the pair's rows
+(``1``: none), which is (W). The rows of a pair share their local costs and (so) their live width: pairs are grouped
+by window, and each group is advanced at once.
 """
 
 from __future__ import annotations
@@ -242,9 +243,12 @@ def _advance_rows(x: Tensor, s: Tensor, d: Tensor, c: Tensor, first: Tensor) -> 
         x, s: (P, K, W) (``x`` is consumed); d, c: (P, 1, W); first: (P, K) the start offset of a path starting at
         this sample -> (P, K, W) each.
     """
-    P, K, W = x.shape
-    # the diagonal predecessor of column 1 is -d(t, 1): a new path starts there (see spring_update)
-    diag = torch.cat([d[..., :1].neg().expand(P, K, 1), x[..., : W - 1]], -1).add_(d, alpha=2)
+    W = x.shape[-1]
+    # the diagonal arrivals x(j - 1) + 2 d(j), in one pass; column 1's predecessor is -d(t, 1), a new path
+    # starting there (see spring_update), which arrives at -d + 2 d = d(t, 1) exactly
+    diag = torch.empty_like(x)
+    diag[..., :1] = d[..., :1]
+    torch.add(x[..., : W - 1], d[..., 1:], alpha=2, out=diag[..., 1:])
     vert = x.add_(d)
     take_diag = diag <= vert
     # the arrivals' starts, take_diag ? diagonal : vertical, in integer arithmetic (exact, wrapping or not; a
@@ -256,11 +260,13 @@ def _advance_rows(x: Tensor, s: Tensor, d: Tensor, c: Tensor, first: Tensor) -> 
 
 
 def _last_live(new: Tensor, at: Tensor, dead: float) -> Tensor:
-    """``1 +`` the last column below ``dead`` of each row (0: none), float; by arithmetic (no masked select).
+    """``1 +`` the last column below ``dead`` in any of the ``K`` rows of each pair (0: none), float; by arithmetic
+    (no masked select), on the pair's least cost per column (a ``K``-th of the cells).
 
-    ``at``: ``1, 2, ..., W`` in the rows' dtype.
+    Shape:
+        new: (P, K, W); at: ``1, 2, ..., W`` (W,) in the rows' dtype -> (P,).
     """
-    return (dead - new).sign_().mul_(at).amax(-1).clamp_min_(0)
+    return (dead - new.amin(1)).sign_().mul_(at).amax(-1).clamp_min_(0)
 
 
 #: one more group of pairs costs about as much as this many cells (its ~60 ops against ~10-15 ns a cell)
@@ -279,8 +285,8 @@ class _Batch(NamedTuple):
     restart: Tensor | None  # (S, K) BIG where the row restarts before this sample, else 0 (None: no restart)
     first: Tensor  # (S, K) the start offset of a path that starts at this sample
     at: Tensor  # 1, 2, ..., N + 1 in the rows' dtype
-    live: Tensor  # (S M, K) `_last_live` of each advancing pair's rows, written by its group (its trailing column
-    # is written once, after every group)
+    live: Tensor  # (S M,) `_last_live` of each advancing pair, written by its group (its rows' trailing columns
+    # are written once, after every group)
 
 
 def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
@@ -303,8 +309,9 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
         streams: the streams that advance (indices, each once; increasing is fastest; None: all); the other
             streams' rows are copied.
         forget: the streams (not in ``streams``) whose rows nothing reads before they are emptied (the predictor's
-            streams inside a motion): their new rows are empty (``BIG``, no live column, start offsets 0), as
-            :func:`~torchmotion.online.onset.reset_rows` leaves them, instead of copied. None: none.
+            streams inside a motion, emptied by :func:`~torchmotion.online.onset.reset_rows` when it ends): their
+            new rows are empty (``BIG`` on every column, the trailing one included: no live width recorded; start
+            offsets 0) instead of copied. None: none.
 
     Returns:
         ``(rows, start)``: new tensors (the inputs are not modified).
@@ -330,7 +337,7 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
                    restart if bool((restart > 0).any()) else None,
                    tables.first_offset.view(tables.window, K).index_select(0, phase),
                    torch.arange(1, N1 + 1, dtype=rows.dtype, device=device),
-                   torch.empty(S * M, K, dtype=rows.dtype, device=device))
+                   torch.empty(S * M, dtype=rows.dtype, device=device))
     if tables.dead is None:
         _advance_pairs(batch, torch.arange(S * M, device=device), N1, tables)
         return new_rows, new_start
@@ -350,9 +357,9 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
         pos = torch.cat(again)
         if pos.numel():
             _advance_pairs(batch, pos, N1, tables)
-    # the new live widths, 1 + the last column below `dead` (a row without: 1)
+    # the new live widths, 1 + the last column below `dead` in any row of the pair (a pair without: 1)
     batch.out[:, -1].index_copy_(0, batch.row_ids.view(-1),
-                                 _encode_width(batch.live.view(-1).add_(1)))
+                                 _encode_width(batch.live.add_(1))[:, None].expand(-1, K).reshape(-1))
     return new_rows, new_start
 
 
@@ -362,8 +369,9 @@ def _new_rows(rows: Tensor, start: Tensor, streams: Tensor | None, forget: Tenso
     B = rows.shape[0]
     if streams is not None and forget is None:
         return rows.clone(), start.clone()
+    # (the advanced rows' trailing columns are written after their update; a forgotten row's BIG records no live
+    # width: read, it would be updated on every column, exactly)
     new_rows = torch.full_like(rows, BIG)
-    new_rows[..., -1] = NO_LIVE_COLUMN  # (the advanced rows' trailing column is written after their update)
     new_start = torch.zeros_like(start)
     if streams is not None:  # the streams neither advanced nor forgotten keep their rows
         kept = (~forget).index_fill_(0, streams, False).nonzero()[:, 0]
@@ -395,16 +403,16 @@ def _advance_pairs(batch: _Batch, pos: Tensor, width: int, tables: StaggeredTabl
     c = d.cumsum(-1)
     x = batch.rows[:, :width].index_select(0, rid).view(P, K, width)
     if batch.restart is not None:  # restarted rows: empty (BIG) before the sample
-        x = torch.maximum(x, batch.restart.index_select(0, stream)[..., None])
+        torch.maximum(x, batch.restart.index_select(0, stream)[..., None], out=x)
     new, new_s = _advance_rows(x, batch.start[:, :width].index_select(0, rid).view(P, K, width), d, c,
                                batch.first.index_select(0, stream))
     batch.out[:, :width].index_copy_(0, rid, new.view(-1, width))
     batch.out_start[:, :width].index_copy_(0, rid, new_s.view(-1, width))
     if tables.dead is None:
         return None
-    last = _last_live(new, batch.at[:width], tables.dead)  # (P, K)
+    last = _last_live(new, batch.at[:width], tables.dead)  # (P,)
     batch.live.index_copy_(0, pos, last)
-    return None if width == N1 else (last >= width).any(-1)  # live on the window's last column
+    return None if width == N1 else last >= width  # live on the window's last column
 
 
 def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tensor, tables: StaggeredTables,
