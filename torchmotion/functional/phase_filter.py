@@ -404,8 +404,9 @@ def iekf_phase_update_table(
     denom = torch.addcmul(r, p_prior, (jac * jac).sum(-1))
     p_post = p_prior * r / denom
     # The projected gain's extra variance where the estimate is clipped. At an interior fixed point the
-    # unconstrained update returns it (v_unc = v), so there is none: only the clipped ends compute it.
-    if bool((clipped_end | (cell == 0) & (a0 < 0)).any()):
+    # unconstrained update returns it (v_unc = v), so there is none: only the clipped ends compute it (a large
+    # batch always has some: no test; elsewhere the where below adds exactly zero)
+    if cell.numel() > 64 or bool((clipped_end | (cell == 0) & (a0 < 0)).any()):
         innovation = obs - torch.addcmul(mk, wd, inc) - jac * (v_prior - v_i).unsqueeze(-1)
         jnu = (jac * innovation).sum(-1)
         v_unc = v_prior + p_prior * jnu / denom

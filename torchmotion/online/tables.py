@@ -226,7 +226,7 @@ class ModelTables(nn.Module):
         if _LITTLE_ENDIAN and not torch.jit.is_tracing():  # (TorchScript has no view as another dtype)
             # the rows (k, k + 1) as one int64 read as two int32 (low word first): half the index memory, no
             # broadcast over a trailing pair axis, and the bag's int32 path (measured 2x faster)
-            rows = (k * _PAIR + self.intent_pair_base).view(torch.int32)
+            rows = torch.add(self.intent_pair_base, k, alpha=_PAIR).view(torch.int32)
         else:
             rows = k.unsqueeze(-1) + self.intent_pairs
         out = torch.nn.functional.embedding_bag(rows.view(-1, 2), self.intent_factor,
