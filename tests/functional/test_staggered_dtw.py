@@ -272,8 +272,12 @@ def test_advance_without_streams_copies_the_rows():
 def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
     """Every advanced row's trailing column records 1 + the last column below ``dead`` in any row of its (stream,
     model) pair (brute force over the whole rows; with no lookahead the bands outgrow their windows: those rows recomputed, their widths written again);
-    the other streams' rows are copied unchanged."""
+    the other streams' rows are copied unchanged. Pairs without a live column whose new sample costs at least
+    ``dead`` on their model's first sample are left as they are (and still record their width)."""
     monkeypatch.setattr(module, "LOOKAHEAD", lookahead)
+    advanced = []
+    advance = module._advance_pairs
+    monkeypatch.setattr(module, "_advance_pairs", lambda *a: advanced.append(a[1]) or advance(*a))
     reference, mask, lengths, walk, X, every = _problem(torch.float64)
     B, T = walk.shape[0], walk.shape[1]
     r3 = 4.0
@@ -284,10 +288,12 @@ def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
     start = torch.zeros(B, 3, K, N + 1, dtype=torch.uint8)
     count = torch.zeros(B, dtype=torch.long)
     g = torch.Generator().manual_seed(5)
-    live_rows = 0
+    live_rows = left_out = 0
     for t in range(T):
         streams = (torch.rand(B, generator=g) < 0.7).nonzero()[:, 0]
+        advanced.clear()
         new_rows, new_start = staggered_advance(rows, start, walk[streams, t], count[streams], fused, streams)
+        left_out += 3 * streams.numel() - len(set(torch.cat(advanced).tolist()) if advanced else ())
         kept = torch.ones(B, dtype=torch.bool).index_fill_(0, streams, False)
         assert torch.equal(new_rows[kept], rows[kept]) and torch.equal(new_start[kept], start[kept])
         cells = new_rows[streams, ..., :N]
@@ -297,7 +303,7 @@ def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
         live_rows += int((last > 0).sum())
         rows, start = new_rows, new_start
         count.index_add_(0, streams, torch.ones_like(streams))
-    assert live_rows > 50
+    assert live_rows > 50 and left_out > 50
 
 
 def test_advance_forgets_rows_and_keeps_the_others(monkeypatch):

@@ -36,7 +36,11 @@ reached only horizontally from it or from stored cells ``>= dead`` (by (W)), so 
 least ``r3``, and (E) holds. Rows whose last window cell is below ``dead`` are recomputed on every column. The new
 live width of every row of a (stream, model) pair is ``2 +`` the last column below ``dead`` in any of the pair's rows
 (``1``: none), which is (W). The rows of a pair share their local costs and (so) their live width: pairs are grouped
-by window, and each group is advanced at once.
+by window, and each group is advanced at once. A pair without a live column (width 1: every stored cell ``>= dead``)
+whose new sample costs ``d(t, 1) >= dead`` on its model's first sample keeps none, and its rows are neither read nor
+written: a new path costs at least ``d(t, 1)`` (costs only grow along the row) and every other one arrives from a
+stored cell ``>= dead``, so its new cells are ``>= dead`` (F), which the stored (or ``BIG``) cells are too, and
+its generic costs are at least ``r3`` (those before were, by (E)), so (E) holds; its width 1 is written (W).
 """
 
 from __future__ import annotations
@@ -337,18 +341,27 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
                    restart if bool((restart > 0).any()) else None,
                    tables.first_offset.view(tables.window, K).index_select(0, phase),
                    torch.arange(1, N1 + 1, dtype=rows.dtype, device=device),
-                   torch.empty(S * M, dtype=rows.dtype, device=device))
+                   torch.zeros(S * M, dtype=rows.dtype, device=device))
     if tables.dead is None:
         _advance_pairs(batch, torch.arange(S * M, device=device), N1, tables)
         return new_rows, new_start
     widths = _row_widths(batch.rows[:, -1].index_select(0, batch.row_ids.view(-1)), N1).view(-1, K).amax(-1)
-    windows = widths.add_(LOOKAHEAD).clamp_(max=N1)
-    groups = _split(torch.bincount(windows, minlength=N1 + 1), _GROUP_CELLS // K)
+    # pairs without a live column whose new sample costs at least `dead` on their model's first sample stay
+    # without one (see the module docstring): not read nor written (their rows are valid as they are; their live
+    # width, 1, is written with the others')
+    stay = (widths == 1) & (_first_cost(batch, tables) >= tables.dead)
+    windows = widths.add_(LOOKAHEAD).clamp_(max=N1).masked_fill_(stay, 0)
+    counts = torch.bincount(windows, minlength=N1 + 1)
+    counts[0] = 0
+    if int(counts.sum()) == 0:
+        groups = []
+    else:
+        groups = _split(counts, _GROUP_CELLS // K)
+        groups[-1] = (0, groups[-1][1])  # (windows > 0: the pairs left out stay out)
     again = []
     for low, width in groups:
         # in memory order: the gathers and writes walk the rows forward
-        inside = windows > low if width == groups[0][1] else windows <= width if low < 0 else (
-            (windows > low) & (windows <= width))
+        inside = windows > low if width == groups[0][1] else (windows > low) & (windows <= width)
         pos = inside.nonzero()[:, 0]
         stuck = _advance_pairs(batch, pos, width, tables)
         if stuck is not None:
@@ -361,6 +374,17 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
     batch.out[:, -1].index_copy_(0, batch.row_ids.view(-1),
                                  _encode_width(batch.live.add_(1))[:, None].expand(-1, K).reshape(-1))
     return new_rows, new_start
+
+
+def _first_cost(batch: _Batch, tables: StaggeredTables) -> Tensor:
+    """The local cost ``d(t, 1)`` of each advancing pair (the operations of :func:`_advance_pairs`: the same value).
+
+    Shape:
+        -> (S M,).
+    """
+    D, _, M, _, N1 = tables.reference.shape
+    diff = tables.reference.view(D, M, N1)[..., 0].unsqueeze(1) - batch.sample.unsqueeze(-1)  # (D, S, M)
+    return torch.mul(diff, diff, out=diff).sum(0).add_(tables.pad_cost.view(M, N1)[:, 0]).view(-1)
 
 
 def _new_rows(rows: Tensor, start: Tensor, streams: Tensor | None, forget: Tensor | None) -> tuple[Tensor, Tensor]:
