@@ -286,7 +286,7 @@ class _Batch(NamedTuple):
     out_start: Tensor
     row_ids: Tensor  # (S M, K) flat row of each advancing pair's rows
     sample: Tensor  # (D, S) the advancing streams' samples
-    restart: Tensor | None  # (S, K) BIG where the row restarts before this sample, else 0 (None: no restart)
+    restart: Tensor | None  # (S, K) bool: the row restarts before this sample (None: none does)
     first: Tensor  # (S, K) the start offset of a path that starts at this sample
     at: Tensor  # 1, 2, ..., N + 1 in the rows' dtype
     live: Tensor  # (S M,) `_last_live` of each advancing pair, written by its group (its rows' trailing columns
@@ -334,11 +334,11 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
     first_row = torch.arange(0, B * M * K, K, device=device) if streams is None else (
         streams[:, None] * (M * K) + torch.arange(0, M * K, K, device=device)).view(-1)
     phase = torch.remainder(index, tables.window)
-    restart = tables.restart_cost.view(tables.window, K).index_select(0, phase)
+    restart = tables.restart_rows.index_select(0, phase)  # (S, K) bool
     # flat rows: index ops on 2-d row views take their fast paths (on (pair, row, column) views, per element)
     batch = _Batch(rows.view(-1, N1), start.view(-1, N1), new_rows.view(-1, N1), new_start.view(-1, N1),
                    first_row[:, None] + torch.arange(K, device=device), sample.t(),
-                   restart if bool((restart > 0).any()) else None,
+                   restart if bool(restart.any()) else None,
                    tables.first_offset.view(tables.window, K).index_select(0, phase),
                    torch.arange(1, N1 + 1, dtype=rows.dtype, device=device),
                    torch.zeros(S * M, dtype=rows.dtype, device=device))
@@ -426,8 +426,8 @@ def _advance_pairs(batch: _Batch, pos: Tensor, width: int, tables: StaggeredTabl
     d = d.unsqueeze(1)
     c = d.cumsum(-1)
     x = batch.rows[:, :width].index_select(0, rid).view(P, K, width)
-    if batch.restart is not None:  # restarted rows: empty (BIG) before the sample
-        torch.maximum(x, batch.restart.index_select(0, stream)[..., None], out=x)
+    if batch.restart is not None:  # restarted rows: empty (BIG) before the sample (only those rows written)
+        x.view(-1, width).index_fill_(0, batch.restart.index_select(0, stream).view(-1).nonzero()[:, 0], BIG)
     new, new_s = _advance_rows(x, batch.start[:, :width].index_select(0, rid).view(P, K, width), d, c,
                                batch.first.index_select(0, stream))
     batch.out[:, :width].index_copy_(0, rid, new.view(-1, width))
