@@ -7,10 +7,15 @@ import torch
 from torch.distributions import MultivariateNormal
 
 from torchmotion.functional.gaussian import linear_gaussian_log_prob
-from torchmotion.functional.intent import evenly_spread, intent_log_posterior, masked_linear_gaussian_log_prob
+from torchmotion.functional.intent import (
+    evenly_spread,
+    intent_log_posterior,
+    ldl_pivots,
+    masked_linear_gaussian_log_prob,
+)
 
 
-@pytest.mark.parametrize("batch", [(), (3,), (2, 2)])
+@pytest.mark.parametrize("batch", [(), (3,), (2, 2), (70,)])  # 70: the pivots by ldl_pivots
 def test_masked_log_prob_equals_dense_marginal_of_kept_samples(batch):
     g = torch.Generator().manual_seed(0)
     T, D, m = 6, 2, 3
@@ -60,3 +65,27 @@ def test_evenly_spread():
     assert torch.all(idx[0, 1:] > idx[0, :-1])
     assert mask[1].sum() == 4 and idx[1, :4].tolist() == [0, 1, 2, 3]
     assert mask[2].sum() == 1 and idx[2, 0] == 5
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_ldl_pivots_are_the_squared_cholesky_diagonal_with_its_gradient(dtype):
+    """The pivots of G = L diag(d) L^T are diag(chol(G))^2 (float64 to 1e-12, float32 to float32 round-off), with
+    and without a gradient the same numbers, and their gradient that of the Cholesky route."""
+    g = torch.Generator().manual_seed(3)
+    A = torch.randn(80, 40, 6, generator=g, dtype=torch.float64)
+    G = (A.mT @ A + torch.eye(6, dtype=torch.float64)).to(dtype)
+    ref = torch.linalg.cholesky(G.double()).diagonal(dim1=-2, dim2=-1) ** 2
+    tol = dict(rtol=1e-12, atol=0) if dtype == torch.float64 else dict(rtol=2e-5, atol=0)
+    d = ldl_pivots(G)
+    assert d.shape == (80, 6) and d.dtype == dtype
+    torch.testing.assert_close(d.double(), ref, **tol)
+    Gg = G.clone().requires_grad_()
+    dg = ldl_pivots(Gg)
+    assert torch.equal(dg.detach(), d)  # out of place under autograd: the same operations
+    w = torch.randn(80, 6, generator=g, dtype=dtype)
+    (grad,) = torch.autograd.grad((dg.log() * w).sum(), Gg)
+    Gc = G.clone().requires_grad_()
+    (grad_ref,) = torch.autograd.grad(((torch.linalg.cholesky(Gc).diagonal(dim1=-2, dim2=-1) ** 2).log() * w).sum(), Gc)
+    # the Cholesky gradient is symmetrised: compare the symmetric parts
+    sym = lambda x: (x + x.mT) / 2  # noqa: E731
+    torch.testing.assert_close(sym(grad), sym(grad_ref), **(tol if dtype == torch.float64 else dict(rtol=1e-3, atol=1e-5)))

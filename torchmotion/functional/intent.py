@@ -25,7 +25,7 @@ from torch import Tensor
 from torchmotion.functional.gaussian import psd_safe_cholesky
 
 __all__ = ["evenly_spread", "masked_linear_gaussian_log_prob", "masked_residual_log_prob", "factor_log_prob",
-           "intent_log_posterior"]
+           "ldl_pivots", "intent_log_posterior"]
 
 
 def evenly_spread(first: Tensor, last: Tensor, n_max: int) -> tuple[Tensor, Tensor]:
@@ -101,7 +101,10 @@ def factor_log_prob(A: Tensor, n_obs: Tensor, log_norm: Tensor) -> Tensor:
 
     One Cholesky factor of the Gram matrix of ``A`` plus ``I`` (as in conditioning's information form):
     ``[[C, u], [u^T, r^T R^-1 r + 1]] = Lg Lg^T`` gives ``Lc`` and the last pivot ``l^2 = r^T R^-1 r - |Lc^-1 u|^2
-    + 1``, so ``log p = -(l^2 - 1 + log|C| + n_obs log_norm) / 2``.
+    + 1``, so ``log p = -(l^2 - 1 + log|C| + n_obs log_norm) / 2``. Only the pivots (the squared diagonal of
+    ``Lg``) are needed: a batch of 64 or more takes them from :func:`ldl_pivots` (the same factorisation without
+    square roots, as accurate: float32 against float64, both within 1e-4 of ``log|C| + l^2`` on 1,000 paper-like
+    streams, the two apart by as much), fewer by one LAPACK call.
 
     Args:
         A: ``R^-1/2 [W | r]`` per sample and joint, zero rows where masked.
@@ -114,16 +117,47 @@ def factor_log_prob(A: Tensor, n_obs: Tensor, log_norm: Tensor) -> Tensor:
     lead, n = A.shape[:-3], A.shape[-3] * A.shape[-2]
     A = A.reshape(-1, n, m + 1)  # (prod B, T*D, m + 1): bmm, not the broadcasting matmul (fewer ops)
     if A.shape[0] >= 64:  # many: + I in place on the fresh product (bmm's backward does not need its output), the
-        # same sums as baddbmm with I (which took twice bmm's time for 1,000 streams); few: one op
+        # same sums as baddbmm with I (which took twice bmm's time for 1,000 streams); the pivots by elimination
         G = torch.bmm(A.mT, A)
         G.diagonal(dim1=-2, dim2=-1).add_(1.0)
-    else:
-        G = torch.baddbmm(_eye(m + 1, A.dtype, A.device), A.mT, A)
+        pivots = ldl_pivots(G).reshape(*lead, m + 1)
+        # -(l^2 + log|C| + n_obs log_norm - 1) / 2, l^2 the last pivot, log|C| the sum of the others' logs
+        quad = torch.add(n_obs * log_norm, pivots[..., m])
+        return torch.add(quad, pivots[..., :m].log().sum(-1)).sub_(1.0).mul_(-0.5)
+    G = torch.baddbmm(_eye(m + 1, A.dtype, A.device), A.mT, A)  # few: one op
     diag = psd_safe_cholesky(G).diagonal(dim1=-2, dim2=-1).reshape(*lead, m + 1)
     last = diag[..., m]
     # -(l^2 + 2 sum log diag(Lc) + n_obs log_norm - 1) / 2, in fewer ops
     quad = torch.addcmul(n_obs * log_norm, last, last)
     return torch.add(quad, diag[..., :m].log().sum(-1), alpha=2.0).sub_(1.0).mul_(-0.5)
+
+
+def ldl_pivots(G: Tensor) -> Tensor:
+    """The pivots ``d`` of ``G = L diag(d) L^T`` (``L`` unit lower triangular): the squared diagonal of the
+    Cholesky factor, for a batch of symmetric positive definite matrices, without pivoting or square roots.
+
+    Gaussian elimination column by column on the batch-last layout ``(n, n, N)``: every entry is one contiguous
+    N-vector, so each column is three elementwise ops on the whole batch (LAPACK's batched Cholesky of N = 1,320
+    6 x 6 matrices took 1.6x as long, more inside the step). Meant for matrices whose pivots stay away from zero, such
+    as ``I + A^T A`` (every pivot >= 1). In place on its own copy when no gradient is needed, else out of place:
+    the same operations, so the same numbers.
+
+    Shape:
+        G: (N, n, n) -> (N, n).
+    """
+    S = G.permute(1, 2, 0).contiguous()  # (n, n, N)
+    n = S.shape[0]
+    pivots = []
+    for j in range(n - 1):
+        d, col = S[0, 0], S[1:, 0]
+        pivots.append(d)
+        update = col.unsqueeze(1) * (col / d).unsqueeze(0)  # the Schur complement's rank-one term
+        if S.requires_grad:
+            S = S[1:, 1:] - update
+        else:
+            S = S[1:, 1:].sub_(update)
+    pivots.append(S[0, 0])
+    return torch.stack(pivots, -1)
 
 
 _EYE: dict = {}
