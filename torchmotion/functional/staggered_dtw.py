@@ -299,13 +299,14 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
 
     The rows of each (stream, model) pair are read on their window only (their live width plus :data:`LOOKAHEAD`
     columns; see the module docstring for why every cell below ``r3`` is then bit for bit the generic one): the
-    pairs are grouped by window, each group gathered, advanced and written into the new rows. Without
-    ``tables.dead`` every column is updated.
+    pairs are grouped by window, each group gathered, advanced and written into the new rows; pairs without a live
+    column whose new sample cannot start one are neither read nor written. Without ``tables.dead`` every column is
+    updated.
 
-    The new rows are a copy of ``rows`` unless every stream advances or is forgotten: then they start empty (one
-    write instead of a read and a write of every row) and the advanced rows hold ``BIG`` past their windows, any
-    cost ``>= dead`` being allowed there (the module docstring's (F) and (W); the generic costs there are at least
-    ``r3``, so (E) holds).
+    The new rows are a copy of ``rows`` unless ``forget`` is given or every stream advances: then they start empty
+    (one write instead of a read and a write of every row), only the streams neither advanced nor forgotten are
+    copied, and the advanced rows hold ``BIG`` past their windows, any cost ``>= dead`` being allowed there (the
+    module docstring's (F) and (W); the generic costs there are at least ``r3``, so (E) holds).
 
     Args:
         rows, start: as :func:`staggered_update`.
