@@ -71,7 +71,8 @@ class ModelTables(nn.Module):
             appended (so one gather gives both interpolation ends) ``(M*G, 2F)``.
         mean: prior mean trajectory and its derivative ``[m | m']`` likewise ``(M*G, 4D)`` (the IEKF's table).
         mean_slopes: ``mean`` with the slopes ``dm/ds, dm'/ds`` of both interpolants appended ``(M*G, 6D)``.
-        mean_scan: ``[m' | -m' . m | -k]`` per grid point ``(M*G, D + 2)`` (the IEKF's search, ``scan_table``).
+        mean_scan: ``[m' | -m' . m | -k | e]`` per grid point, padded and then reversed so that every search
+            window is one block of rows ``(2 (M + 2) G, D + 3)`` (the IEKF's search, ``scan_table``).
         intent_factor: per joint ``R^-1/2 [H L | -(H mu + b)]`` per grid point (no slopes; each model's last
             point twice) ``(M*(G+1), D(m + 1))`` (intent; ``noise_rsqrt_column`` ``(M, 1, D)`` the ``R^-1/2``;
             ``intent_pairs``, ``intent_pair_base``, ``grid_per_sample`` constants of its interpolation).
