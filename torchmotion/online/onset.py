@@ -167,11 +167,11 @@ def advance_idle_rows(
         idle: the streams whose rows advance (B,) bool (those not inside a motion, with a valid sample).
         few: the indices of the idle streams when they are few enough to be updated alone (the predictor's
             choice), None: every stream's rows are updated, masked by ``idle`` unless all are idle. (Many staggered
-            streams: the new rows are one copy of ``rows`` with only the idle streams' live columns advanced, either
-            way.)
+            streams: new rows with only the idle streams' live columns advanced, either way; see ``inside``.)
         inside: the streams inside a motion (B,) bool, or None. Nothing reads their rows before :func:`reset_rows`
             empties them at the motion's end, so many staggered streams get them back empty right away: the new
-            rows are then written once (empty, then the idle streams' live columns) instead of copied.
+            rows are then written once (empty, then the idle streams' live columns; the rows of idle streams with
+            a skipped sample copied) instead of copied whole.
 
     Returns:
         ``(rows, row_start, owned)``: ``owned`` when ``rows`` is a tensor made here (never the caller's), which
