@@ -143,7 +143,7 @@ def single_stream(pred, db, dtype, n: int, quick: bool) -> None:
         update_rows(tb, cfg, idle_state.rows, idle_state.row_start, y, idle_state.count,
                     torch.ones(1, dtype=torch.bool), None)
 
-    elapsed = ((state.clock - 1).to(dtype) - state.onset_clock) / tb.rate
+    elapsed = ((state.clock - 1) - state.onset_clock).to(dtype) / tb.rate  # (the onset clock is float64)
     fn = mean_function(tb)
     noise_var = tb.sigma_avg**2
 
