@@ -53,8 +53,7 @@ def test_reference_is_the_mean_at_the_stream_rate():
 
 
 def test_spread_table_is_evenly_spread_by_span():
-    """The predictor's per-span table of the intent's samples gives exactly evenly_spread's indices and mask (and
-    the mask as [keep, 0] pairs)."""
+    """The predictor's per-span table of the intent's samples gives exactly evenly_spread's indices and mask."""
     from torchmotion.functional.intent import evenly_spread
     from torchmotion.online.steps import spread_table
 
@@ -64,10 +63,7 @@ def test_spread_table_is_evenly_spread_by_span():
     last = first + torch.arange(C)
     index, mask = evenly_spread(first, last, L)
     rows = table[last - first]
-    assert table.shape == (C, 4 * L)
-    assert torch.equal(first[:, None] + rows[:, :L], index) and torch.equal(rows[:, L : 2 * L].bool(), mask)
-    # the mask interleaved with zeros: [keep, 0] per sample
-    assert torch.equal(rows[:, 2 * L :: 2], rows[:, L : 2 * L]) and torch.all(rows[:, 2 * L + 1 :: 2] == 0)
+    assert torch.equal(first[:, None] + rows[:, :L], index) and torch.equal(rows[:, L:].bool(), mask)
     assert int(mask.sum(-1)[0]) == 1 and int(mask.sum(-1)[-1]) == L  # one sample at span 0, L at the longest
 
 

@@ -104,30 +104,24 @@ def estimate_intent(
 ) -> Tensor:
     """``log p(a | y_obs)`` from at most ``max_intent_obs`` samples spread evenly since the onset.
 
-    ``spread``: optional table of :func:`evenly_spread` by span, ``[index - first | mask | mask, 0 pairs]``
-    (C, 4L) (see :func:`spread_table`; one gather instead of ~20 ops). ``streams``: see :func:`read_buffer`.
+    ``spread``: optional table of :func:`evenly_spread` by span, ``[index - first | mask]`` (C, 2L) (see
+    :func:`spread_table`; one gather instead of ~20 ops). ``streams``: see :func:`read_buffer`.
     """
     C = buffer.shape[1]
     last = count - 1
     first = torch.maximum(torch.ceil(onset).long(), count - C).clamp_max(last)  # count - C = last - C + 1
-    pairs = None  # [keep, 0] per sample (B, 1, L, 2), from the spread table for many streams
     if spread is None:
         index, keep = evenly_spread(first, last, config.max_intent_obs)
-        keepf = keep.to(speed.dtype).unsqueeze(1)  # (B, 1, L), 1.0 or 0.0
     else:
-        L = spread.shape[-1] // 4
+        L = spread.shape[-1] // 2
         rows = torch.nn.functional.embedding(last - first, spread)
-        index = first.unsqueeze(-1) + rows[..., :L]
-        if index.shape[0] == 1:  # one stream: fewer ops
-            keepf = rows[..., L : 2 * L].to(speed.dtype).unsqueeze(1)
-        else:
-            flags = rows[..., L:].to(speed.dtype)
-            keepf, pairs = flags[..., :L].unsqueeze(1), flags[..., L:].view(-1, 1, L, 2)
+        index, keep = first.unsqueeze(-1) + rows[..., :L], rows[..., L:]
+    keepf = keep.to(speed.dtype).unsqueeze(1)  # (B, 1, L), 1.0 or 0.0
     obs, clk = read_buffer(buffer, buffer_clock, index, streams)
     # (B, L) samples since the onset: a difference of absolute indices in onset_clock's dtype (float64 in the
     # state: exact), then the models' dtype
     dt = (clk - onset_clock.unsqueeze(-1)).to(speed.dtype)
-    A = tables.interp_intent_factor(speed, dt, keepf, pairs)  # R^-1/2 [W | -m] (B, M, L, D, m + 1), 0 if masked
+    A = tables.interp_intent_factor(speed, dt, keepf)  # R^-1/2 [W | -m] (B, M, L, D, m + 1), zero where masked
     # + R^-1/2 y in the residual column (a view of the tensor made just above: in place, nothing saved needs it);
     # R^-1/2 laid out per sample (M, L, D), so that the product runs along whole rows (a broadcast over the samples
     # makes the inner loop D long: 1.5x the time)
@@ -140,13 +134,10 @@ def estimate_intent(
 
 
 def spread_table(capacity: int, n_max: int, device=None) -> Tensor:
-    """:func:`evenly_spread` of ``[0, span]`` for every span below ``capacity``: ``[index | mask | pairs]``
-    (C, 4 n_max) long, ``pairs`` the mask interleaved with zeros (``[keep_0, 0, keep_1, 0, ...]``: the intent's
-    interpolation weights are ``|[keep, 0] - w keep|``, one op where a stack took three times as long)."""
+    """:func:`evenly_spread` of ``[0, span]`` for every span below ``capacity``: ``[index | mask]`` (C, 2 n_max) long."""
     span = torch.arange(capacity, device=device)
     index, mask = evenly_spread(torch.zeros_like(span), span, n_max)
-    mask = mask.long()
-    return torch.cat([index, mask, torch.stack([mask, torch.zeros_like(mask)], -1).flatten(-2)], -1)
+    return torch.cat([index, mask.long()], -1)
 
 
 def condition_on(

@@ -202,15 +202,13 @@ class ModelTables(nn.Module):
         """
         return self._interp(self.mean, s, None)
 
-    def interp_intent_factor(self, speed: Tensor, dt: Tensor, keep: Tensor, pairs: Tensor | None = None) -> Tensor:
+    def interp_intent_factor(self, speed: Tensor, dt: Tensor, keep: Tensor) -> Tensor:
         """``R^-1/2 [H(s) L | -m(s)]`` of every model at the phases ``s = v dt / (rate T)`` of samples ``dt``
         samples after the onset, zero where not ``keep``: the factor ``R^-1/2 [W | y - m]`` of
         :func:`~torchmotion.functional.intent.factor_log_prob` once ``R^-1/2 y`` is added to its last column.
-        ``pairs``: optional ``[keep, 0]`` per sample (saves a stack).
 
         Shape:
-            speed: (*B, M); dt: (*B, L); keep: (*B, 1, L), 1.0 or 0.0; pairs: (*B, 1, L, 2)
-            -> (*B, M, L, D, m + 1).
+            speed: (*B, M); dt: (*B, L); keep: (*B, 1, L), 1.0 or 0.0 -> (*B, M, L, D, m + 1).
         """
         G = self.grid_size
         # grid coordinate x = s (G - 1), clamped as s to [0, 1]
@@ -219,10 +217,11 @@ class ModelTables(nn.Module):
         # memory, one output (the gathered rows were 6 MB of fresh memory per call at ~700 streams); masked
         # samples get the weights [0, 0]
         wk = x.frac() * keep
-        if pairs is None:
+        if x.shape[0] == 1:
             weights = torch.stack([keep - wk, wk], -1)
-        else:  # |[keep, 0] - w keep| = [keep - w keep, w keep] exactly (keep - w keep >= 0)
-            weights = (pairs - wk.unsqueeze(-1)).abs_()
+        else:  # many streams: both halves written into one tensor (the stack's interleaving took 2.5x as long)
+            weights = wk.new_empty(*wk.shape, 2)
+            weights[..., 0], weights[..., 1] = keep - wk, wk
         k = x.long()
         if _LITTLE_ENDIAN and not torch.jit.is_tracing():  # (TorchScript has no view as another dtype)
             # the rows (k, k + 1) as one int64 read as two int32 (low word first): half the index memory, no
