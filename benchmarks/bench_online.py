@@ -4,7 +4,7 @@ Database of 3 PPCA models (paper-like squat, stoop, lift_knee; D = 2 joints). Pr
 per call of: one onset-row update + onset evaluation, one IEKF update (3 models), one intent evaluation, one
 conditioning, the aten ops of one in-motion step per stage (as dispatched, views included), one full ``step`` inside
 a motion (eager under ``no_grad`` and under ``inference_mode`` as the live wrapper runs it, and ``torch.compile`` with
-its compile time), and one ``step`` for 1,000 streams with the time of its stages. Study (i7-8650U, per call):
+its compile time), and one ``step`` for 1,000 streams with the time of its stages (under both modes). Study (i7-8650U, per call):
 onset 90 ms, IEKF 3.4 ms, intent 3.9 ms, conditioning 0.06 ms. Targets: full step < 1 ms median and < 2 ms p99,
 onset work < 0.2 ms per sample, 1,000-stream step < 10 ms.
 
@@ -228,36 +228,39 @@ def main() -> None:
     if args.part in ("all", "single"):
         single_stream(pred, db, dtype, n, args.quick)
     if args.part in ("all", "many"):
-        with torch.no_grad():
-            many_streams(pred, db)
+        many_streams(pred, db)
 
 
 def many_streams(pred, db, B: int = 1000) -> None:
     """The step for ``B`` streams at different moments of their motions (over a whole run, after a warm-up run),
-    with the mean time per step of each stage."""
+    with the mean time per step of each stage; under ``no_grad``, then under ``inference_mode`` (how a server that
+    never backpropagates would run it: no version counters, no autograd dispatch), on the same streams."""
     def padded(Ys, n=350):
         return torch.cat([Ys, Ys[-1:].expand(max(0, n - len(Ys)), -1)])[:n]
 
     streams = torch.stack([padded(played(db[db.names[b % 3]], 0.8 + 0.45 * (b % 7) / 6, rest=20 + (b * 37) % 200))
                            for b in range(B)])
-    times, n_active, parts = [], [], []
-    with stage_timers() as spent:
-        for repeat in range(2):  # the first pass warms up (allocations of the batch's sizes)
-            st = pred.initial_state(B)
-            for t in range(streams.shape[1]):
-                spent.clear()
-                t0 = time.perf_counter()
-                out, st = pred.step(streams[:, t], st)
-                if repeat:
-                    times.append(time.perf_counter() - t0)
-                    n_active.append(int(out.active.sum()))
-                    parts.append(dict(spent))
-    busy = [x for x, a in zip(times, n_active) if a > 0.3 * B]
-    print(f"step for {B} streams (all samples): {stats(times)}")
-    print(f"step for {B} streams (>30% active): {stats(busy)}   mean active {statistics.mean(n_active):.0f}")
-    means = {k: 1e3 * statistics.mean(p.get(k, 0.0) for p in parts) for k in STAGES}
-    rest = 1e3 * statistics.mean(times) - sum(means.values())
-    print(f"  mean per step: {', '.join(f'{STAGES[k]} {v:.2f}' for k, v in means.items())}, rest {rest:.2f} ms")
+    for mode in (torch.no_grad, torch.inference_mode):
+        times, n_active, parts = [], [], []
+        with mode(), stage_timers() as spent:
+            for repeat in range(2):  # the first pass warms up (allocations of the batch's sizes)
+                st = pred.initial_state(B)
+                for t in range(streams.shape[1]):
+                    spent.clear()
+                    t0 = time.perf_counter()
+                    out, st = pred.step(streams[:, t], st)
+                    if repeat:
+                        times.append(time.perf_counter() - t0)
+                        n_active.append(int(out.active.sum()))
+                        parts.append(dict(spent))
+        busy = [x for x, a in zip(times, n_active) if a > 0.3 * B]
+        label = mode.__name__
+        print(f"step for {B} streams, {label} (all samples): {stats(times)}")
+        print(f"step for {B} streams, {label} (>30% active): {stats(busy)}   mean active "
+              f"{statistics.mean(n_active):.0f}")
+        means = {k: 1e3 * statistics.mean(p.get(k, 0.0) for p in parts) for k in STAGES}
+        rest = 1e3 * statistics.mean(times) - sum(means.values())
+        print(f"  mean per step: {', '.join(f'{STAGES[k]} {v:.2f}' for k, v in means.items())}, rest {rest:.2f} ms")
 
 
 #: the stages of a step timed in the many-streams run (names in torchmotion.online.predictor)
