@@ -29,7 +29,8 @@ from torchmotion.models import MotionDatabase  # noqa: E402
 from torchmotion.online import MotionPredictor, OnlineConfig  # noqa: E402
 from torchmotion.online.onset import detect_onset, update_rows  # noqa: E402
 from torchmotion.online.steps import condition_on, estimate_intent, mean_function  # noqa: E402
-from torchmotion.functional.phase_filter import iekf_phase_update, iekf_phase_update_table  # noqa: E402
+from torchmotion.functional.phase_filter import iekf_phase_update  # noqa: E402
+from torchmotion.functional.phase_filter_table import iekf_phase_update_table  # noqa: E402
 
 
 def stats(times: list[float]) -> str:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchmotion.functional.phase_filter import DEFAULT_P0, iekf_phase_update, iekf_phase_update_table
+from torchmotion.functional.phase_filter import DEFAULT_P0, iekf_phase_update
+from torchmotion.functional.phase_filter_table import iekf_phase_update_table
 
 AMPL = np.array([[30.0, 20.0], [25.0, 35.0]])  # (M, D): two toy models of D=2 joints
 
@@ -298,7 +299,7 @@ def test_scan_table_gives_the_stationarity_function_at_the_nodes():
     s = 0, -1 at s = 1); the rows lie padded by G zero rows on each side, then reversed (node q of model a at
     G + a G + q and 2 n - 1 - (G + a G + q), n = (M + 2) G); and a precomputed table gives the same update as the
     one made inside."""
-    from torchmotion.functional.phase_filter import scan_table
+    from torchmotion.functional.phase_filter_table import scan_table
 
     table, offset = mean_table()
     G, D = table.shape[0] // 2, 2

@@ -12,7 +12,8 @@ from torch import Tensor
 from torchmotion.functional.conditioning import condition
 from torchmotion.functional.intent import evenly_spread, factor_log_prob, intent_log_posterior
 from torchmotion.functional.mhe import mhe_phase_speed
-from torchmotion.functional.phase_filter import iekf_phase_update, iekf_phase_update_table
+from torchmotion.functional.phase_filter import iekf_phase_update
+from torchmotion.functional.phase_filter_table import iekf_phase_update_table
 from torchmotion.online.config import OnlineConfig
 from torchmotion.online.tables import ModelTables
 

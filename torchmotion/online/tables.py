@@ -20,7 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from torchmotion.functional.gaussian import psd_safe_cholesky
-from torchmotion.functional.phase_filter import scan_table
+from torchmotion.functional.phase_filter_table import scan_table
 
 __all__ = ["ModelTables", "database_models"]
 

@@ -131,6 +131,7 @@ class _PadByConcat:
 #: the modules whose ``bool`` tests the trace replaces (everything the streaming step runs that branches on data)
 _TRACED_MODULES = ("torchmotion.online.predictor", "torchmotion.online.onset", "torchmotion.online.motion",
                    "torchmotion.online.steps", "torchmotion.functional.phase_filter",
+                   "torchmotion.functional.phase_filter_table",
                    "torchmotion.functional.streaming_dtw", "torchmotion.functional.staggered_dtw")
 
 
