@@ -8,7 +8,7 @@ its compile time), and one ``step`` for 1,000 streams with the time of its stage
 onset 90 ms, IEKF 3.4 ms, intent 3.9 ms, conditioning 0.06 ms. Targets: full step < 1 ms median and < 2 ms p99,
 onset work < 0.2 ms per sample, 1,000-stream step < 10 ms.
 
-    .venv/bin/python benchmarks/bench_online.py [--quick] [--part single|many]
+    .venv/bin/python benchmarks/bench_online.py [--quick | --smoke] [--part single|many]
 """
 
 from __future__ import annotations
@@ -123,8 +123,9 @@ def played(model, speed=1.0, rest=60):
     return Y + 0.3 * torch.randn_like(Y)
 
 
-def single_stream(pred, db, dtype, n: int, quick: bool) -> None:
-    """Each stage, and the whole step inside a motion, for one stream (eager, inference_mode, compiled)."""
+def single_stream(pred, db, dtype, n: int, quick: bool, compile: bool = True) -> None:
+    """Each stage, and the whole step inside a motion, for one stream (eager, inference_mode, compiled unless not
+    ``compile``)."""
     tb, cfg = pred.tables, pred.config
     Y = played(db["squat"], 1.1)
     with torch.no_grad():
@@ -187,37 +188,43 @@ def single_stream(pred, db, dtype, n: int, quick: bool) -> None:
             return times
 
         print(f"aten ops per step inside a motion:  {op_counts(pred, db, played)}")
-        eager = along_motions(pred.step, 2 if quick else 6)
+        repeats = 2 if quick else 6
+        eager = along_motions(pred.step, repeats)
         print(f"full step inside a motion, eager:   {stats(eager)}   (no_grad)")
 
         def inference_step(y, st):  # how a live controller runs it (LiveMotionPredictor)
             with torch.inference_mode():
                 return pred.step(y, st)
 
-        print(f"full step inside a motion, eager:   {stats(along_motions(inference_step, 2 if quick else 6))}"
+        print(f"full step inside a motion, eager:   {stats(along_motions(inference_step, repeats))}"
               f"   (inference_mode)")
         idle = timed(lambda: pred.step(y, pred.initial_state(1)), n)
         print(f"full step idle (no onset check):    {stats(idle)}")
 
+        if not compile:
+            return
         t0 = time.perf_counter()
         compiled = torch.compile(pred.step, dynamic=False)
         along_motions(compiled, 1)  # compiles, and runs the first motion
         compile_s = time.perf_counter() - t0
-        comp = along_motions(compiled, 2 if quick else 6)
+        comp = along_motions(compiled, repeats)
         print(f"full step inside a motion, compiled:{stats(comp)}   (compile + first motion {compile_s:.1f} s)")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--smoke", action="store_true",
+                        help="every part once, small (64 streams, no torch.compile): that the script runs, not a timing")
     parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     parser.add_argument("--part", default="all", choices=["all", "single", "many"],
                         help="one stream's stages and step, the 1,000-stream step, or both")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    args.quick = args.quick or args.smoke
     torch.set_num_threads(1)
     torch.manual_seed(0)
     dtype = getattr(torch, args.dtype)
-    n = 100 if args.quick else 400
+    n = 3 if args.smoke else 100 if args.quick else 400
     db = database(dtype)
     cfg = OnlineConfig()
     pred = MotionPredictor(db, cfg)
@@ -227,9 +234,9 @@ def main() -> None:
           f"onset rows '{cfg.onset_rows}', phase grid {cfg.grid_size}")
 
     if args.part in ("all", "single"):
-        single_stream(pred, db, dtype, n, args.quick)
+        single_stream(pred, db, dtype, n, args.quick, compile=not args.smoke)
     if args.part in ("all", "many"):
-        many_streams(pred, db)
+        many_streams(pred, db, 64 if args.smoke else 1000)
 
 
 def many_streams(pred, db, B: int = 1000) -> None:

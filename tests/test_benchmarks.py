@@ -1,0 +1,33 @@
+"""The online benchmark script runs every part (a smoke run: small, no ``torch.compile``; its figures are read by
+people, never asserted). A change of the predictor's API once broke ``--part single`` unseen."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(f"_bench_{name}", ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_online_benchmark_runs_every_part(capsys):
+    threads = torch.get_num_threads()
+    try:
+        _script("bench_online").main(["--smoke"])
+    finally:
+        torch.set_num_threads(threads)  # (the script measures on one thread)
+    out = capsys.readouterr().out
+    for line in ("onset rows update + rule", "onset rows update only", "IEKF update (3 models):",
+                 "IEKF update (3 models, generic fn)", "intent (<= 30 obs", "conditioning (1 obs",
+                 "aten ops per step inside a motion", "(no_grad)", "(inference_mode)", "full step idle",
+                 "step for 64 streams, no_grad (>30% active)", "step for 64 streams, inference_mode (>30% active)"):
+        assert line in out, f"bench_online.py --smoke printed no {line!r} line"
+    assert out.count("mean per step: onset rows") == 2
