@@ -260,7 +260,7 @@ KRON_SIZES = [(1, 2, 4), (1, 1, 3), (4, 2, 5), (3, 2, 3), (2, 3, 2), (6, 2, 4)]
 @pytest.mark.parametrize("batch", BATCH_SHAPES)
 def test_kron_conditioning_equals_joint_gaussian(batch, T, D, K):
     """condition_kron, with and without cached tables, against brute force on the dense H, with process noise."""
-    from torchmotion.functional.conditioning import condition_kron, kron_tables
+    from torchmotion.functional.conditioning_kron import condition_kron, kron_tables
 
     mu, Sigma, phi, noise, y, H = _kron_problem(batch, T, D, K, seed=T + 10 * D + 100 * K)
     m, q = D * K, 0.05
@@ -283,7 +283,7 @@ def test_kron_conditioning_equals_joint_gaussian(batch, T, D, K):
 
 def test_kron_conditioning_broadcasts_like_the_stacked_models():
     """M priors (and their cached tables) against (B, M) phases and (B, 1) observation sets."""
-    from torchmotion.functional.conditioning import condition_kron, kron_tables
+    from torchmotion.functional.conditioning_kron import condition_kron, kron_tables
 
     for T in (1, 5):  # the joint form and the information form (T*D = 10 >= m = 8)
         mu, Sigma, phi, noise, y, H = _kron_problem((4, 3), T, 2, 4, seed=T)
@@ -300,7 +300,7 @@ def test_kron_conditioning_broadcasts_like_the_stacked_models():
 
 @pytest.mark.parametrize("T", [1, 3])  # the joint form (T*D = 2 < m = 6), the information form (6 >= 6)
 def test_kron_conditioning_gradcheck(T):
-    from torchmotion.functional.conditioning import condition_kron
+    from torchmotion.functional.conditioning_kron import condition_kron
 
     mu, Sigma, phi, noise, y, _ = _kron_problem((2,), T, 2, 3, seed=17)
     A = torch.linalg.cholesky(Sigma)
@@ -316,7 +316,7 @@ def test_kron_conditioning_gradcheck(T):
 
 @pytest.mark.parametrize("T", [1, 6])
 def test_kron_conditioning_float32(T):
-    from torchmotion.functional.conditioning import condition_kron
+    from torchmotion.functional.conditioning_kron import condition_kron
 
     args = _kron_problem((8,), T, 2, 3, dtype=torch.float32, seed=21)[:5]
     m_c, S_c, nis = condition_kron(*args)
@@ -330,7 +330,7 @@ def test_kron_conditioning_float32(T):
 def test_kron_conditioning_singular_prior_and_bad_shapes():
     import warnings
 
-    from torchmotion.functional.conditioning import condition_kron
+    from torchmotion.functional.conditioning_kron import condition_kron
 
     mu, _, phi, noise, y, H = _kron_problem((), 3, 2, 2, seed=23)  # T*D = 6 >= m = 4: the information form...
     v = torch.randn(4, 2, dtype=torch.float64)
@@ -362,7 +362,7 @@ def test_joint_square_root_update_float32_with_precise_observations():
 def test_cached_constants_made_under_inference_mode_serve_autograd():
     """The cached eye / unit vector are made outside inference mode even when first asked for inside it."""
     from torchmotion.functional import conditioning
-    from torchmotion.functional.conditioning import condition_kron
+    from torchmotion.functional.conditioning_kron import condition_kron
 
     conditioning._CONSTANTS.clear()
     mu, Sigma, H, b, noise, y = _problem((2,), 1, 2, 6, seed=29)

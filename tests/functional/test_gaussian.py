@@ -141,7 +141,7 @@ def _kron_case(batch, T, D, K, dtype=torch.float64, seed=0):
 
 
 def _kron_log_prob(y, phi, mu, L, noise):
-    from torchmotion.functional.conditioning import kron_tables
+    from torchmotion.functional.conditioning_kron import kron_tables
     from torchmotion.functional.gaussian import kron_log_prob
 
     t = kron_tables(mu, None, noise, L)

@@ -224,7 +224,7 @@ def kron_log_prob(
 ) -> torch.Tensor:
     """:func:`linear_gaussian_log_prob` for a Kronecker basis ``H(s_t) = I_D (x) phi_t^T``, ``b = 0`` (a ProMP),
     by the same Woodbury form, from the constants of
-    :func:`torchmotion.functional.conditioning.kron_tables` (``H`` never built).
+    :func:`torchmotion.functional.conditioning_kron.kron_tables` (``H`` never built).
 
     ``phi`` times the table is ``R^-1/2 [H L | H mu]`` row by row, so ``A = R^-1/2 [W | H mu - y]`` is one product
     and one fused subtraction; the Cholesky factor of ``A^T A + I`` holds ``log|C|`` and the Mahalanobis term as

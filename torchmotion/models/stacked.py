@@ -5,7 +5,7 @@ prior independent of the rest, so it never couples to an observation and every d
 prediction is exactly that of the unpadded model. Homogeneous databases take one fused path: PPCA models on
 the same grid stack their spline tables (one gather for all models), ProMPs with the same bases share one
 basis evaluation (``H`` does not depend on the weights), and their conditioning and ``log_prob`` never build the
-block-diagonal ``H = I_D (x) phi^T`` (:func:`~torchmotion.functional.conditioning.condition_kron`,
+block-diagonal ``H = I_D (x) phi^T`` (:func:`~torchmotion.functional.conditioning_kron.condition_kron`,
 :func:`~torchmotion.functional.gaussian.kron_log_prob`, with the prior's tables cached here). Mixed databases fall
 back to a loop over models.
 """
@@ -17,7 +17,7 @@ from typing import Sequence
 import torch
 
 from torchmotion.functional.conditioning import condition as _condition
-from torchmotion.functional.conditioning import condition_kron, kron_tables
+from torchmotion.functional.conditioning_kron import condition_kron, kron_tables
 from torchmotion.functional.gaussian import (
     kron_log_prob,
     linear_gaussian_log_prob,
@@ -102,7 +102,7 @@ class StackedModels:
                 # Centres at exactly 0 and 1 let the phase check reuse s - centres (see _promp_phi).
                 ends = bool(centers[0] == 0.0) and bool(centers[-1] == 1.0)
                 self._promp = (centers, first.width, not shift_free(first.n_basis, first.width), ends)
-                # constants of the prior's Kronecker-basis conditioning (functional.conditioning.KronTables)
+                # constants of the prior's Kronecker-basis conditioning (functional.conditioning_kron.KronTables)
                 self._kron = kron_tables(self.prior_mean, self.prior_covariance, self.noise_covariance,
                                          self.prior_scale_tril)
                 self._kron_noise = self._kron._replace(joint=None, information=None, scale_tril_t=None)  # any prior
@@ -223,7 +223,8 @@ class StackedModels:
         prior_covariance: torch.Tensor | None = None,
         noise: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Condition every model on the observations (eqs. 8-10); ProMPs by :func:`~torchmotion.functional.conditioning.condition_kron`.
+        """Condition every model on the observations (eqs. 8-10); ProMPs by
+        :func:`~torchmotion.functional.conditioning_kron.condition_kron`.
 
         Shape:
             ``s_obs`` ``(*B, M, T)``, ``y_obs`` ``(*B, T, D)``, priors ``(*B, M, m)``/``(*B, M, m, m)``;
