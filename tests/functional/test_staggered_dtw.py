@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-import torchmotion.functional.staggered_dtw as module
+import torchmotion.functional.staggered_live as module  # (the large-batch update: the tests spy on it)
 from torchmotion.functional import streaming_dtw
 from torchmotion.functional.staggered_dtw import (
     NO_LIVE_COLUMN,

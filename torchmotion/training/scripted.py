@@ -132,7 +132,8 @@ class _PadByConcat:
 _TRACED_MODULES = ("torchmotion.online.predictor", "torchmotion.online.onset", "torchmotion.online.motion",
                    "torchmotion.online.steps", "torchmotion.functional.phase_filter",
                    "torchmotion.functional.phase_filter_table",
-                   "torchmotion.functional.streaming_dtw", "torchmotion.functional.staggered_dtw")
+                   "torchmotion.functional.streaming_dtw", "torchmotion.functional.staggered_dtw",
+                   "torchmotion.functional.staggered_live")
 
 
 @contextlib.contextmanager
