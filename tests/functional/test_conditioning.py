@@ -361,10 +361,10 @@ def test_joint_square_root_update_float32_with_precise_observations():
 
 def test_cached_constants_made_under_inference_mode_serve_autograd():
     """The cached eye / unit vector are made outside inference mode even when first asked for inside it."""
-    from torchmotion.functional import conditioning
+    from torchmotion.functional import _constants
     from torchmotion.functional.conditioning_kron import condition_kron
 
-    conditioning._CONSTANTS.clear()
+    _constants._CACHE.clear()
     mu, Sigma, H, b, noise, y = _problem((2,), 1, 2, 6, seed=29)
     kron = _kron_problem((2,), 1, 2, 3, seed=29)[:5]
     with torch.inference_mode():

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import torch
 
+from torchmotion.functional._constants import eye as _eye
 from torchmotion.functional.gaussian import _broadcast_pair, psd_safe_cholesky
 
 __all__ = ["condition"]
@@ -96,25 +97,6 @@ def condition(
     return _joint_update(mu, P, Hf, R, nu)
 
 
-_CONSTANTS: dict = {}
-
-
-def _constant(kind: str, m: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """A cached ``eye(m)`` (``kind="eye"``) or last unit vector ``e_m`` of length ``m + 1`` (``"pick"``); made
-    outside inference mode, so that they may be saved for backward."""
-    key = (kind, m, dtype, device)
-    value = _CONSTANTS.get(key)
-    if value is None:
-        with torch.inference_mode(False):
-            if kind == "eye":
-                value = torch.eye(m, dtype=dtype, device=device)
-            else:
-                value = torch.zeros(m + 1, dtype=dtype, device=device)
-                value[m] = 1.0
-        value = _CONSTANTS[key] = value
-    return value
-
-
 def _prior_factor(P: torch.Tensor) -> torch.Tensor | None:
     """The Cholesky factor of the prior for the information form, or None where it is singular: that prior keeps
     the joint form (which needs no square root of it), rather than being jittered."""
@@ -124,7 +106,7 @@ def _prior_factor(P: torch.Tensor) -> torch.Tensor | None:
 
 def _predict(Sigma: torch.Tensor, process_noise: float | torch.Tensor) -> torch.Tensor:
     """``Sigma + q I`` (``q`` a number or ``(*B,)``)."""
-    eye = _constant("eye", Sigma.shape[-1], Sigma.dtype, Sigma.device)
+    eye = _eye(Sigma.shape[-1], Sigma.dtype, Sigma.device)
     if torch.is_tensor(process_noise):
         return Sigma + process_noise.to(dtype=Sigma.dtype, device=Sigma.device)[..., None, None] * eye
     return torch.add(Sigma, eye, alpha=float(process_noise))
@@ -192,7 +174,7 @@ def _information_update(mu, LP, Hf, R, nu):
     if W.shape[:-1] != nu.shape[:-1]:
         W, nu = _broadcast_pair(W, nu)
     A = torch.cat([W, nu], -1)  # (*B, n, m + 1)
-    G = (A / R.unsqueeze(-1)).mT @ A + _constant("eye", m + 1, A.dtype, A.device)
+    G = (A / R.unsqueeze(-1)).mT @ A + _eye(m + 1, A.dtype, A.device)
     Lg = psd_safe_cholesky(G)
     Lc, v = Lg[..., :m, :m], Lg[..., m:, :m]  # v: (*B, 1, m), the row u^T Lc^-T
     Vt = torch.linalg.solve_triangular(Lc, LP.mT, upper=False)  # V^T = Lc^-1 LP^T

@@ -11,7 +11,8 @@ from typing import NamedTuple
 
 import torch
 
-from torchmotion.functional.conditioning import _constant, _gram_corners, _mm, _predict, _prior_factor
+from torchmotion.functional._constants import cached
+from torchmotion.functional.conditioning import _gram_corners, _mm, _predict, _prior_factor
 from torchmotion.functional.gaussian import psd_safe_cholesky
 
 __all__ = ["KronTables", "kron_tables", "condition_kron"]
@@ -35,6 +36,13 @@ class KronTables(NamedTuple):
     information: torch.Tensor | None = None
     pick_information: torch.Tensor | None = None
     scale_tril_t: torch.Tensor | None = None
+
+
+def _last_unit(m: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """The last unit vector ``e_m`` of length ``m + 1`` (``KronTables.pick``)."""
+    value = torch.zeros(m + 1, dtype=dtype, device=device)
+    value[m] = 1.0
+    return value
 
 
 def _regrouped(parts: list[torch.Tensor], D: int) -> torch.Tensor:
@@ -64,7 +72,7 @@ def kron_tables(
     """
     D = noise.shape[-1]
     m = mu.shape[-1]
-    pick = _constant("pick", m, mu.dtype, mu.device)
+    pick = cached(("kron_pick", m, mu.dtype, mu.device), lambda: _last_unit(m, mu.dtype, mu.device))
     joint = None
     if Sigma is not None:
         parts = [Sigma, mu.unsqueeze(-1)] + ([] if scale_tril is None else [scale_tril])

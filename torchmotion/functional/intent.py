@@ -22,6 +22,7 @@ import math
 import torch
 from torch import Tensor
 
+from torchmotion.functional._constants import eye as _eye
 from torchmotion.functional.gaussian import psd_safe_cholesky
 
 __all__ = ["evenly_spread", "masked_linear_gaussian_log_prob", "masked_residual_log_prob", "factor_log_prob",
@@ -158,16 +159,6 @@ def ldl_pivots(G: Tensor) -> Tensor:
             S = S[1:, 1:].sub_(update)
     pivots.append(S[0, 0])
     return torch.stack(pivots, -1)
-
-
-_EYE: dict = {}
-
-
-def _eye(n: int, dtype: torch.dtype, device: torch.device) -> Tensor:
-    key = (n, dtype, device)
-    if key not in _EYE:
-        _EYE[key] = torch.eye(n, dtype=dtype, device=device)
-    return _EYE[key]
 
 
 def intent_log_posterior(log_likelihood: Tensor, log_prior: Tensor) -> Tensor:

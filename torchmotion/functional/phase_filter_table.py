@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchmotion.functional._constants import cached
 from torchmotion.functional.phase_filter import PhaseFilterResult, _value
 
 __all__ = ["iekf_phase_update_table", "scan_table"]
@@ -244,15 +245,11 @@ def _last_node(k, right, step, width, G):
 _BMM_THEN_ADD = 4096
 
 
-_SEARCH: dict = {}
-
-
 def _search_constants(dtype: torch.dtype, device: torch.device):
     """Scalars of :func:`iekf_phase_update_table`, made once per (dtype, device): 1, 0, -1, BIG, 1e6."""
-    key = (dtype, device)
-    if key not in _SEARCH:
+    def make():
         f = dict(dtype=dtype, device=device)
         # BIG: far beyond any |F| (it marks the clipped ends in the search's product), finite in float32
-        _SEARCH[key] = (torch.ones((), **f), torch.zeros((), **f), torch.full((), -1.0, **f),
-                        torch.full((), 1e30, **f), torch.full((), 1e6, **f))
-    return _SEARCH[key]
+        return (torch.ones((), **f), torch.zeros((), **f), torch.full((), -1.0, **f), torch.full((), 1e30, **f),
+                torch.full((), 1e6, **f))
+    return cached(("iekf_search", dtype, device), make)

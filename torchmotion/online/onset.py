@@ -203,7 +203,8 @@ def _detect_few(rows: Tensor, row_start: Tensor, count: Tensor, min_start: Tenso
     B = count.shape[0]
     real = {"dtype": rows.dtype, "device": rows.device}
     if few.numel() == 0:
-        return OnsetDecision(torch.zeros(B, dtype=torch.bool, device=count.device), torch.zeros(B, **real),
+        return OnsetDecision(torch.zeros(B, dtype=torch.bool, device=count.device),
+                             torch.zeros(B, dtype=torch.float64, device=count.device),
                              torch.zeros(B, dtype=torch.long, device=count.device), torch.full((B,), BIG, **real))
     best, start, model = staggered_match(rows, row_start, count, min_start, fused, few, live=True)
     found = best < r3

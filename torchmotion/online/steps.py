@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchmotion.functional._constants import cached
 from torchmotion.functional.conditioning import condition
 from torchmotion.functional.intent import evenly_spread, factor_log_prob, intent_log_posterior
 from torchmotion.functional.mhe import mhe_phase_speed
@@ -57,12 +58,13 @@ def read_buffer(buffer: Tensor, buffer_clock: Tensor, index: Tensor,
         slot = slot + torch.arange(0, buffer.shape[0] * C, C, device=slot.device).view(-1, *([1] * (slot.dim() - 1)))
     elif streams is not None:  # rows of the flattened (B * C) buffer
         slot = slot + (streams * C).view(-1, *([1] * (slot.dim() - 1)))
-    # one row embedding of the flat buffer (a gather with an expanded index took ~8x longer for 1,000 streams)
-    if slot.numel() < 256:  # (two ops fewer)
-        return torch.nn.functional.embedding(slot, buffer.view(-1, D)), buffer_clock.take(slot)
-    # index_select of the flat clock: several times faster than take for many indices
-    clk = buffer_clock.reshape(-1).index_select(0, slot.reshape(-1)).view(slot.shape)
-    return torch.nn.functional.embedding(slot, buffer.view(-1, D)), clk
+    # one row embedding of the flat buffer (a gather with an expanded index took ~8x longer for 1,000 streams);
+    # the clock by take for few indices (two ops fewer), by an index_select of the flat clock for many (several
+    # times faster)
+    samples = torch.nn.functional.embedding(slot, buffer.view(-1, D))
+    if slot.numel() < 256:
+        return samples, buffer_clock.take(slot)
+    return samples, buffer_clock.reshape(-1).index_select(0, slot.reshape(-1)).view(slot.shape)
 
 
 def estimate_phase(
@@ -165,18 +167,11 @@ def condition_on(
             torch.where(mask, nis.view(B, M), fills(nis.dtype, nis.device)[0]))
 
 
-_FILLS: dict = {}
-
-
 def fills(dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
-    """0-dim NaN (``dtype``) and -1 (long), made once (outside inference mode): ``torch.where`` with them costs
-    one op, with a Python scalar two (its scalar_tensor)."""
-    key = (dtype, device)
-    if key not in _FILLS:
-        with torch.inference_mode(False):
-            _FILLS[key] = (torch.tensor(float("nan"), dtype=dtype, device=device),
-                           torch.tensor(-1, dtype=torch.long, device=device))
-    return _FILLS[key]
+    """0-dim NaN (``dtype``) and -1 (long), made once: ``torch.where`` with them costs one op, with a Python scalar
+    two (its scalar_tensor)."""
+    return cached(("fills", dtype, device), lambda: (torch.tensor(float("nan"), dtype=dtype, device=device),
+                                                      torch.tensor(-1, dtype=torch.long, device=device)))
 
 
 def condition_pairs(

@@ -1,0 +1,33 @@
+"""Small constant tensors of the hot paths, made once per key: a Python scalar in ``torch.where`` costs a
+conversion op on every call, and an identity rebuilt per call an allocation.
+
+They are made outside inference mode, so that a graph recorded later may save them for backward (an inference
+tensor may not be).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, TypeVar
+
+import torch
+
+__all__ = ["cached", "eye"]
+
+T = TypeVar("T")
+
+_CACHE: dict = {}
+
+
+def cached(key: tuple, make: Callable[[], T]) -> T:
+    """``make()`` the first time ``key`` is asked for (keys name their user: ``("eye", n, dtype, device)``), then
+    the same object."""
+    value = _CACHE.get(key)
+    if value is None:
+        with torch.inference_mode(False):
+            value = _CACHE[key] = make()
+    return value
+
+
+def eye(n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """A cached ``torch.eye(n)``."""
+    return cached(("eye", n, dtype, device), lambda: torch.eye(n, dtype=dtype, device=device))
