@@ -93,17 +93,22 @@ def test_streaming_onsets_equal_recomputed_window(variant, monkeypatch):
     print(f"evaluations {n_eval}, matches {n_found}, SPRING differences {spring_diff} (all starting before the window)")
 
 
+def _six_recordings(max_length: int):
+    """``(Y, tables)``: six paper-like recordings with motions, cut to a common length (at most ``max_length``), and
+    the tables of a PPCA database."""
+    data, database = paper_like_database("ppca")
+    recs = motion_recordings(data)[:6]
+    T = min(min(r.values.shape[0] for r in recs), max_length)
+    return torch.stack([r.values[:T] for r in recs]).double(), MotionPredictor(database).tables
+
+
 def test_few_due_streams_of_a_large_batch_decide_as_the_whole_batch(monkeypatch):
     """With many streams and few of them due (``check``), only those are evaluated: same decisions, starts,
     models and costs as evaluating the whole batch."""
     monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
-    data, database = paper_like_database("ppca")
-    recs = motion_recordings(data)[:6]
-    T = min(min(r.values.shape[0] for r in recs), 400)
-    Y = torch.stack([r.values[:T] for r in recs]).double()
-    B = Y.shape[0]
+    Y, tables = _six_recordings(400)
+    B, T = Y.shape[:2]
     cfg = OnlineConfig()
-    tables = MotionPredictor(database).tables
     rows = init_rows(tables, cfg, B)
     g = torch.Generator().manual_seed(0)
     min_start = torch.tensor([0, 0, 50, 0, 120, 0])
@@ -151,13 +156,9 @@ def test_rows_of_streams_inside_a_motion_may_be_forgotten(monkeypatch):
     from torchmotion.online.onset import advance_idle_rows, reset_rows
 
     monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
-    data, database = paper_like_database("ppca")
-    recs = motion_recordings(data)[:6]
-    T = min(min(r.values.shape[0] for r in recs), 300)
-    Y = torch.stack([r.values[:T] for r in recs]).double()
-    B = Y.shape[0]
+    Y, tables = _six_recordings(300)
+    B, T = Y.shape[:2]
     cfg = OnlineConfig()
-    tables = MotionPredictor(database).tables
     g = torch.Generator().manual_seed(1)
     # motions of 40 samples, at random times, per stream (inside: no row update, reset at the end)
     inside_at = torch.zeros(B, T, dtype=torch.bool)
