@@ -233,9 +233,9 @@ class MotionPredictor(nn.Module):
         tb, cfg = self.tables, self.config
         detected = dec.detected
         d1 = detected[:, None]
-        # (float64 integers, exact: dec.start is float64 too)
-        new_onset_clock = state.clock - (state.count - dec.start)
-        if cfg.onset != "soft_dtw":  # exact input index of the start sample (gaps of NaN samples)
+        if cfg.onset == "soft_dtw":  # fractional: the input clock less the samples since the start (float64)
+            new_onset_clock = state.clock - (state.count - dec.start)
+        else:  # exact input index of the start sample (gaps of NaN samples)
             _, clk = read_buffer(new.buffer, new.buffer_clock, dec.start.long()[:, None])
             new_onset_clock = clk[:, 0].to(torch.float64)
         return new._replace(
