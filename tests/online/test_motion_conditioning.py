@@ -67,3 +67,27 @@ def test_large_batch_equals_one_stream_at_a_time(pred, left_out):
             torch.testing.assert_close(u[b : b + 1], v, rtol=1e-5, atol=1e-6, msg=lambda m, n=name: f"{n} {b}: {m}")
     assert torch.equal(batched[2], torch.where(x["run"][:, None], x["n_cond"] + pending, x["n_cond"]))
     assert not torch.equal(batched[0], x["mu"])  # something was conditioned
+
+
+@pytest.mark.parametrize("dtype, D", [(torch.float32, 2), (torch.float64, 2), (torch.float32, 3)])
+@pytest.mark.parametrize("subset", [False, True])
+def test_read_buffer_many_indices_reads_the_rows_bit_for_bit(dtype, D, subset):
+    """read_buffer of many indices (float32 pairs of joints: one 8-byte gather of the samples as int64) returns
+    exactly the buffer's rows and clocks, NaN payloads and signed zeros included."""
+    from torchmotion.online.steps import read_buffer
+
+    g = torch.Generator().manual_seed(3)
+    B, C, L = 40, 17, 30
+    buffer = torch.randn(B, C, D, generator=g).to(dtype)
+    buffer[3, 4, 0], buffer[5, 6, -1] = float("nan"), -0.0
+    buffer_clock = torch.randint(0, 1 << 30, (B, C), generator=g, dtype=torch.int32)
+    streams = torch.randperm(B, generator=g)[:25] if subset else None
+    rows = streams if subset else torch.arange(B)
+    index = torch.randint(0, 10 * C, (rows.numel(), L), generator=g)
+    samples, clock = read_buffer(buffer, buffer_clock, index, streams)
+    slot = torch.remainder(index, C)
+    expected = buffer[rows[:, None], slot]
+    assert samples.shape == (rows.numel(), L, D) and samples.dtype == dtype
+    assert torch.equal(samples.view(-1).view(torch.uint8),
+                       expected.contiguous().view(-1).view(torch.uint8))
+    assert torch.equal(clock, buffer_clock[rows[:, None], slot])

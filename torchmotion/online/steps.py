@@ -61,10 +61,18 @@ def read_buffer(buffer: Tensor, buffer_clock: Tensor, index: Tensor,
     # one row embedding of the flat buffer (a gather with an expanded index took ~8x longer for 1,000 streams);
     # the clock by take for few indices (two ops fewer), by an index_select of the flat clock for many (several
     # times faster)
-    samples = torch.nn.functional.embedding(slot, buffer.view(-1, D))
     if slot.numel() < 256:
-        return samples, buffer_clock.take(slot)
-    return samples, buffer_clock.reshape(-1).index_select(0, slot.reshape(-1)).view(slot.shape)
+        return torch.nn.functional.embedding(slot, buffer.view(-1, D)), buffer_clock.take(slot)
+    flat = slot.reshape(-1)
+    if (D * buffer.element_size() == 8 and buffer.storage_offset() * buffer.element_size() % 8 == 0
+            and not buffer.requires_grad and not torch.jit.is_tracing()):  # (TorchScript: no view as another dtype)
+        # a sample of 8 bytes (two float32 joints) as one int64: a 1-D index_select moves the same bits in ~40 %
+        # of the embedding's time (30,000 rows: 90 -> 35 us)
+        samples = buffer.view(-1, D).view(torch.int64).view(-1).index_select(0, flat).view(buffer.dtype)
+        samples = samples.view(*slot.shape, D)
+    else:
+        samples = torch.nn.functional.embedding(slot, buffer.view(-1, D))
+    return samples, buffer_clock.reshape(-1).index_select(0, flat).view(slot.shape)
 
 
 def estimate_phase(
