@@ -20,6 +20,22 @@ from torchmotion.functional.streaming_dtw import BIG, spring_match, spring_updat
 _ROW_WIDTHS = module._row_widths  # (the tests spy on the module's)
 
 
+def _window(rows):
+    """Where large-batch rows are defined (invariant (R) of ``staggered_live``): each row's window, columns
+    ``[0, min(N + 1, w + LOOKAHEAD))`` for its recorded live width ``w``, and its trailing column; the other cells
+    are uninitialised memory and are compared nowhere (only the update and the rule read the rows, on windows)."""
+    N1 = rows.shape[-1]
+    width = _ROW_WIDTHS(rows[..., -1], N1)
+    col = torch.arange(N1)
+    return (col < (width + module.LOOKAHEAD).clamp(max=N1)[..., None]) | (col == N1 - 1)
+
+
+def _same_bits(a, b):
+    """Bit for bit equal, uninitialised cells (any bits, NaN) included: what a copy must give."""
+    kind = {1: torch.uint8, 2: torch.int16, 4: torch.int32, 8: torch.int64}[a.element_size()]
+    return a.dtype == b.dtype and torch.equal(a.view(kind), b.view(kind))
+
+
 def _generic_staggered(rows, start, sample, reference, mask, index, X, every, valid):
     """K SPRING rows restarted in turn with the generic spring_update (absolute starts): the reference."""
     K = rows.shape[-2]
@@ -37,21 +53,24 @@ def _restarts(index, X, every, K):
 
 
 def _check_invariants(rows, start, g_rows, g_start, restart, lengths, r3, dead):
-    """(E) exact below r3 (value and absolute start), (F) S >= min(G, dead), (W) the recorded live widths."""
+    """(E) exact below r3 (value and absolute start; such a cell lies in its row's window), (F) S >= min(G, dead)
+    and (W) the recorded live widths, on the windows (R) (large batches: the whole rows otherwise)."""
     N = g_rows.shape[-1]
+    window = _window(rows) if dead != float("inf") else torch.ones(rows.shape, dtype=torch.bool)
     for m, n in enumerate(lengths):  # the real reference samples (padding holds no path)
-        s, g = rows[:, m, :, :n], g_rows[:, m, :, :n]
+        s, g, w = rows[:, m, :, :n], g_rows[:, m, :, :n], window[:, m, :, :n]
         live = g < r3
+        assert torch.all(w[live])
         assert torch.equal(s[live], g[live])
         assert torch.equal((start[:, m, :, :n].long() + restart[:, 0])[live], g_start[:, m, :, :n][live])
-        assert torch.all(s >= torch.minimum(g, torch.tensor(dead, dtype=g.dtype)))
+        assert torch.all(s[w] >= torch.minimum(g, torch.tensor(dead, dtype=g.dtype))[w])
     trailing = rows[..., N]
     assert torch.all(trailing >= BIG)
     if dead == float("inf"):  # every column updated: exact everywhere, no live width recorded
         return
     width = _ROW_WIDTHS(trailing, N + 1)
     col = torch.arange(N + 1)
-    assert torch.all(rows[(col >= width[..., None] - 1) & (width[..., None] <= N)] >= dead)
+    assert torch.all(rows[(col >= width[..., None] - 1) & (width[..., None] <= N) & window] >= dead)
 
 
 def _problem(dtype):
@@ -110,35 +129,40 @@ def test_staggered_update_and_match_equal_generic_spring_rows(dtype, many_cells,
         got = staggered_advance(rows, start, walk[some, t], index[some], fused, some)
         alone = staggered_update(rows[some], start[some], walk[some, t], index[some], fused)
         rest = torch.ones(B, dtype=torch.bool).index_fill_(0, some, False)
-        assert torch.equal(got[0][rest], rows[rest]) and torch.equal(got[1][rest], start[rest])
+        assert _same_bits(got[0][rest], rows[rest]) and _same_bits(got[1][rest], start[rest])
         exact = alone[0][..., :N] < r3
+        if many_cells:  # cells outside the windows are undefined (R): the same windows, exact cells in them
+            assert torch.equal(_window(got[0][some]), _window(alone[0]))
+            exact &= _window(alone[0])[..., :N]
         assert torch.equal(got[0][some][..., :N][exact], alone[0][..., :N][exact])
         assert torch.equal(got[1][some][..., :N][exact], alone[1][..., :N][exact])
-        assert torch.all(got[0][some][..., :N][~exact] >= r3)
+        defined = _window(got[0][some])[..., :N] if many_cells else torch.ones_like(exact)
+        assert torch.all(got[0][some][..., :N][~exact & defined] >= r3)
         old = rows, start
         rows, start = staggered_update(rows, start, walk[:, t], index, fused, valid)
-        assert torch.equal(old[0], before[0]) and torch.equal(old[1], before[1])  # inputs not modified
+        assert _same_bits(old[0], before[0]) and _same_bits(old[1], before[1])  # inputs not modified
         assert start.dtype == start_type
         if valid is not None:  # skipped streams: untouched
-            assert torch.equal(rows[~valid], before[0][~valid]) and torch.equal(start[~valid], before[1][~valid])
+            assert _same_bits(rows[~valid], before[0][~valid]) and _same_bits(start[~valid], before[1][~valid])
         g_rows, g_start = _generic_staggered(g_rows, g_start, walk[:, t], reference, mask, index, X, every, valid)
         count = index + 1 if valid is None else index + valid.long()  # the next sample's index
         _check_invariants(rows, start, g_rows, g_start, _restarts(count - 1, X, every, K), lengths, r3, dead)
-        assert torch.all(start[..., :N] < X)
+        cheap = (rows < r3) & _window(rows) if many_cells else rows < r3  # (other starts: undefined)
+        assert torch.all(start[..., :N][cheap[..., :N]] < X)
         k = torch.div(torch.remainder(count, X), every, rounding_mode="floor")
         pick = k.view(-1, 1, 1, 1).expand(B, M, 1, N)
         ref = spring_match(g_rows.gather(2, pick)[:, :, 0], g_start.gather(2, pick)[:, :, 0], count - 1, X, r1, r2,
                            r3, min_start)
         cost, best_model = torch.where(ref.found, ref.cost, BIG).min(-1)
-        best, st, model = staggered_match(rows, start, count, min_start, fused)
-        for got_m, full in zip(staggered_match(rows, start, count, min_start, fused, some), (best, st, model)):
-            assert torch.equal(got_m, full[some])  # a subset of the streams, in any order: their results alone
         hit = cost < r3
         ref_start = ref.start.gather(-1, best_model[:, None])[:, 0]
-        results = [(best, st, model, torch.arange(B))]
-        if many_cells:  # only the columns below the recorded live widths read: the same decisions
-            results += [(*staggered_match(rows, start, count, min_start, fused, live=True), torch.arange(B)),
-                        (*staggered_match(rows, start, count, min_start, fused, some, live=True), some)]
+        # large batches: only the columns below the recorded live widths read (the others may be undefined, (R))
+        best, st, model = staggered_match(rows, start, count, min_start, fused, live=many_cells)
+        if not many_cells:
+            for got_m, full in zip(staggered_match(rows, start, count, min_start, fused, some), (best, st, model)):
+                assert torch.equal(got_m, full[some])  # a subset of the streams, in any order: their results alone
+        results = [(best, st, model, torch.arange(B)),
+                   (*staggered_match(rows, start, count, min_start, fused, some, live=many_cells), some)]
         for best, st, model, which in results:
             h = hit[which]
             assert torch.equal(best < r3, h)
@@ -200,7 +224,7 @@ def test_staggered_live_columns_follow_a_replayed_reference(lookahead, monkeypat
         ref = spring_match(g_rows.gather(2, pick)[:, :, 0], g_start.gather(2, pick)[:, :, 0], count - 1, X, r1, r2,
                            r3, never)
         cost, best_model = torch.where(ref.found, ref.cost, BIG).min(-1)
-        best, st, model = staggered_match(rows, start, count, never, fused)
+        best, st, model = staggered_match(rows, start, count, never, fused, live=True)
         hit = cost < r3
         assert torch.equal(best < r3, hit) and torch.equal(best[hit], cost[hit])
         assert torch.equal(st[hit], ref.start.gather(-1, best_model[:, None])[:, 0][hit])
@@ -295,9 +319,10 @@ def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
         new_rows, new_start = staggered_advance(rows, start, walk[streams, t], count[streams], fused, streams)
         left_out += 3 * streams.numel() - len(set(torch.cat(advanced).tolist()) if advanced else ())
         kept = torch.ones(B, dtype=torch.bool).index_fill_(0, streams, False)
-        assert torch.equal(new_rows[kept], rows[kept]) and torch.equal(new_start[kept], start[kept])
+        assert _same_bits(new_rows[kept], rows[kept]) and _same_bits(new_start[kept], start[kept])
         cells = new_rows[streams, ..., :N]
-        last = torch.where(cells < fused.dead, torch.arange(1, N + 1, dtype=torch.float64), 0.0).amax(-1)
+        live = (cells < fused.dead) & _window(new_rows[streams])[..., :N]  # (outside the windows: undefined, (R))
+        last = torch.where(live, torch.arange(1, N + 1, dtype=torch.float64), 0.0).amax(-1)
         pair_last = last.amax(-1, keepdim=True).expand_as(last)  # the last live column in any row of the pair
         assert torch.equal(new_rows[streams, ..., N], (module._CAP - (pair_last + 1)) * BIG)
         live_rows += int((last > 0).sum())
@@ -307,9 +332,12 @@ def test_advance_records_each_advanced_rows_live_width(lookahead, monkeypatch):
 
 
 def test_advance_forgets_rows_and_keeps_the_others(monkeypatch):
-    """Forgotten streams come back empty (BIG, no live width recorded), the streams neither advanced nor forgotten
-    keep their rows, and the advanced rows decide alike: below ``r3`` the cells (values and starts) and every live
-    width equal those of the copying update, whose new rows start as a copy of the input."""
+    """Forgotten streams come back empty (their window, the first ``1 + LOOKAHEAD`` columns, ``BIG``; no live width
+    recorded; the other cells undefined, (R)), the streams neither advanced nor forgotten keep their rows, and the
+    advanced rows decide alike: below ``r3`` the cells (values and starts) and every live width equal those of the
+    copying update, whose new rows start as a copy of the input."""
+    # (the new rows' uninitialised memory poisoned: what the update must write is checked)
+    monkeypatch.setattr(module, "_empty_like", lambda t: torch.full_like(t, float("nan") if t.is_floating_point() else 99))
     reference, mask, lengths, walk, X, every = _problem(torch.float64)
     B, T, N = walk.shape[0], walk.shape[1], reference.shape[1]
     r3 = 4.0
@@ -327,13 +355,16 @@ def test_advance_forgets_rows_and_keeps_the_others(monkeypatch):
         before = rows.clone(), start.clone()
         copied = staggered_advance(rows, start, walk[streams, t], count[streams], fused, streams)
         new_rows, new_start = staggered_advance(rows, start, walk[streams, t], count[streams], fused, streams, forget)
-        assert torch.equal(rows, before[0]) and torch.equal(start, before[1])  # inputs not modified
-        assert torch.all(new_rows[forget] == BIG) and torch.all(new_start[forget] == 0)
+        assert _same_bits(rows, before[0]) and _same_bits(start, before[1])  # inputs not modified
+        assert torch.all(new_rows[forget][..., : 1 + module.LOOKAHEAD] == BIG)
+        assert torch.all(new_rows[forget][..., -1] == NO_LIVE_COLUMN)
         kept = ~advance & ~forget
-        assert torch.equal(new_rows[kept], rows[kept]) and torch.equal(new_start[kept], start[kept])
-        exact = copied[0][streams] < r3
+        assert _same_bits(new_rows[kept], rows[kept]) and _same_bits(new_start[kept], start[kept])
+        window = _window(new_rows[streams])
+        assert torch.equal(window, _window(copied[0][streams]))
+        exact = (copied[0][streams] < r3) & window
         live += int(exact.sum())
-        assert torch.equal(new_rows[streams] < r3, exact)
+        assert torch.equal((new_rows[streams] < r3) & window, exact)
         assert torch.equal(new_rows[streams][exact], copied[0][streams][exact])
         assert torch.equal(new_start[streams][exact], copied[1][streams][exact])
         assert torch.equal(new_rows[streams][..., N], copied[0][streams][..., N])  # the same live widths

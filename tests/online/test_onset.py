@@ -14,13 +14,15 @@ r1/r2/r3 rule to its last row. Here the same rule runs on the streaming rows:
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 
 from tests.online.helpers import motion_recordings, paper_like_database
 from torchmotion.functional import streaming_dtw
 from torchmotion.functional.dtw import dtw, local_minima
-from torchmotion.functional.staggered_dtw import NO_LIVE_COLUMN
+from torchmotion.functional.staggered_dtw import LOOKAHEAD, NO_LIVE_COLUMN
 from torchmotion.functional.streaming_dtw import BIG
 from torchmotion.online import MotionPredictor, OnlineConfig
 from torchmotion.online.onset import detect_onset, init_rows, update_rows
@@ -174,7 +176,9 @@ def test_rows_of_streams_inside_a_motion_may_be_forgotten(monkeypatch):
         idle = valid & ~inside
         carried = advance_idle_rows(tables, cfg, *carried, Y[:, t], count, idle, None, None)[:2]
         forgetting = advance_idle_rows(tables, cfg, *forgetting, Y[:, t], count, idle, None, None, inside)[:2]
-        n_forgotten += int(torch.all(forgetting[0][inside][..., :-1] == BIG, -1).all(-1).all(-1).sum())
+        # (their window, the first 1 + LOOKAHEAD columns, empty and no live column; the other cells undefined)
+        empty = torch.all(forgetting[0][inside][..., : 1 + LOOKAHEAD] == BIG, -1).all(-1).all(-1)
+        n_forgotten += int((empty & torch.all(forgetting[0][inside][..., -1] == NO_LIVE_COLUMN, -1).all(-1)).sum())
         count = count + valid.long()
         check = idle & (torch.remainder(count, cfg.every) == 0)
         a = detect_onset(tables, cfg, *carried, count, min_start, check, None)
@@ -191,3 +195,94 @@ def test_rows_of_streams_inside_a_motion_may_be_forgotten(monkeypatch):
                 forgetting = reset_rows(cfg, *forgetting, ended)
                 min_start = torch.where(ended, count, min_start)
     assert n_found > 3 and n_forgotten > 100
+
+
+def _poison(rows, start, value, r3):
+    """Fill what (R) of ``staggered_live`` leaves undefined, in place: every cell outside its row's window (columns
+    from ``min(N + 1, w + LOOKAHEAD)`` on, but the trailing one) with ``value``, and the start of every cell that is
+    not below ``r3`` with 200 (no offset of a window of 30 samples); returns how many cells were filled."""
+    import torchmotion.functional.staggered_live as live
+
+    N1 = rows.shape[-1]
+    width = live._row_widths(rows[..., -1], N1)
+    col = torch.arange(N1)
+    outside = (col >= (width + live.LOOKAHEAD).clamp(max=N1)[..., None]) & (col < N1 - 1)
+    start.masked_fill_(outside | ~(rows < r3), 200)
+    rows.masked_fill_(outside, value)
+    return int(outside.sum())
+
+
+@pytest.mark.parametrize("poison", [float("nan"), -1e30, 0.0, "deterministic"])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_large_batch_rows_decide_alike_whatever_their_undefined_cells_hold(dtype, poison, monkeypatch):
+    """Many staggered streams: the cells outside each row's window, and the starts of cells not below ``r3``, are
+    undefined ((R) of ``staggered_live``): filled with ``poison`` in the new rows and before every read, the
+    decisions are those of the generic rows (few-cells path, every cell defined) through motions (their rows
+    forgotten, or copied), resets, row restarts and skipped samples. ``deterministic``: torch's deterministic mode,
+    which fills uninitialised memory (NaN)."""
+    import torchmotion.functional.staggered_live as live
+    from torchmotion.online.onset import advance_idle_rows, reset_rows
+
+    data, database = paper_like_database("ppca")
+    recs = motion_recordings(data)[:6]
+    T = min(min(r.values.shape[0] for r in recs), 300)
+    Y = torch.stack([r.values[:T] for r in recs]).to(dtype)
+    Y[4, 100:130] += 1e3  # far from every model: no live column, rows left alone (stay), then live again
+    tables = MotionPredictor(copy.deepcopy(database).to(dtype)).tables  # (Module.to: in place, the cached one kept)
+    B = Y.shape[0]
+    cfg = OnlineConfig()
+    r3 = cfg.r3(tables.n_joints)
+    if poison == "deterministic":
+        value = float("nan")
+        monkeypatch.setattr(torch.utils.deterministic, "fill_uninitialized_memory", True)
+        was = torch.are_deterministic_algorithms_enabled()
+        torch.use_deterministic_algorithms(True)
+    else:
+        value = poison
+        monkeypatch.setattr(live, "_empty_like",
+                            lambda t: torch.full_like(t, value if t.is_floating_point() else 200))
+
+    def many(on: bool):  # the large-batch path (rows with undefined cells) or the few-cells one (full rows)
+        monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0 if on else 1 << 30)
+
+    g = torch.Generator().manual_seed(3)
+    inside_at = torch.zeros(B, T, dtype=torch.bool)
+    for b in range(B):
+        for begin in torch.randint(0, T - 40, (2,), generator=g).tolist():
+            inside_at[b, begin : begin + 40] = True
+    skipped = torch.rand(B, T, generator=g) < 0.05
+    generic, large = init_rows(tables, cfg, B), init_rows(tables, cfg, B)
+    count, min_start = torch.zeros(B, dtype=torch.long), torch.zeros(B, dtype=torch.long)
+    n_found = n_poisoned = 0
+    try:
+        for t in range(T):
+            inside, valid = inside_at[:, t], ~skipped[:, t]
+            idle = valid & ~inside
+            many(False)
+            generic = advance_idle_rows(tables, cfg, *generic, Y[:, t], count, idle, None, None, inside)[:2]
+            many(True)
+            n_poisoned += _poison(*large, value, r3)
+            # (streams inside a motion: their rows forgotten, or on some samples copied)
+            large = advance_idle_rows(tables, cfg, *large, Y[:, t], count, idle, None, None,
+                                      inside if t % 3 else None)[:2]
+            n_poisoned += _poison(*large, value, r3)
+            count = count + valid.long()
+            check = idle & (torch.remainder(count, cfg.every) == 0)
+            a = detect_onset(tables, cfg, *large, count, min_start, check, None)
+            many(False)
+            b = detect_onset(tables, cfg, *generic, count, min_start, check, None)
+            assert torch.equal(a.detected, b.detected), t
+            hit = a.detected
+            assert torch.equal(a.start[hit], b.start[hit]) and torch.equal(a.cost[hit], b.cost[hit])
+            assert torch.equal(a.model[hit], b.model[hit])
+            n_found += int(hit.sum())
+            ended = inside & ~inside_at[:, t + 1] if t + 1 < T else torch.zeros_like(inside)
+            if bool(ended.any()):  # motions that end here: rows reset, later matches start after them
+                generic = reset_rows(cfg, *generic, ended)
+                many(True)
+                large = reset_rows(cfg, *large, ended)
+                min_start = torch.where(ended, count, min_start)
+    finally:
+        if poison == "deterministic":
+            torch.use_deterministic_algorithms(was)
+    assert n_found > 3 and n_poisoned > 10**5

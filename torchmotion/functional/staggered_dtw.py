@@ -8,8 +8,9 @@ sample index ``i`` with ``i % X = k every`` -- are exact: at an evaluation after
 Layout (``N + 1`` columns: a trailing one that never holds a path, the last real column's right neighbour):
 
 * ``rows`` (B, M, K, N + 1): ``D(t, j)`` (for large batches, cells that cannot hold a live path may hold any larger
-  cost, see below); the trailing column holds ``BIG`` (no live width known, as the few-cells update writes) or
-  ``(2**20 - w) BIG`` with ``w`` the row's *live width*, written by the large-batch update.
+  cost, and the cells past a row's window are uninitialised memory, never read: see below); the trailing column
+  holds ``BIG`` (no live width known, as the few-cells update writes) or ``(2**20 - w) BIG`` with ``w`` the row's
+  *live width*, written by the large-batch update.
 * ``start`` (B, M, K, N + 1), any integer dtype: the start of each cell's best path as an **offset** from the row's
   last restart index. Every path of row ``k`` starts at or after that restart, and the row restarts every ``X``
   samples, so offsets lie in ``[0, X)`` (``uint8`` for ``X <= 256``) and never change once written: a path that
@@ -187,7 +188,8 @@ def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tenso
     Args:
         streams: evaluate only these streams (indices; their results in this order), None: all.
         live: read only the columns below the rows' live widths (where large-batch updates record them; a row
-            records none otherwise): the columns from ``w - 1`` on cost at least ``dead > r3`` and hold no match.
+            records none otherwise): the columns from ``w - 1`` on cost at least ``dead > r3`` and hold no match; they
+            are read as ``BIG`` (past a row's window they are undefined). Rows of large-batch updates need it.
 
     Returns:
         ``(cost, start, model)`` of the lowest candidate (a cost of at least ``BIG`` where there is none);
@@ -200,28 +202,34 @@ def staggered_match(rows: Tensor, start: Tensor, count: Tensor, min_start: Tenso
     M = rows.shape[1]
     N = rows.shape[-1] - 1
     j0 = tables.first_end
-    if live:  # the last candidate end and its right neighbour below every row's live width
-        trailing = rows[..., -1] if streams is None else rows[..., -1].index_select(0, streams)
-        N = min(N, int(_row_widths(trailing, N + 1).max()) - 1)
-        if N <= j0:  # no row live past the first admissible end: no candidate
-            S = rows.shape[0] if streams is None else streams.shape[0]
-            none = torch.zeros(S, dtype=torch.long, device=rows.device)
-            return tables.big.expand(S), none, none
-    n = N - j0
     if streams is None:
         B = rows.shape[0]
         phase = torch.remainder(count, tables.window)
         pick = tables.pick.index_select(0, phase)
-        # columns j0 - 1 .. N of the picked row: each candidate end j0 .. N - 1 with both neighbours
-        row = rows[..., j0 - 1 : N + 1].gather(2, pick.expand(B, M, 1, n + 2))
-        cand_start = start[..., j0:N].gather(2, pick.expand(B, M, 1, n))
     else:  # only the picked rows of those streams are read
         B = streams.shape[0]
         count, min_start = count.index_select(0, streams), min_start.index_select(0, streams)
         phase = torch.remainder(count, tables.window)
         k = tables.pick.view(-1).index_select(0, phase)
+    last = None
+    if live:  # the last candidate end and its right neighbour below every picked row's live width
+        trailing = (rows[..., -1:].gather(2, pick.expand(B, M, 1, 1)) if streams is None
+                    else rows[streams, :, k, -1:].unsqueeze(2))
+        widths = _row_widths(trailing, N + 1)  # (B, M, 1, 1)
+        N = min(N, int(widths.max()) - 1)
+        if N <= j0:  # no row live past the first admissible end: no candidate
+            none = torch.zeros(B, dtype=torch.long, device=rows.device)
+            return tables.big.expand(B), none, none
+        last = widths - j0  # the row's columns j0 - 1 + (w - j0) = w - 1 on cost >= dead, beyond undefined: BIG
+    n = N - j0
+    if streams is None:  # columns j0 - 1 .. N of the picked row: each candidate end j0 .. N - 1 with both neighbours
+        row = rows[..., j0 - 1 : N + 1].gather(2, pick.expand(B, M, 1, n + 2))
+        cand_start = start[..., j0:N].gather(2, pick.expand(B, M, 1, n))
+    else:
         row = rows[streams, :, k, j0 - 1 : N + 1].unsqueeze(2)
         cand_start = start[streams, :, k, j0:N].unsqueeze(2)
+    if last is not None:
+        row.masked_fill_(torch.arange(n + 2, device=rows.device) >= last, BIG)
     cand = row[..., 1:-1]
     age = tables.pick_age.index_select(0, phase)
     restarted = count - age  # the picked row's restart: start = restarted + offset

@@ -2,29 +2,40 @@
 :func:`~torchmotion.functional.staggered_dtw.staggered_update`; the layout is described there).
 
 Large batches (from ``streaming_dtw._MANY_CELLS`` cells) skip the columns where no path can cost less than
-``dead = 1.1 r3``. Writing ``G`` for the generic rows (every column updated) and ``S`` for the stored ones, the
-update keeps, for every cell,
+``dead = 1.1 r3``. Writing ``G`` for the generic rows (every column updated) and ``S`` for the stored ones, a row of
+live width ``w`` (recorded in its trailing column) has the *window* ``[0, min(N + 1, w + LOOKAHEAD))``, and the
+update keeps
 
+    (R)  only the window and the trailing column of a row are defined: every other cell (value and start) is
+         uninitialised memory (any bits, NaN included) and is never read;
     (E)  G < r3  =>  S = G, and the same start;       (F)  S >= min(G, dead);
-    (W)  every column >= w - 1 of a row with live width w holds S >= dead.
+    (W)  every column >= w - 1 of a row with live width w holds S >= dead,
 
-The onset rule decides alike on ``S`` and ``G``: it only takes cells below ``r3`` (exact by (E)) and compares them
-with their neighbours, which are exact or, by (E) and (F), at least ``r3`` in both. The update reads each row on
-its first ``w + LOOKAHEAD`` columns only (its *window*; the whole row if that is longer). On the window it runs the
-generic recurrence: a cell below ``r3`` is reached from predecessors below ``r3`` (costs only grow along a path),
-exact by (E), while an arrival from a non-exact predecessor costs at least ``dead`` by (F) -- ``0.1 r3`` above any
-cell it could change, far more than the rounding of the ``c_j + (A_k - c_k)`` form -- so (E) and (F) hold on the
-window. Beyond the window the cells keep their stored values, ``>= dead`` by (W), or are set to ``BIG`` (where the new
-rows start empty), so (F) holds; and when the window's last new cell costs at least ``dead`` the cells beyond it are
-reached only horizontally from it or from stored cells ``>= dead`` (by (W)), so by (E) their generic costs are at
-least ``r3``, and (E) holds. Rows whose last window cell is below ``dead`` are recomputed on every column. The new
-live width of every row of a (stream, model) pair is ``2 +`` the last column below ``dead`` in any of the pair's rows
-(``1``: none), which is (W). The rows of a pair share their local costs and (so) their live width: pairs are grouped
-by window, and each group is advanced at once. A pair without a live column (width 1: every stored cell ``>= dead``)
-whose new sample costs ``d(t, 1) >= dead`` on its model's first sample keeps none, and its rows are neither read nor
-written: a new path costs at least ``d(t, 1)`` (costs only grow along the row) and every other one arrives from a
-stored cell ``>= dead``, so its new cells are ``>= dead`` (F), which the stored (or ``BIG``) cells are too, and
-its generic costs are at least ``r3`` (those before were, by (E)), so (E) holds; its width 1 is written (W).
+(E) to (W) on the window's cells. Starts are read only where exact: a cell's start is the one of the arrival that
+wins it, and a cell below ``r3`` is won from a predecessor below ``r3`` (see below), exact by (E); the rule uses
+the start of a match only (below ``r3``). The onset rule decides alike on ``S`` and ``G``: it reads the picked row
+up to the widest one's ``w - 1`` (columns from ``w - 1`` hold no match by (W)), the columns from the row's own
+``w - 1`` on read as ``BIG`` (undefined beyond its window, (R)); it only takes cells below ``r3`` (exact by (E)) and
+compares them with their neighbours, which are exact or, by (E) and (F), at least ``r3`` in both (``BIG`` too).
+
+The update reads each row on its window, with ``BIG`` from the window's end to its group's width (those columns are
+``>= w - 1``: ``BIG`` satisfies (F) and (W) there). On it, it runs the generic recurrence: a cell below ``r3`` is
+reached from predecessors below ``r3`` (costs only grow along a path), exact by (E), while an arrival from a
+non-exact predecessor costs at least ``dead`` by (F) -- ``0.1 r3`` above any cell it could change, far more than
+the rounding of the ``c_j + (A_k - c_k)`` form -- so (E) and (F) hold where it writes. When the last new cell costs
+at least ``dead``, the generic cells beyond are reached only horizontally from it or from cells whose stored values
+are ``>= dead`` (W), so by (E) they cost at least ``r3``: (E) holds beyond (and (F), as the new cells written there,
+``BIG``, are ``>= dead``). Rows whose last new cell is below ``dead`` are recomputed on every column. The new live
+width of every row of a (stream, model) pair is ``2 +`` the last column below ``dead`` in any of the pair's rows
+(``1``: none), which is (W), and at most the width it was computed at: the next window lies within that width plus
+``LOOKAHEAD`` columns, which are written ``BIG`` (R). The rows of a pair share their local costs and (so) their live
+width: pairs are grouped by window, and each group is advanced at once. A pair without a live column (width 1: every
+window cell ``>= dead``) whose new sample costs ``d(t, 1) >= dead`` on its model's first sample keeps none, and its
+rows are neither read nor written but for their new window, ``BIG``: a new path costs at least ``d(t, 1)`` (costs
+only grow along the row) and every other one arrives from a cell ``>= dead``, so its new cells are ``>= dead`` (F),
+and its generic costs are at least ``r3`` (those before were, by (E)), so (E) holds; its width 1 is written (W).
+Forgotten rows get the same window and no live width; copied rows keep theirs; ``onset.init_rows`` and
+``onset.reset_rows`` write whole rows (``BIG``, no live width).
 """
 
 from __future__ import annotations
@@ -141,6 +152,7 @@ class _Batch(NamedTuple):
     at: Tensor  # 1, 2, ..., N + 1 in the rows' dtype
     live: Tensor  # (S M,) `_last_live` of each advancing pair, written by its group (its rows' trailing columns
     # are written once, after every group)
+    columns: Tensor  # 0, 1, ..., N long
 
 
 def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor, tables: StaggeredTables,
@@ -153,10 +165,11 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
     column whose new sample cannot start one are neither read nor written. Without ``tables.dead`` every column is
     updated.
 
-    The new rows are a copy of ``rows`` unless ``forget`` is given or every stream advances: then they start empty
-    (one write instead of a read and a write of every row), only the streams neither advanced nor forgotten are
-    copied, and the advanced rows hold ``BIG`` past their windows, any cost ``>= dead`` being allowed there (the
-    module docstring's (F) and (W); the generic costs there are at least ``r3``, so (E) holds).
+    The new rows are a copy of ``rows`` unless ``forget`` is given or every stream advances: then they start
+    uninitialised (nothing written but what is read later: each row's window, (R) in the module docstring; only
+    the streams neither advanced nor forgotten are copied), and each advanced row is written on its group's width
+    and ``BIG`` on the ``LOOKAHEAD`` columns past it, the rows left alone and the forgotten ones on the window of
+    a row without a live column. Without ``tables.dead`` (every column read) they start ``BIG``.
 
     Args:
         rows, start: as :func:`~torchmotion.functional.staggered_dtw.staggered_update`.
@@ -165,8 +178,8 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
             streams' rows are copied.
         forget: the streams (not in ``streams``) whose rows nothing reads before they are emptied (the predictor's
             streams inside a motion, emptied by :func:`~torchmotion.online.onset.reset_rows` when it ends): their
-            new rows are empty (``BIG`` on every column, the trailing one included: no live width recorded; start
-            offsets 0) instead of copied. None: none.
+            new rows are empty (the window of a row without a live column ``BIG``, no live width recorded; the
+            other cells and the starts undefined) instead of copied. None: none.
 
     Returns:
         ``(rows, start)``: new tensors (the inputs are not modified).
@@ -177,7 +190,7 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
     """
     B, M, K, N1 = rows.shape
     S = sample.shape[0]
-    new_rows, new_start = _new_rows(rows, start, streams, forget)
+    new_rows, new_start = _new_rows(rows, start, streams, forget, tables.dead is not None)
     if S == 0:
         return new_rows, new_start
     device = rows.device
@@ -192,9 +205,9 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
                    restart if bool(restart.any()) else None,
                    tables.first_offset.view(tables.window, K).index_select(0, phase),
                    torch.arange(1, N1 + 1, dtype=rows.dtype, device=device),
-                   torch.zeros(S * M, dtype=rows.dtype, device=device))
-    if tables.dead is None:
-        _advance_pairs(batch, torch.arange(S * M, device=device), N1, tables)
+                   torch.zeros(S * M, dtype=rows.dtype, device=device), torch.arange(N1, device=device))
+    if tables.dead is None:  # (full rows: every column defined and read)
+        _advance_pairs(batch, torch.arange(S * M, device=device), N1, tables, None)
         return new_rows, new_start
     widths = _row_widths(batch.rows[:, -1].index_select(0, batch.row_ids.view(-1)), N1).view(-1, K).amax(-1)
     # pairs without a live column whose new sample costs at least `dead` on their model's first sample stay
@@ -214,13 +227,13 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
         # in memory order: the gathers and writes walk the rows forward
         inside = windows > low if width == groups[0][1] else (windows > low) & (windows <= width)
         pos = inside.nonzero()[:, 0]
-        stuck = _advance_pairs(batch, pos, width, tables)
+        stuck = _advance_pairs(batch, pos, width, tables, windows.index_select(0, pos))
         if stuck is not None:
             again.append(pos.masked_select(stuck))
     if again:  # pairs whose live band reached their window's last column: those on every column
         pos = torch.cat(again)
         if pos.numel():
-            _advance_pairs(batch, pos, N1, tables)
+            _advance_pairs(batch, pos, N1, tables, windows.index_select(0, pos))
     # the new live widths, 1 + the last column below `dead` in any row of the pair (a pair without: 1)
     batch.out[:, -1].index_copy_(0, batch.row_ids.view(-1),
                                  _encode_width(batch.live.add_(1))[:, None].expand(-1, K).reshape(-1))
@@ -238,16 +251,25 @@ def _first_cost(batch: _Batch, tables: StaggeredTables) -> Tensor:
     return torch.mul(diff, diff, out=diff).sum(0).add_(tables.pad_cost.view(M, N1)[:, 0]).view(-1)
 
 
-def _new_rows(rows: Tensor, start: Tensor, streams: Tensor | None, forget: Tensor | None) -> tuple[Tensor, Tensor]:
+def _new_rows(rows: Tensor, start: Tensor, streams: Tensor | None, forget: Tensor | None,
+              windows_only: bool) -> tuple[Tensor, Tensor]:
     """The tensors :func:`staggered_advance` writes into: a copy of the inputs, or (every stream advanced or
-    forgotten but a few) empty rows with those few streams' rows copied."""
+    forgotten but a few) new rows with those few streams' rows copied.
+
+    ``windows_only`` (live widths kept): the new rows are uninitialised but for the read region of a row without a
+    live column, columns ``[0, 1 + LOOKAHEAD)`` (``BIG``), and the trailing column (no live width): what the
+    forgotten rows and the pairs that stay need, (R); the advanced pairs' groups write the rest of theirs. Else
+    every cell is defined (``BIG``, start offsets 0), as every column is read.
+    """
     B = rows.shape[0]
     if streams is not None and forget is None:
         return rows.clone(), start.clone()
-    # (the advanced rows' trailing columns are written after their update; a forgotten row's BIG records no live
-    # width: read, it would be updated on every column, exactly)
-    new_rows = torch.full_like(rows, BIG)
-    new_start = torch.zeros_like(start)
+    if windows_only:
+        new_rows, new_start = _empty_like(rows), _empty_like(start)
+        new_rows[..., : 1 + LOOKAHEAD].fill_(BIG)
+        new_rows[..., -1].fill_(NO_LIVE_COLUMN)
+    else:  # (the advanced rows' trailing columns are written after their update)
+        new_rows, new_start = torch.full_like(rows, BIG), torch.zeros_like(start)
     if streams is not None:  # the streams neither advanced nor forgotten keep their rows
         kept = (~forget).index_fill_(0, streams, False).nonzero()[:, 0]
         if kept.numel():
@@ -256,15 +278,24 @@ def _new_rows(rows: Tensor, start: Tensor, streams: Tensor | None, forget: Tenso
     return new_rows, new_start
 
 
-def _advance_pairs(batch: _Batch, pos: Tensor, width: int, tables: StaggeredTables) -> Tensor | None:
+#: the uninitialised new rows (a test poisons them through this name)
+_empty_like = torch.empty_like
+
+
+def _advance_pairs(batch: _Batch, pos: Tensor, width: int, tables: StaggeredTables,
+                   read: Tensor | None) -> Tensor | None:
     """Advance the advancing pairs at positions ``pos`` on their first ``width`` columns into ``batch.out``.
+
+    ``read``: the end of each pair's read region (its window), the columns from there on read as ``BIG`` (they
+    are undefined, (R)); the new rows are ``BIG`` on the ``LOOKAHEAD`` columns past ``width``, where the next
+    windows may reach. None: full rows, every column defined.
 
     Returns:
         Where a row of the pair is live on its last column (the band may go on beyond the window), None when
         ``width`` spans the row or no live width is kept.
 
     Shape:
-        pos: (P,) -> (P,) bool.
+        pos, read: (P,) -> (P,) bool.
     """
     D, _, M, _, N1 = tables.reference.shape
     P, K = pos.shape[0], batch.row_ids.shape[1]
@@ -277,12 +308,16 @@ def _advance_pairs(batch: _Batch, pos: Tensor, width: int, tables: StaggeredTabl
     d = d.unsqueeze(1)
     c = d.cumsum(-1)
     x = batch.rows[:, :width].index_select(0, rid).view(P, K, width)
+    if read is not None:
+        x.masked_fill_(batch.columns[:width] >= read.view(P, 1, 1), BIG)
     if batch.restart is not None:  # restarted rows: empty (BIG) before the sample (only those rows written)
         x.view(-1, width).index_fill_(0, batch.restart.index_select(0, stream).view(-1).nonzero()[:, 0], BIG)
     new, new_s = _advance_rows(x, batch.start[:, :width].index_select(0, rid).view(P, K, width), d, c,
                                batch.first.index_select(0, stream))
     batch.out[:, :width].index_copy_(0, rid, new.view(-1, width))
     batch.out_start[:, :width].index_copy_(0, rid, new_s.view(-1, width))
+    if read is not None and width < N1:
+        batch.out[:, width : width + LOOKAHEAD].index_fill_(0, rid, BIG)
     if tables.dead is None:
         return None
     last = _last_live(new, batch.at[:width], tables.dead)  # (P,)
