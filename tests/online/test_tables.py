@@ -122,3 +122,31 @@ def test_intent_factor_table_gives_the_intent_and_its_gradient(kind):
     A = tables.interp_intent_factor(speed[:1].detach(), torch.tensor([[3.0, 5.0, 9.0]], dtype=torch.float64), keep)
     assert A.shape == (1, M, 3, D, tables.n_latent + 1)
     assert torch.all(A[:, :, 1] == 0) and torch.all(A[:, :, 0].abs().sum(-1) > 0)
+
+
+def test_noise_rsqrt_samples_follows_the_tables_dtype_and_length():
+    """The cached ``(M, L, D)`` R^-1/2 of the intent is the column repeated, remade for another L or after
+    ``Module.to`` replaced the buffer (never a stale float32 copy for float64 tables)."""
+    tables = ModelTables(paper_like_database("ppca")[1], grid_size=51)
+    for L in (30, 7, 30):
+        rs = tables.noise_rsqrt_samples(L)
+        assert rs.is_contiguous() and torch.equal(rs, tables.noise_rsqrt_column.expand(-1, L, -1))
+    assert tables.noise_rsqrt_samples(30) is tables.noise_rsqrt_samples(30)  # made once
+    tables = tables.double()
+    rs = tables.noise_rsqrt_samples(30)
+    assert rs.dtype == torch.float64 and torch.equal(rs, tables.noise_rsqrt_column.expand(-1, 30, -1))
+
+
+def test_row_starts_is_arange_times_step_for_any_length():
+    """``row_starts`` (the cached ``arange(n) * step`` of flat_index and read_buffer) for lengths below, at and
+    beyond the cached tensor's, made outside inference mode."""
+    from torchmotion.functional._constants import row_starts
+    from torchmotion.online.motion import flat_index
+
+    for n in (3, 1024, 1500, 2, 4000):
+        assert torch.equal(row_starts(n, 7, torch.device("cpu")), torch.arange(n) * 7)
+    with torch.inference_mode():
+        starts = row_starts(5000, 11, torch.device("cpu"))
+    assert not starts.is_inference() and torch.equal(starts, torch.arange(5000) * 11)
+    selected = torch.tensor([2, 0, 1, 1])
+    assert torch.equal(flat_index(selected, 3), torch.tensor([2, 3, 7, 10]))

@@ -11,11 +11,12 @@ from typing import Callable, TypeVar
 
 import torch
 
-__all__ = ["cached", "eye"]
+__all__ = ["cached", "eye", "row_starts"]
 
 T = TypeVar("T")
 
 _CACHE: dict = {}
+_ROW_STARTS: dict = {}
 
 
 def cached(key: tuple, make: Callable[[], T]) -> T:
@@ -31,3 +32,14 @@ def cached(key: tuple, make: Callable[[], T]) -> T:
 def eye(n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """A cached ``torch.eye(n)``."""
     return cached(("eye", n, dtype, device), lambda: torch.eye(n, dtype=dtype, device=device))
+
+
+def row_starts(n: int, step: int, device: torch.device) -> torch.Tensor:
+    """``torch.arange(n) * step`` (long) as a view of one cached tensor per ``(step, device)``, grown as needed:
+    the first index of each of ``n`` rows of ``step`` entries, without two ops per call."""
+    key = (step, device)
+    starts = _ROW_STARTS.get(key)
+    if starts is None or starts.shape[0] < n:
+        with torch.inference_mode(False):
+            starts = _ROW_STARTS[key] = torch.arange(max(n, 1024), device=device) * step
+    return starts[:n]

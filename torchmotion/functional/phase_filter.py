@@ -47,13 +47,14 @@ class PhaseFilterResult(NamedTuple):
     Attributes:
         speed: updated phase speed ``v`` (*B, M).
         variance: its variance ``P`` (*B, M).
-        phase: ``s = v t / T_nom`` at the update (*B, M), in ``[0, 1]``.
+        phase: ``s = v t / T_nom`` at the update (*B, M), in ``[0, 1]`` (None when not asked for:
+            ``iekf_phase_update_table(with_phase=False)``).
         iterations: number of IEKF iterations that ran (a Python int, the same for the whole batch).
     """
 
     speed: Tensor
     variance: Tensor
-    phase: Tensor
+    phase: Tensor | None
     iterations: int
 
 

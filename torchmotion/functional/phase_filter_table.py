@@ -32,6 +32,7 @@ def iekf_phase_update_table(
     window: int = 8,
     max_iter: int = 200,
     scan: Tensor | None = None,
+    with_phase: bool = True,
 ) -> PhaseFilterResult:
     """``iekf_phase_update`` for mean trajectories given as piecewise-linear tables: the fixed point exactly.
 
@@ -61,6 +62,7 @@ def iekf_phase_update_table(
         window: cells searched on each side of the centre per pass.
         max_iter: at most this many passes (the result of the last one otherwise).
         scan: :func:`scan_table` of ``table`` (made here when None).
+        with_phase: False: the result's ``phase`` is None (callers that only read the speed and variance).
 
     Returns:
         :class:`PhaseFilterResult` (``iterations``: the passes that ran).
@@ -169,7 +171,7 @@ def iekf_phase_update_table(
         nu_s_nu = ((innovation * innovation).sum(-1) - p_prior * jnu**2 / denom) / r
         clipped = (excess != 0) & (nu_s_nu > tiny)
         p_post = p_post + torch.where(clipped, excess**2 / torch.where(clipped, nu_s_nu, one), zero)
-    return PhaseFilterResult(v_i, p_post, (v_i * ratio).clamp(0.0, 1.0), iterations)
+    return PhaseFilterResult(v_i, p_post, (v_i * ratio).clamp(0.0, 1.0) if with_phase else None, iterations)
 
 
 def scan_table(table: Tensor, n_models: int) -> Tensor:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchmotion.functional._constants import row_starts
 from torchmotion.online.state import StepOutput
 from torchmotion.online.steps import (
     condition_on,
@@ -59,7 +60,7 @@ def advance_motion(pred, run, speed, variance, log_post, selected, mu, Sigma, n_
     mu, Sigma, n_cond, nis = condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
                                                 buffer_clock, count, onset, onset_clock, streams)
     phase_sel = phase.take(flat_index(selected, phase.shape[-1]))
-    timeout = elapsed > pred._max_duration[selected]
+    timeout = elapsed > pred._max_duration.take(selected)
     ended = (phase_sel >= cfg.end_phase - 1e-6) | timeout
     if run is not None:
         ended = run & ended
@@ -221,7 +222,7 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
     phase = model_phase(tb, speed, elapsed) if phase is None else phase
     flat = flat_index(selected, M)
     v_sel = speed.take(flat)
-    s_f = v_sel * (elapsed + pred.config.horizon) / tb.duration[selected]  # (the interpolation clamps it)
+    s_f = v_sel * (elapsed + pred.config.horizon) / tb.duration.take(selected)  # (the interpolation clamps it)
     mu_sel, Sigma_sel = selected_posterior(mu, Sigma, selected, flat)
     mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f)  # (B, D)
     nis = nis.take(flat)
@@ -257,7 +258,11 @@ def flat_index(selected: Tensor, M: int) -> Tensor:
         selected: (B,) long -> (B,) long.
     """
     B = selected.shape[0]
-    return selected if B == 1 else selected + torch.arange(B, device=selected.device) * M
+    if B == 1:
+        return selected
+    if torch.jit.is_tracing():  # (a cached constant would be frozen into the trace)
+        return selected + torch.arange(B, device=selected.device) * M
+    return selected + row_starts(B, M, selected.device)
 
 
 def selected_posterior(mu: Tensor, Sigma: Tensor, selected: Tensor,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchmotion.functional._constants import cached
+from torchmotion.functional._constants import cached, row_starts
 from torchmotion.functional.conditioning import condition
 from torchmotion.functional.intent import evenly_spread, factor_log_prob, intent_log_posterior
 from torchmotion.functional.mhe import mhe_phase_speed
@@ -55,7 +55,9 @@ def read_buffer(buffer: Tensor, buffer_clock: Tensor, index: Tensor,
     C, D = buffer.shape[1], buffer.shape[-1]
     slot = torch.remainder(index, C)
     if streams is None and buffer.shape[0] > 1:  # every stream: row b of the flattened (B * C) buffer from b C
-        slot = slot + torch.arange(0, buffer.shape[0] * C, C, device=slot.device).view(-1, *([1] * (slot.dim() - 1)))
+        starts = (torch.arange(0, buffer.shape[0] * C, C, device=slot.device) if torch.jit.is_tracing()
+                  else row_starts(buffer.shape[0], C, slot.device))
+        slot = slot + starts.view(-1, *([1] * (slot.dim() - 1)))
     elif streams is not None:  # rows of the flattened (B * C) buffer
         slot = slot + (streams * C).view(-1, *([1] * (slot.dim() - 1)))
     # one row embedding of the flat buffer (a gather with an expanded index took ~8x longer for 1,000 streams);
@@ -89,7 +91,7 @@ def estimate_phase(
         if mean_fn is None:
             out = iekf_phase_update_table(speed, variance, elapsed, y, tables.mean, tables.grid_offset,
                                           tables.duration, noise_var, process_noise, max_iter=config.iekf_max_iter,
-                                          scan=tables.mean_scan)
+                                          scan=tables.mean_scan, with_phase=False)
         else:
             out = iekf_phase_update(speed, variance, elapsed, y, mean_fn, tables.duration, noise_var, process_noise,
                                     tol=config.iekf_tol, max_iter=config.iekf_max_iter)
@@ -138,7 +140,7 @@ def estimate_intent(
     # makes the inner loop D long: 1.5x the time)
     rs = tables.noise_rsqrt_column
     if A.shape[0] > 1:
-        rs = rs.expand(-1, A.shape[2], -1).contiguous()
+        rs = tables.noise_rsqrt_samples(A.shape[2])
     A.select(-1, -1).addcmul_((obs * keepf.mT).unsqueeze(1), rs)
     ll = factor_log_prob(A, keepf.sum(-1), tables.noise_log_norm)
     return intent_log_posterior(ll, tables.log_prior)
@@ -207,7 +209,7 @@ def predict_at(tables: ModelTables, mu: Tensor, Sigma: Tensor, selected: Tensor,
     B, m = mu.shape
     Hf = H if one else H.reshape(B, -1, m)  # (B, S*D, m): batched matrix products without broadcasting
     mean = torch.bmm(Hf, mu.unsqueeze(-1)).view(b.shape) + b
-    noise = tables.noise[selected]
+    noise = torch.nn.functional.embedding(selected, tables.noise)
     quad = (torch.bmm(Hf, Sigma) * Hf).sum(-1)
     var = quad + noise if one else quad.view(b.shape) + noise.view(-1, *([1] * (phase.dim() - 1)), tables.n_joints)
     return mean, var
