@@ -249,16 +249,17 @@ def many_streams(pred, db, B: int = 1000) -> None:
     streams = torch.stack([padded(played(db[db.names[b % 3]], 0.8 + 0.45 * (b % 7) / 6, rest=20 + (b * 37) % 200))
                            for b in range(B)])
     for mode in (torch.no_grad, torch.inference_mode):
-        times, n_active, parts = [], [], []
+        times, cpu, n_active, parts = [], [], [], []
         with mode(), stage_timers() as spent:
             for repeat in range(2):  # the first pass warms up (allocations of the batch's sizes)
                 st = pred.initial_state(B)
                 for t in range(streams.shape[1]):
                     spent.clear()
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.thread_time()
                     out, st = pred.step(streams[:, t], st)
                     if repeat:
                         times.append(time.perf_counter() - t0)
+                        cpu.append(time.thread_time() - c0)
                         n_active.append(int(out.active.sum()))
                         parts.append(dict(spent))
         busy = [x for x, a in zip(times, n_active) if a > 0.3 * B]
@@ -266,6 +267,8 @@ def many_streams(pred, db, B: int = 1000) -> None:
         print(f"step for {B} streams, {label} (all samples): {stats(times)}")
         print(f"step for {B} streams, {label} (>30% active): {stats(busy)}   mean active "
               f"{statistics.mean(n_active):.0f}")
+        # the thread's CPU time leaves out the time it waited for a core (on a shared machine, most of the noise)
+        print(f"  the same steps in thread CPU time: {stats([x for x, a in zip(cpu, n_active) if a > 0.3 * B])}")
         means = {k: 1e3 * statistics.mean(p.get(k, 0.0) for p in parts) for k in STAGES}
         rest = 1e3 * statistics.mean(times) - sum(means.values())
         print(f"  mean per step: {', '.join(f'{STAGES[k]} {v:.2f}' for k, v in means.items())}, rest {rest:.2f} ms")
