@@ -91,3 +91,42 @@ def test_read_buffer_many_indices_reads_the_rows_bit_for_bit(dtype, D, subset):
     assert torch.equal(samples.view(-1).view(torch.uint8),
                        expected.contiguous().view(-1).view(torch.uint8))
     assert torch.equal(clock, buffer_clock[rows[:, None], slot])
+
+
+def test_advance_motion_of_a_large_batch_runs_only_its_running_streams(pred, monkeypatch):
+    """advance_motion with a run mask over >= 64 streams (about 80 % running) gathers the running streams and
+    writes them back: every output bit for bit that of the masked pass, and the same gradient of the speed."""
+    import torchmotion.online.motion as module
+
+    B = 80
+    x = _inputs(pred, B, seed=1)
+    st = pred.initial_state(B)
+    g = torch.Generator().manual_seed(5)
+    y = x["buffer"][torch.arange(B), torch.remainder(x["count"] - 1, x["buffer"].shape[1])]
+    run = x["run"]
+    assert 0.6 * B < int(run.sum()) < 0.95 * B
+    calls = []
+    original = module._advance_running
+    monkeypatch.setattr(module, "_advance_running", lambda *a: calls.append(1) or original(*a))
+
+    def advance(compact: bool):
+        monkeypatch.setattr(module, "_COMPACT_BELOW", 0.95 if compact else 0.0)
+        speed = x["speed"].clone().requires_grad_(True)
+        log_post = torch.randn(B, pred.tables.n_models, generator=g.manual_seed(7), dtype=x["speed"].dtype)
+        out = module.advance_motion(pred, run, speed, st.variance, log_post, log_post.argmax(-1), x["mu"],
+                                    x["Sigma"], x["n_cond"], x["nis"], y, x["elapsed"], x["buffer"],
+                                    x["buffer_clock"], x["count"], x["onset"], x["onset_clock"])
+        (out[0].sum() + out[2].sum() + out[4].sum()).backward()
+        return [o.detach() for o in out], speed.grad
+
+    (masked, grad_masked), n_masked = advance(False), len(calls)
+    (compacted, grad_compacted), n_compacted = advance(True), len(calls) - n_masked
+    assert (n_masked, n_compacted) == (0, 1)
+    for u, v in zip(masked, compacted):
+        assert u.dtype == v.dtype and bool(((u == v) | (u != u) & (v != v)).all())
+    # the gradient's contributions are summed in another order (round-off: 1e-13 relative measured in float64);
+    # the idle streams' speeds pass through unchanged either way
+    assert grad_masked.dtype == torch.float64
+    torch.testing.assert_close(grad_compacted, grad_masked, rtol=1e-12, atol=0.0)
+    assert bool(grad_compacted[~run].eq(1.0).all()) and bool(grad_compacted[run].ne(1.0).any())
+    assert not torch.equal(masked[0], x["speed"])  # the running streams moved
