@@ -286,3 +286,46 @@ def test_large_batch_rows_decide_alike_whatever_their_undefined_cells_hold(dtype
         if poison == "deterministic":
             torch.use_deterministic_algorithms(was)
     assert n_found > 3 and n_poisoned > 10**5
+
+
+def test_defined_rows_let_a_few_streams_of_a_large_batch_go_on_whole(monkeypatch):
+    """A few streams taken from a large batch (rows defined on their windows only) go on through the few-cells
+    update, which reads whole rows, once ``defined_rows`` has set the undefined cells: decisions equal to the generic
+    rows'. Rows that record no live width (few-cells, window rows) come back unchanged."""
+    import torchmotion.functional.staggered_live as live
+    from torchmotion.online.onset import advance_idle_rows
+
+    monkeypatch.setattr(live, "_empty_like", lambda t: torch.full_like(t, float("nan") if t.is_floating_point() else 200))
+    Y, tables = _six_recordings(300)
+    B, T = Y.shape[:2]
+    cfg = OnlineConfig()
+    generic, large = init_rows(tables, cfg, B), init_rows(tables, cfg, B)
+    never, idle = torch.zeros(B, dtype=torch.long), torch.ones(B, dtype=torch.bool)
+    some = torch.tensor([0, 2, 3, 5])
+    n_found = 0
+    for t in range(T):
+        index = torch.full((B,), t)
+        if t == 120:  # four streams go on alone: few cells, whole rows read
+            large = live.defined_rows(large[0][some]), large[1][some]
+            assert torch.all(large[0][..., :-1] <= BIG) and not torch.isnan(large[0]).any()
+            generic = generic[0][some], generic[1][some]
+            assert torch.equal(live.defined_rows(generic[0]), generic[0])
+            B, index, never, idle, Y = len(some), index[some], never[some], idle[some], Y[some]
+        monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0 if t < 120 else 1 << 30)
+        large = advance_idle_rows(tables, cfg, *large, Y[:, t], index, idle, None, None)[:2]
+        monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 1 << 30)
+        generic = advance_idle_rows(tables, cfg, *generic, Y[:, t], index, idle, None, None)[:2]
+        if (t + 1) % cfg.every:
+            continue
+        count = index + 1
+        monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0 if t < 120 else 1 << 30)
+        a = detect_onset(tables, cfg, *large, count, never, idle, None)
+        monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 1 << 30)
+        b = detect_onset(tables, cfg, *generic, count, never, idle, None)
+        assert torch.equal(a.detected, b.detected), t
+        hit = a.detected
+        assert torch.equal(a.start[hit], b.start[hit]) and torch.equal(a.cost[hit], b.cost[hit])
+        n_found += int(hit[: len(some)].sum()) if t >= 120 else 0
+    assert n_found > 3
+    window_rows = init_rows(tables, OnlineConfig(onset_rows="window"), 2)[0].uniform_(0, 1e3)
+    assert torch.equal(live.defined_rows(window_rows), window_rows)

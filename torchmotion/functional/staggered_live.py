@@ -50,7 +50,7 @@ from torchmotion.functional.streaming_dtw import BIG
 if TYPE_CHECKING:
     from torchmotion.functional.staggered_dtw import StaggeredTables
 
-__all__ = ["staggered_advance", "LOOKAHEAD", "NO_LIVE_COLUMN"]
+__all__ = ["staggered_advance", "defined_rows", "LOOKAHEAD", "NO_LIVE_COLUMN"]
 
 #: columns read beyond a row's live width: a live band's front moves about a column a sample (at most two for
 #: streams a little faster than the model); rows whose band moved further are recomputed on every column (at 1,000
@@ -238,6 +238,24 @@ def staggered_advance(rows: Tensor, start: Tensor, sample: Tensor, index: Tensor
     batch.out[:, -1].index_copy_(0, batch.row_ids.view(-1),
                                  _encode_width(batch.live.add_(1))[:, None].expand(-1, K).reshape(-1))
     return new_rows, new_start
+
+
+def defined_rows(rows: Tensor) -> Tensor:
+    """``rows`` with every cell outside the windows of (R) set to ``BIG``: rows that an update reading whole rows
+    may take (the few-cells update, a traced step), e.g. a few streams taken from a large batch. Valid rows for every
+    update and rule (each cell set is ``>= dead``: (E), (F), (W) hold); the starts need nothing (those of cells
+    ``>= dead`` are never read). Rows that record no live width (window or SPRING rows too) come back unchanged.
+
+    Returns:
+        A new tensor (``rows`` is not modified).
+
+    Shape:
+        rows: (*B, N + 1) -> the same.
+    """
+    N1 = rows.shape[-1]
+    window = (_row_widths(rows[..., -1:], N1) + LOOKAHEAD).clamp_(max=N1)
+    columns = torch.arange(N1, device=rows.device)
+    return rows.masked_fill((columns >= window) & (columns < N1 - 1), BIG)
 
 
 def _first_cost(batch: _Batch, tables: StaggeredTables) -> Tensor:
