@@ -337,7 +337,8 @@ def test_advance_forgets_rows_and_keeps_the_others(monkeypatch):
     advanced rows decide alike: below ``r3`` the cells (values and starts) and every live width equal those of the
     copying update, whose new rows start as a copy of the input."""
     # (the new rows' uninitialised memory poisoned: what the update must write is checked)
-    monkeypatch.setattr(module, "_empty_like", lambda t: torch.full_like(t, float("nan") if t.is_floating_point() else 99))
+    monkeypatch.setattr(module, "_empty_like",
+                        lambda t: torch.full_like(t, float("nan") if t.is_floating_point() else 99))
     reference, mask, lengths, walk, X, every = _problem(torch.float64)
     B, T, N = walk.shape[0], walk.shape[1], reference.shape[1]
     r3 = 4.0

@@ -295,7 +295,8 @@ def test_defined_rows_let_a_few_streams_of_a_large_batch_go_on_whole(monkeypatch
     import torchmotion.functional.staggered_live as live
     from torchmotion.online.onset import advance_idle_rows
 
-    monkeypatch.setattr(live, "_empty_like", lambda t: torch.full_like(t, float("nan") if t.is_floating_point() else 200))
+    monkeypatch.setattr(live, "_empty_like",
+                        lambda t: torch.full_like(t, float("nan") if t.is_floating_point() else 200))
     Y, tables = _six_recordings(300)
     B, T = Y.shape[:2]
     cfg = OnlineConfig()

@@ -11,12 +11,13 @@ update keeps
     (E)  G < r3  =>  S = G, and the same start;       (F)  S >= min(G, dead);
     (W)  every column >= w - 1 of a row with live width w holds S >= dead,
 
-(E) to (W) on the window's cells. Starts are read only where exact: a cell's start is the one of the arrival that
-wins it, and a cell below ``r3`` is won from a predecessor below ``r3`` (see below), exact by (E); the rule uses
-the start of a match only (below ``r3``). The onset rule decides alike on ``S`` and ``G``: it reads the picked row
-up to the widest one's ``w - 1`` (columns from ``w - 1`` hold no match by (W)), the columns from the row's own
-``w - 1`` on read as ``BIG`` (undefined beyond its window, (R)); it only takes cells below ``r3`` (exact by (E)) and
-compares them with their neighbours, which are exact or, by (E) and (F), at least ``r3`` in both (``BIG`` too).
+(E) to (W) on the window's cells. Only exact starts matter: a cell's start is copied from the arrival that wins it,
+a cell below ``r3`` is won from a predecessor below ``r3`` (see below), exact by (E), and the rule uses the start of
+a match only (below ``r3``); the starts of the other cells may hold anything. The onset rule decides alike on ``S``
+and ``G``: it reads the picked row up to the widest one's ``w - 1`` (columns from ``w - 1`` hold no match by (W)),
+the columns from the row's own ``w - 1`` on read as ``BIG`` (undefined beyond its window, (R)); it only takes cells
+below ``r3`` (exact by (E)) and compares them with their neighbours, which are exact or, by (E) and (F), at least
+``r3`` in both (``BIG`` too).
 
 The update reads each row on its window, with ``BIG`` from the window's end to its group's width (those columns are
 ``>= w - 1``: ``BIG`` satisfies (F) and (W) there). On it, it runs the generic recurrence: a cell below ``r3`` is
@@ -31,9 +32,10 @@ width of every row of a (stream, model) pair is ``2 +`` the last column below ``
 ``LOOKAHEAD`` columns, which are written ``BIG`` (R). The rows of a pair share their local costs and (so) their live
 width: pairs are grouped by window, and each group is advanced at once. A pair without a live column (width 1: every
 window cell ``>= dead``) whose new sample costs ``d(t, 1) >= dead`` on its model's first sample keeps none, and its
-rows are neither read nor written but for their new window, ``BIG``: a new path costs at least ``d(t, 1)`` (costs
-only grow along the row) and every other one arrives from a cell ``>= dead``, so its new cells are ``>= dead`` (F),
-and its generic costs are at least ``r3`` (those before were, by (E)), so (E) holds; its width 1 is written (W).
+rows are neither read nor written (new uninitialised rows get ``BIG`` on its window): a new path costs at least
+``d(t, 1)`` (costs only grow along the row) and every other one arrives from a cell ``>= dead``, so its new cells are
+``>= dead`` (F), and its generic costs are at least ``r3`` (those before were, by (E)), so (E) holds; its width 1 is
+written (W).
 Forgotten rows get the same window and no live width; copied rows keep theirs; ``onset.init_rows`` and
 ``onset.reset_rows`` write whole rows (``BIG``, no live width).
 """
