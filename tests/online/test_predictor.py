@@ -128,6 +128,44 @@ def test_batched_step_equals_per_stream_and_run_equals_step(db):
     assert not bool(batched.valid_sample[2, 50]) and not bool(batched.valid_sample[2, 100])
 
 
+def test_streams_taken_from_a_large_batch_go_on_alone_as_in_it(db, monkeypatch):
+    """Streams taken from a large batch (``PredictorState.select``: its onset rows are defined only where its own
+    update reads them) go on with single-stream steps, which read whole rows, and come back into a batch
+    (``PredictorState.cat``): every output equals the stream's own single-stream run."""
+    from torchmotion.functional import staggered_live, streaming_dtw
+
+    _, database = db
+    Y1, _, _ = played(database["squat"], 1.0, rest_before=40, rest_after=30, seed=1)
+    Y2, _, _ = played(database["stoop"], 0.9, rest_before=70, rest_after=10, seed=2)
+    T = min(len(Y1), len(Y2))
+    Y = torch.stack([Y1[:T], Y2[:T]])
+    Y[1, 20:23] = float("nan")
+    pred = MotionPredictor(database)
+    with torch.no_grad():
+        want = pred.run(Y)
+        cells = pred.initial_state(1).rows.numel()
+        monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 2 * cells)  # two streams: the large batch; one: not
+        # (what the large batch leaves undefined poisoned: a single-stream update reading it would go wrong)
+        monkeypatch.setattr(staggered_live, "_empty_like", lambda t: torch.full_like(t, float("nan"))
+                            if t.is_floating_point() else torch.full_like(t, 200))
+        outs, state = [], pred.initial_state(2)
+        for t in range(T):
+            if t == 50:  # both idle, their rows partly live: apart
+                parts = [state.select(b) for b in range(2)]
+            if 50 <= t < 200:
+                steps = [pred.step(Y[b : b + 1, t], parts[b]) for b in range(2)]
+                parts = [s for _, s in steps]
+                out = type(steps[0][0])(*(torch.cat(x) for x in zip(*(o for o, _ in steps))))
+                if t == 199:
+                    state = PredictorState.cat(parts)
+            else:
+                out, state = pred.step(Y[:, t], state)
+            outs.append(out)
+    assert bool(want.detected[:, 50:200].any(-1).all())  # both onsets found by the single-stream steps
+    for field, x, y in zip(want._fields, zip(*outs), want):
+        nan_equal(torch.stack(x, 1), y, msg=lambda m, f=field: f"{f}: {m}")
+
+
 def test_bad_samples_leave_state_untouched(db):
     _, database = db
     pred = MotionPredictor(database)

@@ -58,10 +58,17 @@ class PredictorState(NamedTuple):
     nis: Tensor
 
     def select(self, index: Tensor | slice | int) -> "PredictorState":
-        """The state of a subset of the streams."""
+        """The state of a subset of the streams.
+
+        Its onset rows are defined on every cell: a large batch leaves cells its own update never reads undefined
+        (``torchmotion.functional.staggered_live``), and a few streams go on with the update that reads whole rows.
+        """
+        from torchmotion.functional.staggered_live import defined_rows
+
         if isinstance(index, int):
             index = slice(index, index + 1)
-        return PredictorState(*(t[index] for t in self))
+        part = PredictorState(*(t[index] for t in self))
+        return part._replace(rows=defined_rows(part.rows))
 
     @staticmethod
     def cat(states: list["PredictorState"]) -> "PredictorState":
