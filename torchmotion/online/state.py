@@ -21,7 +21,8 @@ class PredictorState(NamedTuple):
             copy of the buffer; exact while ``clock < 2**31`` input samples, 248 days at 100 Hz).
         rows: onset DP rows, (B, M, X, N) (window), (B, M, N) (SPRING) or (B, M, X / every, N + 1) (staggered: the
             last column holds no path; its value records how many columns of the row may hold a live path, see
-            ``torchmotion.functional.staggered_dtw``).
+            ``torchmotion.functional.staggered_dtw``; a large batch's rows hold undefined memory past those columns,
+            which only its own update and rule never read: take streams out with :meth:`select`).
         row_start: the start of each cell's best path, (B, M, N) long in count units (SPRING) or
             (B, M, X / every, N + 1) uint8 (staggered: the offset ``[0, X)`` from the row's last restart, an eighth of
             int64 starts' memory traffic; int16 from ``X > 256``); (B, 0) for window rows.
