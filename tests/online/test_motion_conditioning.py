@@ -130,3 +130,34 @@ def test_advance_motion_of_a_large_batch_runs_only_its_running_streams(pred, mon
     torch.testing.assert_close(grad_compacted, grad_masked, rtol=1e-12, atol=0.0)
     assert bool(grad_compacted[~run].eq(1.0).all()) and bool(grad_compacted[run].ne(1.0).any())
     assert not torch.equal(masked[0], x["speed"])  # the running streams moved
+
+
+def test_step_output_of_a_large_batch_predicts_only_the_streams_in_a_motion(pred, monkeypatch):
+    """step_output over >= 64 streams, under 75 % of them in a motion, predicts those only and scatters them into
+    NaN rows: every field bit for bit that of the masked prediction, and the same gradient of the means."""
+    import torchmotion.online.motion as module
+
+    B = 90
+    x = _inputs(pred, B, seed=2)
+    st = pred.initial_state(B)
+    g = torch.Generator().manual_seed(4)
+    M = pred.tables.n_models
+    active = torch.rand(B, generator=g) < 0.5
+    selected = torch.randint(0, M, (B,), generator=g)
+    log_post = torch.randn(B, M, generator=g, dtype=x["speed"].dtype)
+    flags = torch.zeros(B, dtype=torch.bool)
+
+    def output(few: bool):
+        monkeypatch.setattr(module, "_PREDICT_FEW", 0.75 if few else 0.0)
+        mu = x["mu"].clone().requires_grad_(True)
+        out = module.step_output(pred, flags | True, active, flags, flags, x["onset_clock"], x["speed"],
+                                 x["elapsed"], log_post, selected, mu, st.Sigma, x["nis"])
+        out.mean.nan_to_num(0.0).sum().backward()
+        return out, mu.grad
+
+    (masked, grad_masked), (few, grad_few) = output(False), output(True)
+    for field, u, v in zip(masked._fields, masked, few):
+        u, v = u.detach(), v.detach()
+        assert u.dtype == v.dtype and bool(((u == v) | (u != u) & (v != v)).all()), field
+    assert bool(few.mean[~active].isnan().all()) and not bool(few.mean[active].isnan().any())
+    assert torch.equal(grad_masked, grad_few)

@@ -74,6 +74,8 @@ def advance_motion(pred, run, speed, variance, log_post, selected, mu, Sigma, n_
 
 #: a batch of at least this many streams, fewer than this fraction of them running, runs only those (gathered)
 _COMPACT_MIN, _COMPACT_BELOW = 64, 0.95
+#: step_output of such a batch predicts only the streams in a motion when fewer than this fraction are
+_PREDICT_FEW = 0.75
 
 
 def _advance_running(pred, run, carried, y, elapsed, buffer, buffer_clock, count, onset, onset_clock):
@@ -246,19 +248,30 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
         )
     phase = model_phase(tb, speed, elapsed) if phase is None else phase
     flat = flat_index(selected, M)
-    v_sel = speed.take(flat)
-    s_f = v_sel * (elapsed + pred.config.horizon) / tb.duration.take(selected)  # (the interpolation clamps it)
-    mu_sel, Sigma_sel = selected_posterior(mu, Sigma, selected, flat)
-    mean, var = predict_at(tb, mu_sel, Sigma_sel, selected, s_f)  # (B, D)
+    n_active = B if one_active else int(active.sum())
+    few = B >= _COMPACT_MIN and n_active < _PREDICT_FEW * B and not torch.jit.is_tracing()
+    if few:  # a large batch, many streams idle: the prediction of the streams in a motion only (scattered back)
+        rows = torch.nonzero(active).flatten()
+        sel, flat_a, elapsed_a = (x.index_select(0, rows) for x in (selected, flat, elapsed))
+    else:
+        sel, flat_a, elapsed_a = selected, flat, elapsed
+    v_sel = speed.take(flat_a)
+    s_f = v_sel * (elapsed_a + pred.config.horizon) / tb.duration.take(sel)  # (the interpolation clamps it)
+    mu_sel, Sigma_sel = selected_posterior(mu, Sigma, sel, flat_a)
+    mean, var = predict_at(tb, mu_sel, Sigma_sel, sel, s_f)  # (B or active, D)
     nis = nis.take(flat)
     onset = torch.round(onset_clock).long()
     std = var.clamp_min(0).sqrt()
-    if one_active or bool(active.all()):  # every stream inside a motion: the masks would select everything
+    if n_active == B:  # every stream inside a motion: the masks would select everything
         return StepOutput(active, detected, ended, onset, onset_clock, phase, speed, log_post, selected,
                           mean, std, nis, valid)
     a1 = active[:, None]
     # where with a cached 0-dim fill: one op per field (a Python scalar costs a scalar_tensor op each)
     nan_t, none_t = fills(speed.dtype, speed.device)
+    if few:
+        mean, std = (nan_t.expand(B, D).index_copy(0, rows, x) for x in (mean, std))
+    else:
+        mean, std = torch.where(a1, mean, nan_t), torch.where(a1, std, nan_t)
     return StepOutput(
         active=active,
         detected=detected,
@@ -269,8 +282,8 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
         speed=torch.where(a1, speed, nan_t),
         log_posterior=torch.where(a1, log_post, nan_t),
         selected=torch.where(active, selected, none_t),
-        mean=torch.where(a1, mean, nan_t),
-        std=torch.where(a1, std, nan_t),
+        mean=mean,
+        std=std,
         nis=torch.where(active, nis, nan_t),
         valid_sample=valid,
     )
@@ -292,7 +305,8 @@ def flat_index(selected: Tensor, M: int) -> Tensor:
 
 def selected_posterior(mu: Tensor, Sigma: Tensor, selected: Tensor,
                        flat: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    """``mu``, ``Sigma`` of each stream's selected model (one row gather each).
+    """``mu``, ``Sigma`` of each stream's selected model (one row gather each); ``flat``: given, the rows
+    (:func:`flat_index`) of some of the streams only (then n of them).
 
     Shape:
         mu: (B, M, m); Sigma: (B, M, m, m); selected: (B,) -> (B, m), (B, m, m).
@@ -300,5 +314,5 @@ def selected_posterior(mu: Tensor, Sigma: Tensor, selected: Tensor,
     B, M, m = mu.shape
     flat = flat_index(selected, M) if flat is None else flat
     mu_sel = torch.nn.functional.embedding(flat, mu.reshape(B * M, m))
-    Sigma_sel = torch.nn.functional.embedding(flat, Sigma.reshape(B * M, m * m)).view(B, m, m)
+    Sigma_sel = torch.nn.functional.embedding(flat, Sigma.reshape(B * M, m * m)).view(flat.shape[0], m, m)
     return mu_sel, Sigma_sel
