@@ -94,8 +94,9 @@ def test_read_buffer_many_indices_reads_the_rows_bit_for_bit(dtype, D, subset):
 
 
 def test_advance_motion_of_a_large_batch_runs_only_its_running_streams(pred, monkeypatch):
-    """advance_motion with a run mask over >= 64 streams (about 80 % running) gathers the running streams and
-    writes them back: every output bit for bit that of the masked pass, and the same gradient of the speed."""
+    """advance_motion with a run mask and enough streams idle (here 80 streams, about 80 % running, the threshold
+    lowered) gathers the running streams and writes them back: every output bit for bit that of the masked pass,
+    and the same gradient of the speed."""
     import torchmotion.online.motion as module
 
     B = 80
@@ -110,7 +111,7 @@ def test_advance_motion_of_a_large_batch_runs_only_its_running_streams(pred, mon
     monkeypatch.setattr(module, "_advance_running", lambda *a: calls.append(1) or original(*a))
 
     def advance(compact: bool):
-        monkeypatch.setattr(module, "_COMPACT_BELOW", 0.95 if compact else 0.0)
+        monkeypatch.setattr(module, "_COMPACT_IDLE", 8 if compact else B + 1)
         speed = x["speed"].clone().requires_grad_(True)
         log_post = torch.randn(B, pred.tables.n_models, generator=g.manual_seed(7), dtype=x["speed"].dtype)
         out = module.advance_motion(pred, run, speed, st.variance, log_post, log_post.argmax(-1), x["mu"],
@@ -133,8 +134,9 @@ def test_advance_motion_of_a_large_batch_runs_only_its_running_streams(pred, mon
 
 
 def test_step_output_of_a_large_batch_predicts_only_the_streams_in_a_motion(pred, monkeypatch):
-    """step_output over >= 64 streams, under 75 % of them in a motion, predicts those only and scatters them into
-    NaN rows: every field bit for bit that of the masked prediction, and the same gradient of the means."""
+    """step_output with enough streams idle (here 90, about half in a motion, the threshold lowered) predicts
+    those in a motion only and scatters them into NaN rows: every field bit for bit that of the masked
+    prediction, and the same gradient of the means."""
     import torchmotion.online.motion as module
 
     B = 90
@@ -148,7 +150,7 @@ def test_step_output_of_a_large_batch_predicts_only_the_streams_in_a_motion(pred
     flags = torch.zeros(B, dtype=torch.bool)
 
     def output(few: bool):
-        monkeypatch.setattr(module, "_PREDICT_FEW", 0.75 if few else 0.0)
+        monkeypatch.setattr(module, "_PREDICT_IDLE", 8 if few else B + 1)
         mu = x["mu"].clone().requires_grad_(True)
         out = module.step_output(pred, flags | True, active, flags, flags, x["onset_clock"], x["speed"],
                                  x["elapsed"], log_post, selected, mu, st.Sigma, x["nis"])

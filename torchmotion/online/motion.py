@@ -38,9 +38,9 @@ def advance_motion(pred, run, speed, variance, log_post, selected, mu, Sigma, n_
         speed, variance, log_post, n_cond, nis: (B, M); selected, elapsed, count, onset, onset_clock: (B,);
         mu: (B, M, m); Sigma: (B, M, m, m); y: (B, D); buffer: (B or all, C, D) -> the same, ended (B,), phase (B, M).
     """
-    if run is not None and streams is None and run.shape[0] >= _COMPACT_MIN and not torch.jit.is_tracing():
+    if run is not None and streams is None and run.shape[0] > _COMPACT_IDLE and not torch.jit.is_tracing():
         n_run = int(run.sum())
-        if 0 < n_run < _COMPACT_BELOW * run.shape[0]:  # a large batch with some streams idle: only the others
+        if 0 < n_run <= run.shape[0] - _COMPACT_IDLE:  # enough streams idle to be worth leaving out
             return _advance_running(pred, run, (speed, variance, log_post, selected, mu, Sigma, n_cond, nis),
                                     y, elapsed, buffer, buffer_clock, count, onset, onset_clock)
     tb, cfg = pred.tables, pred.config
@@ -72,17 +72,18 @@ def advance_motion(pred, run, speed, variance, log_post, selected, mu, Sigma, n_
     return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended, phase
 
 
-#: a batch of at least this many streams, fewer than this fraction of them running, runs only those (gathered)
-_COMPACT_MIN, _COMPACT_BELOW = 64, 0.95
-#: step_output of such a batch predicts only the streams in a motion when fewer than this fraction are
-_PREDICT_FEW = 0.75
+#: a masked batch with at least this many streams idle runs only the others, gathered (the gathers cost ~25 ops,
+#: ~0.15 ms; each stream ~5 us of the stages: 1,000 streams, 750-820 running, 7.98 -> 6.48 ms per call)
+_COMPACT_IDLE = 48
+#: step_output predicts only the streams in a motion when at least this many are idle (its ~5 more ops cost
+#: ~25 us; each stream left out saves ~0.1 us: 1,000 streams, 30-75 % active, 0.345 -> 0.299 ms per call)
+_PREDICT_IDLE = 256
 
 
 def _advance_running(pred, run, carried, y, elapsed, buffer, buffer_clock, count, onset, onset_clock):
     """:func:`advance_motion` of the streams in ``run`` only: their rows gathered, advanced without masks (the ring
-    buffers read in place), written back; the others keep theirs. The same values as the masked pass, in about
-    the running streams' share of its time (the gathers cost ~25 ops: 1,000 streams, 77-82 % running, 7.98 ->
-    6.48 ms per call), so worth it below ~95 % running.
+    buffers read in place), written back; the others keep theirs. The same values as the masked pass, in
+    the running streams' share of its time plus the gathers' (see ``_COMPACT_IDLE``).
     """
     sub = torch.nonzero(run).flatten()
     y_, elapsed_, count_, onset_, onset_clock_ = (x.index_select(0, sub) for x in (y, elapsed, count, onset,
@@ -249,7 +250,7 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
     phase = model_phase(tb, speed, elapsed) if phase is None else phase
     flat = flat_index(selected, M)
     n_active = B if one_active else int(active.sum())
-    few = B >= _COMPACT_MIN and n_active < _PREDICT_FEW * B and not torch.jit.is_tracing()
+    few = n_active <= B - _PREDICT_IDLE and not torch.jit.is_tracing()
     if few:  # a large batch, many streams idle: the prediction of the streams in a motion only (scattered back)
         rows = torch.nonzero(active).flatten()
         sel, flat_a, elapsed_a = (x.index_select(0, rows) for x in (selected, flat, elapsed))
