@@ -271,21 +271,11 @@ class MotionPredictor(nn.Module):
             return new, torch.zeros_like(valid), elapsed, None
         carried = (new.speed, new.variance, new.log_posterior, new.selected, new.mu, new.Sigma, new.n_cond, new.nis)
         inputs = (y, elapsed, new.buffer, new.buffer_clock, new.count, new.onset, new.onset_clock)
-        every_run = one or bool(run.all())
-        sub = None if every_run else self._compact(run)
         phase = None
-        if every_run:  # no stream to leave untouched: no masks (exactly what the masks would select)
+        if one or bool(run.all()):  # no stream to leave untouched: no masks (exactly what the masks would select)
             *carried, ended, phase = advance_motion(self, None, *carried, *inputs)
-        elif sub is None:
+        else:  # (a large batch with many streams idle runs only the others: advance_motion gathers them)
             *carried, ended, _ = advance_motion(self, run, *carried, *inputs)
-        else:  # only the streams inside a motion (identical results, work in proportion; the ring buffers
-            # are read in place)
-            y_, elapsed_, count_, onset_, onset_clock_ = (x.index_select(0, sub) for x in
-                                                          (y, elapsed, new.count, new.onset, new.onset_clock))
-            *part, ended_, _ = advance_motion(self, None, *(x.index_select(0, sub) for x in carried), y_, elapsed_,
-                                              new.buffer, new.buffer_clock, count_, onset_, onset_clock_, sub)
-            carried = [x.index_copy(0, sub, n) for x, n in zip(carried, part)]
-            ended = torch.zeros_like(valid).index_copy(0, sub, ended_)
         speed, variance, log_post, selected, mu, Sigma, n_cond, nis = carried
         new = new._replace(speed=speed, variance=variance, log_posterior=log_post, selected=selected, mu=mu,
                            Sigma=Sigma, n_cond=n_cond, nis=nis)
