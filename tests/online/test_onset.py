@@ -104,6 +104,17 @@ def _six_recordings(max_length: int):
     return torch.stack([r.values[:T] for r in recs]).double(), MotionPredictor(database).tables
 
 
+def _motion_schedule(B: int, T: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(inside, skipped)`` (B, T) bool: two motions of 40 samples at random times per stream, and 5 % of the
+    samples skipped."""
+    g = torch.Generator().manual_seed(seed)
+    inside = torch.zeros(B, T, dtype=torch.bool)
+    for b in range(B):
+        for begin in torch.randint(0, T - 40, (2,), generator=g).tolist():
+            inside[b, begin : begin + 40] = True
+    return inside, torch.rand(B, T, generator=g) < 0.05
+
+
 def test_few_due_streams_of_a_large_batch_decide_as_the_whole_batch(monkeypatch):
     """With many streams and few of them due (``check``), only those are evaluated: same decisions, starts,
     models and costs as evaluating the whole batch."""
@@ -161,13 +172,8 @@ def test_rows_of_streams_inside_a_motion_may_be_forgotten(monkeypatch):
     Y, tables = _six_recordings(300)
     B, T = Y.shape[:2]
     cfg = OnlineConfig()
-    g = torch.Generator().manual_seed(1)
     # motions of 40 samples, at random times, per stream (inside: no row update, reset at the end)
-    inside_at = torch.zeros(B, T, dtype=torch.bool)
-    for b in range(B):
-        for begin in torch.randint(0, T - 40, (2,), generator=g).tolist():
-            inside_at[b, begin : begin + 40] = True
-    skipped = torch.rand(B, T, generator=g) < 0.05
+    inside_at, skipped = _motion_schedule(B, T, seed=1)
     carried, forgetting = init_rows(tables, cfg, B), init_rows(tables, cfg, B)
     count, min_start = torch.zeros(B, dtype=torch.long), torch.zeros(B, dtype=torch.long)
     n_found = n_forgotten = 0
@@ -245,12 +251,7 @@ def test_large_batch_rows_decide_alike_whatever_their_undefined_cells_hold(dtype
     def many(on: bool):  # the large-batch path (rows with undefined cells) or the few-cells one (full rows)
         monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0 if on else 1 << 30)
 
-    g = torch.Generator().manual_seed(3)
-    inside_at = torch.zeros(B, T, dtype=torch.bool)
-    for b in range(B):
-        for begin in torch.randint(0, T - 40, (2,), generator=g).tolist():
-            inside_at[b, begin : begin + 40] = True
-    skipped = torch.rand(B, T, generator=g) < 0.05
+    inside_at, skipped = _motion_schedule(B, T, seed=3)
     generic, large = init_rows(tables, cfg, B), init_rows(tables, cfg, B)
     count, min_start = torch.zeros(B, dtype=torch.long), torch.zeros(B, dtype=torch.long)
     n_found = n_poisoned = 0
