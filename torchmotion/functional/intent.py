@@ -149,23 +149,14 @@ def ldl_pivots(G: Tensor) -> Tensor:
     S = G.permute(1, 2, 0).contiguous()  # (n, n, N)
     n = S.shape[0]
     pivots = []
-    if not S.requires_grad:  # in place; each view of the (n, n, N) layout by one as_strided (5 view ops fewer a column)
-        N = S.shape[-1]
-        rs, cs = n * N, N  # its row and column strides
-        for j in range(n - 1):
-            off, r = j * (rs + cs), n - 1 - j  # the trailing block's first entry, and its size less one
-            d = S.as_strided((N,), (1,), off)
-            pivots.append(d)
-            scaled = (S.as_strided((r, N), (rs, 1), off + rs) / d).unsqueeze(0)
-            S.as_strided((r, r, N), (rs, cs, 1), off + rs + cs).sub_(S.as_strided((r, 1, N), (rs, cs, 1), off + rs)
-                                                                       * scaled)
-        pivots.append(S.as_strided((N,), (1,), (n - 1) * (rs + cs)))
-        return torch.stack(pivots, -1)
     for j in range(n - 1):
         d, col = S[0, 0], S[1:, 0]
         pivots.append(d)
         update = col.unsqueeze(1) * (col / d).unsqueeze(0)  # the Schur complement's rank-one term
-        S = S[1:, 1:] - update
+        if S.requires_grad:
+            S = S[1:, 1:] - update
+        else:
+            S = S[1:, 1:].sub_(update)
     pivots.append(S[0, 0])
     return torch.stack(pivots, -1)
 
