@@ -124,19 +124,6 @@ def test_intent_factor_table_gives_the_intent_and_its_gradient(kind):
     assert torch.all(A[:, :, 1] == 0) and torch.all(A[:, :, 0].abs().sum(-1) > 0)
 
 
-def test_noise_rsqrt_samples_follows_the_tables_dtype_and_length():
-    """The cached ``(M, L, D)`` R^-1/2 of the intent is the column repeated, remade for another L or after
-    ``Module.to`` replaced the buffer (never a stale float32 copy for float64 tables)."""
-    tables = ModelTables(paper_like_database("ppca")[1], grid_size=51)
-    for L in (30, 7, 30):
-        rs = tables.noise_rsqrt_samples(L)
-        assert rs.is_contiguous() and torch.equal(rs, tables.noise_rsqrt_column.expand(-1, L, -1))
-    assert tables.noise_rsqrt_samples(30) is tables.noise_rsqrt_samples(30)  # made once
-    tables = tables.double()
-    rs = tables.noise_rsqrt_samples(30)
-    assert rs.dtype == torch.float64 and torch.equal(rs, tables.noise_rsqrt_column.expand(-1, 30, -1))
-
-
 def test_row_starts_is_arange_times_step_for_any_length():
     """``row_starts`` (the cached ``arange(n) * step`` of flat_index and read_buffer) for lengths below, at and
     beyond the cached tensor's, made outside inference mode."""

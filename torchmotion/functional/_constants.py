@@ -16,7 +16,6 @@ __all__ = ["cached", "eye", "row_starts"]
 T = TypeVar("T")
 
 _CACHE: dict = {}
-_ROW_STARTS: dict = {}
 
 
 def cached(key: tuple, make: Callable[[], T]) -> T:
@@ -36,10 +35,13 @@ def eye(n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
 
 def row_starts(n: int, step: int, device: torch.device) -> torch.Tensor:
     """``torch.arange(n) * step`` (long) as a view of one cached tensor per ``(step, device)``, grown as needed:
-    the first index of each of ``n`` rows of ``step`` entries, without two ops per call."""
-    key = (step, device)
-    starts = _ROW_STARTS.get(key)
+    the first index of each of ``n`` rows of ``step`` entries, without two ops per call (in a trace, the two ops:
+    a cached tensor would be frozen into it as a constant)."""
+    if torch.jit.is_tracing():
+        return torch.arange(n, device=device) * step
+    key = ("row_starts", step, device)
+    starts = _CACHE.get(key)
     if starts is None or starts.shape[0] < n:
         with torch.inference_mode(False):
-            starts = _ROW_STARTS[key] = torch.arange(max(n, 1024), device=device) * step
+            starts = _CACHE[key] = torch.arange(max(n, 1024), device=device) * step
     return starts[:n]

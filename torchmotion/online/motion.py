@@ -297,11 +297,7 @@ def flat_index(selected: Tensor, M: int) -> Tensor:
         selected: (B,) long -> (B,) long.
     """
     B = selected.shape[0]
-    if B == 1:
-        return selected
-    if torch.jit.is_tracing():  # (a cached constant would be frozen into the trace)
-        return selected + torch.arange(B, device=selected.device) * M
-    return selected + row_starts(B, M, selected.device)
+    return selected if B == 1 else selected + row_starts(B, M, selected.device)
 
 
 def selected_posterior(mu: Tensor, Sigma: Tensor, selected: Tensor,

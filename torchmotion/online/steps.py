@@ -55,9 +55,7 @@ def read_buffer(buffer: Tensor, buffer_clock: Tensor, index: Tensor,
     C, D = buffer.shape[1], buffer.shape[-1]
     slot = torch.remainder(index, C)
     if streams is None and buffer.shape[0] > 1:  # every stream: row b of the flattened (B * C) buffer from b C
-        starts = (torch.arange(0, buffer.shape[0] * C, C, device=slot.device) if torch.jit.is_tracing()
-                  else row_starts(buffer.shape[0], C, slot.device))
-        slot = slot + starts.view(-1, *([1] * (slot.dim() - 1)))
+        slot = slot + row_starts(buffer.shape[0], C, slot.device).view(-1, *([1] * (slot.dim() - 1)))
     elif streams is not None:  # rows of the flattened (B * C) buffer
         slot = slot + (streams * C).view(-1, *([1] * (slot.dim() - 1)))
     # one row embedding of the flat buffer (a gather with an expanded index took ~8x longer for 1,000 streams);
@@ -140,7 +138,7 @@ def estimate_intent(
     # makes the inner loop D long: 1.5x the time)
     rs = tables.noise_rsqrt_column
     if A.shape[0] > 1:
-        rs = tables.noise_rsqrt_samples(A.shape[2])
+        rs = rs.expand(-1, A.shape[2], -1).contiguous()
     A.select(-1, -1).addcmul_((obs * keepf.mT).unsqueeze(1), rs)
     ll = factor_log_prob(A, keepf.sum(-1), tables.noise_log_norm)
     return intent_log_posterior(ll, tables.log_prior)

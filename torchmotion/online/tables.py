@@ -202,17 +202,6 @@ class ModelTables(nn.Module):
         """
         return self._interp(self.mean, s, None)
 
-    def noise_rsqrt_samples(self, L: int) -> Tensor:
-        """``noise_rsqrt_column`` repeated for ``L`` samples, contiguous ``(M, L, D)``, made once per ``L`` (and
-        again when the buffer is replaced, e.g. by ``Module.to``)."""
-        rs = self.noise_rsqrt_column
-        made = self.__dict__.get("_rsqrt_samples")
-        if made is None or made[0] is not rs or made[1] != L:
-            with torch.inference_mode(False):
-                made = (rs, L, rs.expand(-1, L, -1).contiguous())
-            self.__dict__["_rsqrt_samples"] = made
-        return made[2]
-
     def interp_intent_factor(self, speed: Tensor, dt: Tensor, keep: Tensor) -> Tensor:
         """``R^-1/2 [H(s) L | -m(s)]`` of every model at the phases ``s = v dt / (rate T)`` of samples ``dt``
         samples after the onset, zero where not ``keep``: the factor ``R^-1/2 [W | y - m]`` of
