@@ -257,8 +257,8 @@ class MotionPredictor(nn.Module):
         """Phase speed, intent and conditioning of the streams inside a motion (:func:`advance_motion`).
 
         Returns:
-            ``(new, ended, elapsed, phase)``: ``phase`` is every stream's per-model phase when all of them ran
-            (else None: the output computes it).
+            ``(new, ended, elapsed, phase)``: ``phase`` is every stream's per-model phase (None when no stream
+            ran: the output computes it).
         """
         # the difference of two absolute indices taken in float64 (exact), then the model's dtype
         elapsed = ((state.clock - new.onset_clock).to(y.dtype) / self.tables.rate).clamp_min(0.0)
@@ -271,11 +271,9 @@ class MotionPredictor(nn.Module):
             return new, torch.zeros_like(valid), elapsed, None
         carried = (new.speed, new.variance, new.log_posterior, new.selected, new.mu, new.Sigma, new.n_cond, new.nis)
         inputs = (y, elapsed, new.buffer, new.buffer_clock, new.count, new.onset, new.onset_clock)
-        phase = None
-        if one or bool(run.all()):  # no stream to leave untouched: no masks (exactly what the masks would select)
-            *carried, ended, phase = advance_motion(self, None, *carried, *inputs)
-        else:  # (a large batch with many streams idle runs only the others: advance_motion gathers them)
-            *carried, ended, _ = advance_motion(self, run, *carried, *inputs)
+        # no stream to leave untouched: no masks (exactly what the masks would select); else a large batch with
+        # many streams idle runs only the others (advance_motion gathers them)
+        *carried, ended, phase = advance_motion(self, None if one or bool(run.all()) else run, *carried, *inputs)
         speed, variance, log_post, selected, mu, Sigma, n_cond, nis = carried
         new = new._replace(speed=speed, variance=variance, log_posterior=log_post, selected=selected, mu=mu,
                            Sigma=Sigma, n_cond=n_cond, nis=nis)
