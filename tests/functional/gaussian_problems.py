@@ -34,3 +34,18 @@ def random_kron_basis(batch, T, D, K, dtype=torch.float64, seed=0):
     for d in range(D):
         H[..., d, d * K:(d + 1) * K] = phi
     return phi, H
+
+
+def assert_symmetric(S: torch.Tensor, ulps: float = 64.0) -> None:
+    """``S`` equals ``S^T`` to round-off: ``|S - S^T| <= ulps * eps * max|S|``.
+
+    Not bit for bit: a Gram product ``X^T X`` is symmetric in exact arithmetic, but a BLAS kernel may sum the
+    ``(i, j)`` and ``(j, i)`` entries in different orders (it does on some CPUs), so only a tolerance holds on every
+    machine. 64 ulps of the largest entry is far below any error that matters and far above such reordering.
+
+    Shape: ``S`` (*B, m, m).
+    """
+    scale = float(S.detach().abs().amax()) if S.numel() else 0.0
+    worst = float((S.detach() - S.detach().mT).abs().amax()) if S.numel() else 0.0
+    bound = ulps * torch.finfo(S.dtype).eps * scale
+    assert worst <= bound, f"not symmetric: max |S - S^T| = {worst:.3g} > {bound:.3g} ({ulps:g} ulps of max |S|)"

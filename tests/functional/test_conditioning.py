@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.functional.gaussian_problems import BATCH_SHAPES, random_kron_basis
+from tests.functional.gaussian_problems import BATCH_SHAPES, assert_symmetric, random_kron_basis
 from tests.functional.gaussian_problems import random_problem as _problem
 from tests.models._data import one_thread  # noqa: F401  (autouse: single-threaded LAPACK)
 from torchmotion.functional import condition
@@ -78,7 +78,7 @@ def test_joseph_form_stays_psd_in_float32():
     mu, Sigma, H, b, noise, y = _problem((8,), 10, 2, 5, dtype=torch.float32)
     m_c, S_c, nis = condition(mu, Sigma, H, b, noise * 1e-4, y)
     assert m_c.dtype == torch.float32
-    assert torch.allclose(S_c, S_c.mT)
+    assert_symmetric(S_c)
     assert bool((torch.linalg.eigvalsh(S_c.double()) > -1e-5).all())
 
 
@@ -130,7 +130,8 @@ def test_sequential_and_joint_updates_equal_joint_gaussian(T, D, m):
         for out in (seq, joint, public):
             for g_, w_ in zip((out[0][i], out[1][i], out[2][i]), want):
                 np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-9, atol=1e-10)
-    assert torch.equal(seq[1], seq[1].mT) and torch.equal(joint[1], joint[1].mT)
+    assert_symmetric(seq[1])
+    assert_symmetric(joint[1])
 
 
 def test_single_observation_broadcasts_like_the_stacked_models():
@@ -153,7 +154,7 @@ def test_single_scalar_update_float32_and_gradcheck():
     assert m_c.dtype == S_c.dtype == nis.dtype == torch.float32
     want = condition(*(t.double() for t in (mu, Sigma, H, b, noise * 1e-4, y)))
     torch.testing.assert_close(m_c.double(), want[0], rtol=1e-3, atol=1e-3)
-    assert torch.equal(S_c, S_c.mT)
+    assert_symmetric(S_c)
     assert bool((torch.linalg.eigvalsh(S_c.double()) > -1e-5).all())
 
     _check_condition_gradients(1, 1, 3, second_order_output=1)
@@ -188,7 +189,7 @@ def test_information_update_equals_joint_gaussian(batch):
             got = (out[0].reshape(-1, m)[i], out[1].reshape(-1, m, m)[i], out[2].reshape(-1)[i])
             for g_, w_ in zip(got, want):
                 np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-9, atol=1e-10)
-    assert torch.equal(public[1], public[1].mT)
+    assert_symmetric(public[1])
 
 
 def test_information_update_zero_innovation_and_shared_prior():
@@ -278,7 +279,7 @@ def test_kron_conditioning_equals_joint_gaussian(batch, T, D, K):
             for g_, w_ in zip(got, want):
                 np.testing.assert_allclose(g_.numpy(), w_, rtol=1e-9, atol=1e-10)
     for out in outs:
-        assert torch.equal(out[1], out[1].mT)
+        assert_symmetric(out[1])
 
 
 def test_kron_conditioning_broadcasts_like_the_stacked_models():
@@ -353,7 +354,7 @@ def test_joint_square_root_update_float32_with_precise_observations():
     mu, Sigma, H, b, noise, y = _problem((16,), 1, 2, 5, dtype=torch.float32, seed=25)
     m_c, S_c, nis = condition(mu, Sigma, H, b, noise * 1e-4, y)
     want = condition(*(t.double() for t in (mu, Sigma, H, b, noise * 1e-4, y)))
-    assert torch.equal(S_c, S_c.mT)
+    assert_symmetric(S_c)
     assert bool((torch.linalg.eigvalsh(S_c.double()) > -1e-5).all())
     for g_, w_ in zip((m_c, S_c, nis), want):
         torch.testing.assert_close(g_.double(), w_, rtol=1e-4, atol=1e-4)

@@ -127,7 +127,9 @@ def _joint_update(mu, P, Hf, R, nu):
 
     the exact posterior (``W^T W = P H^T S^-1 H P``). All three come from one Gram matrix
     ``X^T X = [[W^T W, W^T w], [w^T W, |w|^2]]`` of ``X = Ls^-1 [H P | nu]`` (one triangular solve, one
-    product), and ``W^T W`` is symmetric by construction (a Gram product), so ``Sigma'`` is as symmetric as ``P``.
+    product). ``W^T W`` is a Gram product, symmetric in exact arithmetic; a BLAS kernel may sum its ``(i, j)`` and
+    ``(j, i)`` entries in different orders, so ``Sigma'`` is symmetric to round-off, not bit for bit (every reader
+    factors or reads one triangle, so nothing needs more).
 
     Shape: ``mu`` (*B, m), ``P`` (*B, m, m), ``Hf`` (*B, n, m), ``R`` (*B, n), ``nu`` (*B, n, 1).
     """
@@ -162,8 +164,8 @@ def _information_update(mu, LP, Hf, R, nu):
         Sigma' = (P^-1 + H^T R^-1 H)^-1 = LP C^-1 LP^T = V V^T,   V = LP Lc^-T,
         mu' = mu + V Lc^-1 W^T R^-1 nu,   NIS = nu^T R^-1 nu - |Lc^-1 W^T R^-1 nu|^2 (Woodbury),
 
-    the same posterior as the Joseph update, symmetric and PSD by construction (a product ``V V^T``) rather
-    than by symmetrisation. One Cholesky factor of the Gram matrix of ``[W | nu]`` under ``R^-1`` plus ``I``,
+    the same posterior as the Joseph update, PSD by construction (a product ``V V^T``, symmetric to round-off)
+    rather than by symmetrisation. One Cholesky factor of the Gram matrix of ``[W | nu]`` under ``R^-1`` plus ``I``,
     ``[[C, u], [u^T, nu^T R^-1 nu + 1]] = [[Lc, 0], [v^T, l]] [[Lc, 0], [v^T, l]]^T``, gives ``Lc``,
     ``v = Lc^-1 u`` and ``l^2 = NIS + 1`` at once (the +1 keeps the last pivot >= 1 for a zero innovation).
 
