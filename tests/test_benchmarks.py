@@ -31,3 +31,18 @@ def test_online_benchmark_runs_every_part(capsys):
                  "step for 64 streams, no_grad (>30% active)", "step for 64 streams, inference_mode (>30% active)"):
         assert line in out, f"bench_online.py --smoke printed no {line!r} line"
     assert out.count("mean per step: onset rows") == 2 and out.count("the same steps in thread CPU time") == 2
+
+
+def test_output_dump_compares_equal_to_itself_and_finds_a_moved_value(tmp_path, capsys):
+    script = _script("dump_outputs")
+    dump = script.dump(folds=1, max_streams=2, kinds=("ppca",))
+    assert script.compare(dump, dump, rtol=0.0) == 0
+    moved = {key: dict(value) for key, value in dump.items()}
+    phase = moved["fold0/ppca/batched"]["phase"].clone()
+    where = phase.isfinite().nonzero()[0]
+    phase[tuple(where)] += 1e-6
+    moved["fold0/ppca/batched"]["phase"] = phase
+    assert script.compare(moved, dump, rtol=0.0) == 1
+    assert script.compare(moved, dump, rtol=1e-3) == 0
+    out = capsys.readouterr().out
+    assert "fold0/ppca/batched.phase: max |diff|" in out and "25 of 26 fields bit-identical" in out
