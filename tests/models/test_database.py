@@ -9,6 +9,7 @@ import torch
 
 from tests.models._data import JOINTS2, synthetic_demos
 from torchmotion.models import PPCA, DatabaseFormatError, MotionDatabase, ProMP
+from torchmotion.models.database import write_database_file
 
 
 def _data(n=10, N=25):
@@ -69,7 +70,7 @@ def test_save_load_round_trip_is_exact(database, tmp_path):
     path = database.save(tmp_path / "db.pt")
     assert not list(tmp_path.glob(".*tmp"))
     raw = torch.load(path, weights_only=True)
-    assert raw["format_version"] == 1 and raw["joint_names"] == list(JOINTS2) and raw["rate"] == 100.0
+    assert raw["format_version"] == 2 and raw["checksum"]["algorithm"] == "sha256" and raw["joint_names"] == list(JOINTS2) and raw["rate"] == 100.0
     loaded = MotionDatabase.load(path)
     assert loaded.names == database.names and loaded.joint_names == JOINTS2 and loaded.rate == 100.0
     assert torch.equal(loaded.log_prior, database.log_prior)
@@ -94,16 +95,16 @@ def test_load_rejects_bad_files(tmp_path):
     with pytest.raises(DatabaseFormatError, match="text.pt"):
         MotionDatabase.load(tmp_path / "text.pt")
     torch.save({"weights": torch.zeros(3)}, tmp_path / "foreign.pt")
-    with pytest.raises(DatabaseFormatError, match="not a torchmotion motion database"):
+    with pytest.raises(DatabaseFormatError, match="foreign.pt: not a torchmotion database"):
         MotionDatabase.load(tmp_path / "foreign.pt")
     newer = db.to_dict()
     newer["format_version"] = 99
     torch.save(newer, tmp_path / "newer.pt")
-    with pytest.raises(DatabaseFormatError, match="version 99.*up to version 1"):
+    with pytest.raises(DatabaseFormatError, match="version 99.*up to version 2"):
         MotionDatabase.load(tmp_path / "newer.pt")
     broken = db.to_dict()
     del broken["models"][0]["state"]["table"]
-    torch.save(broken, tmp_path / "broken.pt")
+    write_database_file(broken, tmp_path / "broken.pt")  # a consistent checksum: the structure is what is wrong
     with pytest.raises(DatabaseFormatError, match="missing \\['table'\\]"):
         MotionDatabase.load(tmp_path / "broken.pt")
     with open(tmp_path / "pickle.pt", "wb") as f:  # arbitrary pickles are refused by weights_only

@@ -6,7 +6,7 @@ from typing import Sequence
 
 import torch
 
-__all__ = ["validate_training_data"]
+__all__ = ["validate_training_data", "validate_model_state"]
 
 
 def validate_training_data(
@@ -76,3 +76,58 @@ def validate_training_data(
 
 def _which(bad: torch.Tensor) -> list[int]:
     return bad.reshape(bad.shape[0], -1).any(-1).nonzero().reshape(-1)[:10].tolist()
+
+
+def validate_model_state(model, where: str) -> None:
+    """Check a loaded model's tensors before anything runs on them; ``ValueError`` starting with ``where``.
+
+    Refused, naming the field: a tensor that is not floating point or not of the model's dtype, a shape that does
+    not fit the model (:meth:`TrajectoryModel._state_shapes`), NaN or inf (with the count of bad values), a
+    duration or noise scale that is not > 0, a noise variance that is not > 0, and a prior covariance that is not
+    symmetric positive semi-definite. PSD is tested by a Cholesky factorisation of ``(S + S^T) / 2 + delta I``
+    with ``delta = m * eps * mean(|diag S|)`` (``eps`` of the dtype, ``m`` the latent size): round-off of a PSD
+    matrix passes, an eigenvalue below about ``-delta`` fails. Symmetry: ``max|S - S^T| <= sqrt(eps) max|S|``.
+    """
+    kind = type(model).__name__
+    state = dict(model._buffers)
+    dtype = state["prior_mean"].dtype if torch.is_tensor(state.get("prior_mean")) else None
+    for field, value in state.items():
+        if not value.is_floating_point():
+            raise ValueError(f"{where}: field {field!r} has dtype {value.dtype}, expected a floating-point tensor")
+        if value.dtype != dtype:
+            raise ValueError(f"{where}: field {field!r} is {value.dtype} but prior_mean is {dtype}; a {kind} "
+                             "stores every tensor in one dtype")
+    for field, shape in model._state_shapes().items():
+        if tuple(state[field].shape) != tuple(shape):
+            raise ValueError(f"{where}: field {field!r} has shape {tuple(state[field].shape)}, expected "
+                             f"{tuple(shape)} for this {kind} ({model.n_joints} joints, {model.n_latent} latent)")
+    for field, value in state.items():
+        finite = torch.isfinite(value)
+        if not bool(finite.all()):
+            n_nan = int(torch.isnan(value).sum())
+            n_bad = int((~finite).sum())
+            raise ValueError(f"{where}: field {field!r} holds {n_bad} non-finite value(s) of {value.numel()} "
+                             f"({n_nan} NaN, {n_bad - n_nan} inf); expected finite numbers")
+    for field in ("duration", "noise_scale"):
+        if not float(state[field]) > 0:
+            raise ValueError(f"{where}: field {field!r} is {float(state[field])!r}; expected a positive number")
+    noise = state["noise_covariance"]
+    if not bool((noise > 0).all()):
+        raise ValueError(f"{where}: field 'noise_covariance' holds {int((noise <= 0).sum())} variance(s) <= 0 of "
+                         f"{noise.numel()} ({noise.tolist()}); expected positive observation-noise variances")
+    cov = state["prior_covariance"]
+    m = cov.shape[-1]
+    if m:
+        eps = torch.finfo(cov.dtype).eps
+        scale = float(cov.abs().max())
+        asymmetry = float((cov - cov.mT).abs().max())
+        if asymmetry > eps**0.5 * scale:
+            raise ValueError(f"{where}: field 'prior_covariance' is not symmetric (max |S - S^T| = {asymmetry:.3g}, "
+                             f"max |S| = {scale:.3g}); expected a covariance matrix")
+        delta = m * eps * float(cov.diagonal().abs().mean())
+        jittered = 0.5 * (cov + cov.mT) + delta * torch.eye(m, dtype=cov.dtype)
+        _, info = torch.linalg.cholesky_ex(jittered)
+        if int(info) != 0:
+            smallest = float(torch.linalg.eigvalsh(0.5 * (cov + cov.mT))[0])
+            raise ValueError(f"{where}: field 'prior_covariance' is not positive semi-definite (smallest eigenvalue "
+                             f"{smallest:.3g}, Cholesky tolerance {delta:.3g}); expected a covariance matrix")

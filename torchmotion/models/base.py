@@ -258,6 +258,12 @@ class TrajectoryModel(nn.Module):
             )
         return self
 
+    def _state_shapes(self) -> dict[str, tuple[int, ...]]:
+        """The shape each stored tensor must have, given the latent size and joints (checked at load)."""
+        m, D = self.n_latent, self.n_joints
+        return {"prior_mean": (m,), "prior_covariance": (m, m), "noise_covariance": (D,), "noise_scale": (),
+                "duration": ()}
+
     def calibrate_noise(self, demos: torch.Tensor, durations: torch.Tensor | None = None, **kwargs) -> torch.Tensor:
         """Choose ``noise_scale`` by leave-one-demonstration-out predictive density (see
         :func:`torchmotion.models.calibration.calibrate_noise_scale`); sets the buffer and returns the scale."""

@@ -2,18 +2,30 @@
 
 File format (``torch.save`` of plain containers, read back with ``torch.load(weights_only=True)``, no Lightning)::
 
-    {"format": "torchmotion.MotionDatabase", "format_version": 1, "torchmotion_version": "...",
+    {"format": "torchmotion.MotionDatabase", "format_version": 2, "torchmotion_version": "...",
      "names": [str], "log_prior": Tensor (M,), "joint_names": [str], "rate": float, "durations": [float],
      "models": [{"class": "PPCA" | "ProMP", "config": {constructor args}, "fit_options": {...},
-                 "joint_names": [str], "rate": float, "state": {buffer name: Tensor}}]}
+                 "joint_names": [str], "rate": float, "state": {buffer name: Tensor}}],
+     "checksum": {"algorithm": "sha256", "digest": hex str}}
 
 ``T_nom`` of each model is its ``duration`` buffer (also listed under ``durations`` for readers of the file).
 Files are written atomically (temporary file in the same folder, then ``os.replace``).
+
+Integrity: ``checksum`` is the SHA-256 of every other entry of the file, tensors included (:func:`content_digest`:
+a canonical walk over the containers in sorted-key order, each tensor as its dtype, shape and raw bytes), so a
+file changed after it was written (flipped bits on disk or in transfer, an edit) is refused at load. Version 1
+files (no checksum) are refused too: their contents cannot be verified, and no version 1 file was published
+(torchmotion 0.1.0 wrote them only during development); re-create them with ``torchmotion fit``. On load every
+model's tensors are also checked (:func:`~torchmotion.models._validation.validate_model_state`: finite, fitting
+shapes, PSD prior covariance, positive noise and duration), and the models must agree on joints and rate.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
+import pickle
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -21,23 +33,144 @@ import torch
 from torch import nn
 
 from torchmotion._atomic import atomic_open
+from torchmotion.models._validation import validate_model_state
 from torchmotion.models.base import TrajectoryModel
 from torchmotion.models.ppca import PPCA
 from torchmotion.models.promp import ProMP
 from torchmotion.models.stacked import StackedModels
 
-__all__ = ["MotionDatabase", "DatabaseFormatError", "MODELS", "FORMAT_VERSION"]
+__all__ = ["MotionDatabase", "DatabaseFormatError", "MODELS", "FORMAT_VERSION", "content_digest",
+           "write_database_file", "read_database_file"]
 
 #: Model names accepted by :meth:`MotionDatabase.from_aligned` (and YAML configs).
 MODELS: dict[str, type[TrajectoryModel]] = {"ppca": PPCA, "promp": ProMP}
 _BY_CLASS = {cls.__name__: cls for cls in MODELS.values()}
 FORMAT = "torchmotion.MotionDatabase"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+CHECKSUM_KEY = "checksum"
 _FIT_KEYS = ("method",)
+_ZIP_MAGIC = b"PK\x03\x04"  # torch.save writes a zip archive
+NOT_A_DATABASE = "not a torchmotion database (expected a file written by MotionDatabase.save)"
 
 
 class DatabaseFormatError(ValueError):
-    """A database file is unreadable, truncated, foreign or of an unsupported format version."""
+    """A database file is unreadable, truncated, foreign, altered, or of an unsupported format version."""
+
+
+def _digest_update(h, value: Any) -> None:
+    """Feed one value to the hash in a canonical, type-tagged form (sorted dict keys, tensors as raw bytes)."""
+    if isinstance(value, dict):
+        h.update(b"d%d;" % len(value))
+        for key in sorted(value, key=lambda k: (type(k).__name__, str(k))):
+            _digest_update(h, key)
+            _digest_update(h, value[key])
+    elif isinstance(value, (list, tuple)):
+        h.update(b"l%d;" % len(value))
+        for item in value:
+            _digest_update(h, item)
+    elif isinstance(value, str):
+        data = value.encode("utf-8")
+        h.update(b"s%d;" % len(data) + data)
+    elif isinstance(value, bool) or value is None:
+        h.update(b"c" + repr(value).encode())
+    elif isinstance(value, int):
+        h.update(b"i" + str(value).encode() + b";")
+    elif isinstance(value, float):
+        h.update(b"f" + value.hex().encode() + b";")
+    elif torch.is_tensor(value):
+        t = value.detach().cpu().resolve_conj().resolve_neg().contiguous().reshape(-1)
+        data = t.view(torch.uint8).numpy().tobytes() if t.numel() else b""
+        h.update(f"t{t.dtype};{tuple(value.shape)};{len(data)};".encode() + data)
+    else:
+        raise TypeError(f"a database file holds no {type(value).__name__} (found {value!r:.80})")
+
+
+def content_digest(raw: dict) -> str:
+    """SHA-256 (hex) of a database file's entries other than ``checksum``, tensors included (module doc)."""
+    h = hashlib.sha256()
+    _digest_update(h, {k: v for k, v in raw.items() if k != CHECKSUM_KEY})
+    return h.hexdigest()
+
+
+def write_database_file(raw: dict, path: str | os.PathLike) -> Path:
+    """``torch.save`` a database dict (:meth:`MotionDatabase.to_dict`, possibly with extra entries) with its
+    checksum, atomically; returns the path."""
+    path = Path(path)
+    sealed = {k: v for k, v in raw.items() if k != CHECKSUM_KEY}
+    sealed[CHECKSUM_KEY] = {"algorithm": "sha256", "digest": content_digest(sealed)}
+    with atomic_open(path, "wb") as handle:
+        torch.save(sealed, handle)
+    return path
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip()
+    return f"{type(error).__name__}: {text.splitlines()[0] if text else ''}"
+
+
+def read_database_file(source: str | os.PathLike | bytes, name: str | None = None) -> dict:
+    """Read a database file (a path, or its bytes) and verify its format, version and checksum.
+
+    Returns the raw dict (with any extra entries, e.g. ``torchmotion export``'s ``online``); every failure is a
+    :class:`DatabaseFormatError` naming ``name`` (default: the path).
+    """
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        data, name = bytes(source), name or "<bytes>"
+    else:
+        path = Path(source)
+        name = name or str(path)
+        if not path.is_file():
+            if path.is_dir():
+                raise DatabaseFormatError(f"{name}: is a folder; {NOT_A_DATABASE}")
+            raise FileNotFoundError(f"motion database file not found: {name}")
+        data = path.read_bytes()
+    if not data.startswith(_ZIP_MAGIC):
+        raise DatabaseFormatError(f"{name}: {NOT_A_DATABASE}; it is not a PyTorch zip archive "
+                                  f"(starts with {data[:8]!r})")
+    try:
+        raw = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:  # what weights_only raises on foreign objects
+        raise DatabaseFormatError(f"{name}: {NOT_A_DATABASE}; it holds Python objects a database never contains "
+                                  f"(refused by weights_only loading: {_first_line(error)})") from None
+    except Exception as error:  # torch.load raises many types on bad bytes (RuntimeError, KeyError, EOFError...)
+        raise DatabaseFormatError(f"{name}: damaged or truncated database file (the PyTorch archive cannot be "
+                                  f"read: {_first_line(error)})") from None
+    return verify_database_dict(raw, name, require_checksum=True)
+
+
+def verify_database_dict(raw: Any, name: str, require_checksum: bool = False) -> dict:
+    """Check the format tag, the version and (when present, or ``require_checksum``) the checksum of a raw dict."""
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        found = raw.get("format") if isinstance(raw, dict) else type(raw).__name__
+        hint = ""
+        if isinstance(raw, dict) and "state_dict" in raw and "torchmotion" in raw:
+            hint = " (this is a Lightning tuning checkpoint: `torchmotion export --checkpoint` it first)"
+        raise DatabaseFormatError(f"{name}: {NOT_A_DATABASE}; its format is {found!r}, expected {FORMAT!r}{hint}")
+    version = raw.get("format_version")
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise DatabaseFormatError(f"{name}: bad format_version {version!r}")
+    if version > FORMAT_VERSION:
+        raise DatabaseFormatError(f"{name}: written with database format version {version}; this torchmotion "
+                                  f"reads up to version {FORMAT_VERSION} (upgrade torchmotion)")
+    if version < FORMAT_VERSION:
+        raise DatabaseFormatError(f"{name}: database format version {version} carries no checksum, so its contents "
+                                  f"cannot be verified; this torchmotion reads version {FORMAT_VERSION}: re-create "
+                                  "the file with `torchmotion fit` (or `torchmotion export` of a tuning run)")
+    stored = raw.get(CHECKSUM_KEY)
+    if stored is None and not require_checksum:
+        return raw
+    if not isinstance(stored, dict) or stored.get("algorithm") != "sha256" or not isinstance(stored.get("digest"), str):
+        raise DatabaseFormatError(f"{name}: no valid checksum entry (expected {{'algorithm': 'sha256', "
+                                  f"'digest': ...}}, found {stored!r:.120})")
+    try:
+        actual = content_digest(raw)
+    except TypeError as error:
+        raise DatabaseFormatError(f"{name}: malformed motion database ({error})") from None
+    if actual != stored["digest"]:
+        raise DatabaseFormatError(f"{name}: checksum mismatch: the file was changed after it was written "
+                                  f"(damaged on disk or in transfer?); stored sha256 {stored['digest'][:16]}..., "
+                                  f"contents hash to {actual[:16]}...")
+    return raw
 
 
 class MotionDatabase(nn.Module):
@@ -170,38 +303,30 @@ class MotionDatabase(nn.Module):
         }
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the portable file atomically; returns its path."""
-        path = Path(path)
-        with atomic_open(path, "wb") as handle:
-            torch.save(self.to_dict(), handle)
-        return path
+        """Write the portable file (with its checksum) atomically; returns its path."""
+        return write_database_file(self.to_dict(), path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "MotionDatabase":
-        """Read a file written by :meth:`save` (``weights_only`` safe; clear errors on anything else)."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"motion database file not found: {path}")
-        try:
-            raw = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as error:  # torch.load raises many types on bad bytes (KeyError, EOFError, ...)
-            raise DatabaseFormatError(
-                f"{path}: cannot read a torchmotion motion database (truncated or not a torch file): {error}"
-            ) from None
-        return cls.from_dict(raw, source=str(path))
+    def load(cls, path: str | os.PathLike, name: str | None = None) -> "MotionDatabase":
+        """Read a file written by :meth:`save` (``weights_only`` safe; clear errors on anything else).
+
+        Raises:
+            FileNotFoundError: no such file. DatabaseFormatError (naming ``name``, default the path): not a
+            database file, damaged or truncated, changed since it was written (checksum), a format version this
+            torchmotion does not read, or models whose tensors or settings are invalid.
+        """
+        name = name or str(path)
+        return cls.from_dict(read_database_file(path, name), source=name)
+
+    @classmethod
+    def loads(cls, data: bytes, name: str = "<bytes>") -> "MotionDatabase":
+        """:meth:`load` from the file's bytes (e.g. a database embedded in a tuning checkpoint)."""
+        return cls.from_dict(read_database_file(bytes(data), name), source=name)
 
     @classmethod
     def from_dict(cls, raw: Any, source: str = "<dict>") -> "MotionDatabase":
-        if not isinstance(raw, dict) or raw.get("format") != FORMAT:
-            found = raw.get("format") if isinstance(raw, dict) else type(raw).__name__
-            raise DatabaseFormatError(f"{source}: not a torchmotion motion database (format {found!r}, "
-                                      f"expected {FORMAT!r})")
-        version = raw.get("format_version")
-        if not isinstance(version, int) or version < 1:
-            raise DatabaseFormatError(f"{source}: bad format_version {version!r}")
-        if version > FORMAT_VERSION:
-            raise DatabaseFormatError(f"{source}: written with database format version {version}; this torchmotion "
-                                      f"reads up to version {FORMAT_VERSION} (upgrade torchmotion)")
+        """Build the database from :meth:`to_dict`'s form, checking every model (its checksum too, if it has one)."""
+        verify_database_dict(raw, source)
         try:
             names, entries, log_prior = raw["names"], raw["models"], raw["log_prior"]
             models = []
@@ -212,15 +337,23 @@ class MotionDatabase(nn.Module):
                                               f"known: {sorted(_BY_CLASS)}")
                 model = _BY_CLASS[kind](**entry["config"])
                 model.load_state_tensors(entry["state"], entry["joint_names"], entry["rate"])
+                if not (0 < model.rate < float("inf")):
+                    raise DatabaseFormatError(f"{source}: model {name!r} has rate {model.rate!r} Hz; expected a "
+                                              "positive sampling rate")
+                validate_model_state(model, f"{source}: model {name!r} ({kind})")
                 model._fit_options = dict(entry.get("fit_options", {}))
                 models.append((name, model))
         except DatabaseFormatError:
             raise
         except (KeyError, TypeError, ValueError) as error:
-            raise DatabaseFormatError(
-                f"{source}: malformed motion database ({type(error).__name__}: {error})"
-            ) from None
-        return cls(models, log_prior)
+            text = str(error)
+            if not text.startswith(source):  # validate_model_state's messages already name the file and model
+                text = f"{source}: malformed motion database ({type(error).__name__}: {text})"
+            raise DatabaseFormatError(text) from None
+        try:
+            return cls(models, log_prior)
+        except (TypeError, ValueError) as error:  # models that disagree on joints or rate, a bad log_prior
+            raise DatabaseFormatError(f"{source}: {error}") from None
 
     def extra_repr(self) -> str:
         return f"names={self.names}, joints={list(self.joint_names)}, rate={self.rate}"

@@ -221,6 +221,13 @@ class PPCA(TrajectoryModel):
         self._fit_options = {"method": method}
         return self
 
+    def _state_shapes(self) -> dict[str, tuple[int, ...]]:
+        # the table holds b (D columns) then W (D * m columns) at N knots
+        N = int(self.knots.shape[0]) if self.knots.dim() == 1 else -1
+        m = self.n_latent_config
+        width = self.n_joints * (1 + m)
+        return {**super()._state_shapes(), "prior_mean": (m,), "prior_covariance": (m, m), "knots": (max(N, 2),), "table": (N, width), "second": (N, width)}
+
     def _spline_table(self) -> SplineTable | None:
         """The tables in per-interval power form (fewer ops per evaluation), rebuilt when a buffer changes.
 

@@ -142,6 +142,11 @@ class ProMP(TrajectoryModel):
             "em_tolerance": self.em_tolerance,
         }
 
+    def _state_shapes(self) -> dict[str, tuple[int, ...]]:
+        # m = D K: one weight per joint and basis
+        K, D = self.n_basis, self.n_joints
+        return {**super()._state_shapes(), "centers": (K,), "prior_mean": (D * K,), "prior_covariance": (D * K, D * K)}
+
     def _basis(self, s: torch.Tensor, derivative: bool):
         s = s.to(self.centers.dtype)
         # centres are linspace(0, 1, K) and phases validated in [0, 1]: the max shift is needless if shift_free
