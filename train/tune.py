@@ -15,11 +15,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 from lightning.pytorch.cli import LightningCLI  # noqa: E402
 
+from torchmotion.training.checkpoint import read_checkpoint  # noqa: E402
 from torchmotion.training.datamodule import FoldDataModule  # noqa: E402
 from torchmotion.training.system import TuningSystem  # noqa: E402
 
 
 class TuneCLI(LightningCLI):
+    """Every checkpoint it reads loads with ``weights_only=True``: ``--ckpt_path`` is checked here first (a
+    :class:`~torchmotion.training.CheckpointError` naming the file), and the system makes its trainer's checkpoint
+    IO weights-only (:mod:`torchmotion.training.safe_io`), whatever ``TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD`` says."""
+
+    def parse_arguments(self, parser, args) -> None:
+        super().parse_arguments(parser, args)
+        subcommand = self.config.get("subcommand")
+        ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
+        if ckpt_path:
+            read_checkpoint(ckpt_path)
+
     def add_arguments_to_parser(self, parser) -> None:
         # The progress levels are given once, in data; the system reports the same ones.
         parser.link_arguments("data.levels", "model.levels")

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +19,8 @@ import torch
 
 from torchmotion.training.parameters import NAMES, NoiseValues
 
-__all__ = ["CheckpointError", "TunedCheckpoint", "read_checkpoint", "CHECKPOINT_KEY", "CHECKPOINT_FORMAT"]
+__all__ = ["CheckpointError", "TunedCheckpoint", "read_checkpoint", "CHECKPOINT_KEY", "CHECKPOINT_FORMAT",
+           "database_to_tensor", "database_from_tensor"]
 
 CHECKPOINT_KEY = "torchmotion"
 CHECKPOINT_FORMAT = 1
@@ -25,6 +28,47 @@ CHECKPOINT_FORMAT = 1
 
 class CheckpointError(ValueError):
     """A checkpoint that is not a torchmotion tuning checkpoint, is damaged, or does not match its database."""
+
+
+def _database_class():
+    from torchmotion.models import MotionDatabase
+
+    return MotionDatabase
+
+
+def database_to_tensor(database) -> torch.Tensor:
+    """The database's portable file as a uint8 tensor (safe for ``torch.load(weights_only=True)``)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "database.pt")
+        database.save(path)
+        with open(path, "rb") as f:
+            data = f.read()
+    return torch.frombuffer(bytearray(data), dtype=torch.uint8).clone()
+
+
+def database_from_tensor(data: torch.Tensor, loader=None, checkpoint: str = "the checkpoint"):
+    """Inverse of :func:`database_to_tensor` (``loader`` defaults to ``MotionDatabase.load``).
+
+    Raises:
+        CheckpointError: naming ``checkpoint`` (never the temporary file the loader read) when the bytes are not
+        a readable database.
+    """
+    loader = loader or _database_class().load
+    if not isinstance(data, torch.Tensor) or data.dtype != torch.uint8 or data.dim() != 1:
+        raise CheckpointError(f"{checkpoint}: the embedded database must be a 1-D uint8 tensor, got "
+                              f"{type(data).__name__} {getattr(data, 'dtype', '')}")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "database.pt")
+        with open(path, "wb") as f:
+            f.write(bytes(data.numpy().tobytes()))
+        try:
+            return loader(path)
+        except Exception as error:
+            text = str(error)
+            if text.startswith(path):  # loaders name their file first: that name means nothing to the user
+                text = text[len(path):].lstrip(": ")
+            text = text.replace(path, "the embedded database")
+            raise CheckpointError(f"{checkpoint}: the embedded database cannot be read: {text}") from None
 
 
 @dataclass
@@ -40,14 +84,7 @@ class TunedCheckpoint:
 
     def database(self, loader=None):
         """The embedded database (``loader`` defaults to ``MotionDatabase.load``)."""
-        from torchmotion.training.system import database_from_tensor
-
-        try:
-            return database_from_tensor(self.database_bytes, loader)
-        except CheckpointError:
-            raise
-        except Exception as error:
-            raise CheckpointError(f"{self.path}: the embedded database cannot be read: {error}") from error
+        return database_from_tensor(self.database_bytes, loader, str(self.path))
 
 
 def read_checkpoint(path: str | os.PathLike) -> TunedCheckpoint:
@@ -55,9 +92,18 @@ def read_checkpoint(path: str | os.PathLike) -> TunedCheckpoint:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
+    with open(path, "rb") as handle:
+        magic = handle.read(4)
+    if magic != b"PK\x03\x04":  # torch.save writes a zip archive; anything else is not one of ours
+        raise CheckpointError(f"{path}: not a readable PyTorch checkpoint (not a PyTorch zip archive: starts with "
+                              f"{magic!r})")
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # truncated zip, random bytes, a pickle with foreign classes
+    except pickle.UnpicklingError as error:  # what weights_only raises on objects other than tensors and builtins
+        first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        raise CheckpointError(f"{path}: refused: the checkpoint holds Python objects a tuning checkpoint never "
+                              f"contains (loaded with weights_only=True: {first})") from None
+    except Exception as error:  # truncated zip, random bytes
         raise CheckpointError(f"{path}: not a readable PyTorch checkpoint (truncated or corrupt?): "
                               f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}") from None
     if not isinstance(raw, dict):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from torchmotion._atomic import atomic_open
+from torchmotion.models.database import read_database_file, write_database_file
 from torchmotion.training.checkpoint import CheckpointError, TunedCheckpoint, read_checkpoint
 from torchmotion.training.parameters import NoiseValues
 
@@ -59,9 +59,7 @@ def export_database(checkpoint_path: str | os.PathLike, out: str | os.PathLike) 
                          "noise": checkpoint.noise.to_dict(), "stride": stride}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_open(out, "wb") as handle:
-        torch.save(raw, handle)
-    return out
+    return write_database_file(raw, out)  # checksummed over the tuned values too
 
 
 def load_tuned(path: str | os.PathLike):
@@ -69,8 +67,8 @@ def load_tuned(path: str | os.PathLike):
     from torchmotion.models import MotionDatabase
     from torchmotion.online import OnlineConfig
 
-    database = MotionDatabase.load(path)
-    raw = torch.load(path, map_location="cpu", weights_only=True)
+    raw = read_database_file(path)  # verified once (checksum included), then built from the same dict
+    database = MotionDatabase.from_dict(raw, source=str(path))
     online = raw.get(ONLINE_KEY) or {}
     try:
         return database, OnlineConfig(**online)

@@ -14,50 +14,31 @@ bytes), so a checkpoint reloads and exports without the data that built it.
 
 from __future__ import annotations
 
-import os
-import tempfile
+import contextvars
 from collections.abc import Sequence
 
 import lightning.pytorch as L
 import torch
 
-from torchmotion.training.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_KEY, CheckpointError, read_checkpoint
+from torchmotion.training.checkpoint import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_KEY,
+    CheckpointError,
+    _database_class,
+    database_from_tensor,
+    database_to_tensor,
+    read_checkpoint,
+)
 from torchmotion.training.objective import Episode, EpisodeResult, run_episode
 from torchmotion.training.parameters import HAND_SET, NAMES, NoiseParameters, NoiseValues
+from torchmotion.training.safe_io import require_weights_only
 from torchmotion.training.scoring import LevelScores
 
 __all__ = ["TuningSystem", "CheckpointError", "CHECKPOINT_KEY", "database_to_tensor", "database_from_tensor"]
 
 DEFAULT_TUNE = ("q", "p0", "r_scale", "rho_cond", "obs_noise_scale")
-
-
-def _database_class():
-    from torchmotion.models import MotionDatabase
-
-    return MotionDatabase
-
-
-def database_to_tensor(database) -> torch.Tensor:
-    """The database's portable file as a uint8 tensor (safe for ``torch.load(weights_only=True)``)."""
-    with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "database.pt")
-        database.save(path)
-        with open(path, "rb") as f:
-            data = f.read()
-    return torch.frombuffer(bytearray(data), dtype=torch.uint8).clone()
-
-
-def database_from_tensor(data: torch.Tensor, loader=None):
-    """Inverse of :func:`database_to_tensor` (``loader`` defaults to ``MotionDatabase.load``)."""
-    loader = loader or _database_class().load
-    if not isinstance(data, torch.Tensor) or data.dtype != torch.uint8 or data.dim() != 1:
-        raise CheckpointError(f"embedded database must be a 1-D uint8 tensor, got {type(data).__name__} "
-                              f"{getattr(data, 'dtype', '')}")
-    with tempfile.TemporaryDirectory() as tmp:
-        path = os.path.join(tmp, "database.pt")
-        with open(path, "wb") as f:
-            f.write(bytes(data.numpy().tobytes()))
-        return loader(path)
+#: the file TuningSystem.load_from_checkpoint is reading (named in errors of its on_load_checkpoint)
+_LOADING: contextvars.ContextVar[str | None] = contextvars.ContextVar("torchmotion_loading_checkpoint", default=None)
 
 
 class TuningSystem(L.LightningModule):
@@ -133,6 +114,8 @@ class TuningSystem(L.LightningModule):
         return self._database
 
     def setup(self, stage: str) -> None:
+        # Lightning restores a ckpt_path after this hook: from here on every load is weights_only=True
+        require_weights_only(self._trainer)
         if self._database is None:
             provided = getattr(getattr(self.trainer, "datamodule", None), "database", None)
             if provided is not None:
@@ -163,20 +146,21 @@ class TuningSystem(L.LightningModule):
             "noise": self.noise.values().to_dict(),
         }
 
+    def _checkpoint_name(self) -> str:
+        """The file being restored: the trainer's ``ckpt_path``, or the one :meth:`load_from_checkpoint` reads."""
+        path = getattr(self._trainer, "ckpt_path", None) if self._trainer is not None else None
+        return str(path or _LOADING.get() or "the checkpoint")
+
     def on_load_checkpoint(self, checkpoint: dict) -> None:
+        name = self._checkpoint_name()
         payload = checkpoint.get(CHECKPOINT_KEY)
         if not isinstance(payload, dict) or "database" not in payload:
-            raise CheckpointError(f"not a torchmotion tuning checkpoint: no '{CHECKPOINT_KEY}' entry with a database "
-                                  f"(keys present: {sorted(checkpoint)})")
+            raise CheckpointError(f"{name}: not a torchmotion tuning checkpoint: no '{CHECKPOINT_KEY}' entry with a "
+                                  f"database (keys present: {sorted(checkpoint)})")
         if payload.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"tuning checkpoint format {payload.get('format')!r}; this torchmotion reads "
-                                  f"format {CHECKPOINT_FORMAT}")
-        try:
-            database = database_from_tensor(payload["database"], self.load_database)
-        except CheckpointError:
-            raise
-        except Exception as error:  # a damaged embedded file: say so, not a deep unpickling traceback
-            raise CheckpointError(f"the database embedded in the checkpoint cannot be read: {error}") from error
+            raise CheckpointError(f"{name}: tuning checkpoint format {payload.get('format')!r}; this torchmotion "
+                                  f"reads format {CHECKPOINT_FORMAT}")
+        database = database_from_tensor(payload["database"], self.load_database, self._checkpoint_name())
         if self._database is not None and list(self._database.names) != list(database.names):
             raise CheckpointError(f"checkpoint was tuned for models {list(database.names)}, but this system holds "
                                   f"{list(self._database.names)}")
@@ -259,7 +243,20 @@ class TuningSystem(L.LightningModule):
     def from_checkpoint(cls, path: str) -> "TuningSystem":
         """Reload a tuning checkpoint (checked first: a damaged or foreign file raises :class:`CheckpointError`)."""
         read_checkpoint(path)
-        return cls.load_from_checkpoint(path, map_location="cpu", weights_only=True)
+        return cls.load_from_checkpoint(path, map_location="cpu")
+
+    @classmethod
+    def load_from_checkpoint(cls, checkpoint_path, map_location=None, hparams_file=None, strict=None,
+                             weights_only=None, **kwargs) -> "TuningSystem":
+        """Lightning's ``load_from_checkpoint``, always with ``weights_only=True`` (the argument is ignored): a
+        tuning checkpoint holds plain tensors only, and ``TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD`` must not make a
+        crafted file run code."""
+        token = _LOADING.set(str(checkpoint_path))
+        try:
+            return super().load_from_checkpoint(checkpoint_path, map_location=map_location, hparams_file=hparams_file,
+                                                strict=strict, weights_only=True, **kwargs)
+        finally:
+            _LOADING.reset(token)
 
     def tuned_values(self) -> NoiseValues:
         """The current noise values (plain floats)."""
