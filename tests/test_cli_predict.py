@@ -10,6 +10,7 @@ import torch
 from tests.online.helpers import motion_recordings, paper_like_database
 from torchmotion.cli import main
 from torchmotion.data import write_mot
+from torchmotion.models.database import write_database_file
 
 
 @pytest.fixture(autouse=True)
@@ -38,6 +39,7 @@ def test_predict_writes_one_row_per_sample_and_a_plot(tmp_path, capsys):
     assert "onset" in capsys.readouterr().out
     rows = list(csv.DictReader(out.open()))
     assert len(rows) == rec.values.shape[0]
+    assert all(int(r["input_index"]) == int(r["index"]) for r in rows)  # same rate: no resampling
     assert {"phase_squat", "posterior_stoop", "mean_arm_flex_r", "std_hip_flexion_r", "onset"} <= set(rows[0])
     active = [r for r in rows if r["active"] == "1"]
     assert active and all(r["mean_arm_flex_r"] != "" and float(r["std_arm_flex_r"]) > 0 for r in active)
@@ -66,8 +68,7 @@ def test_predict_applies_the_tuned_online_values_of_an_exported_file(tmp_path, m
     rec, db_path, rec_path = _files(tmp_path)
     raw = torch.load(db_path, weights_only=True)
     raw["online"] = {"process_noise": 3e-6, "conditioning_noise": 0.02, "horizon": 0.1}
-    tuned_path = tmp_path / "tuned.pt"
-    torch.save(raw, tuned_path)
+    tuned_path = write_database_file(raw, tmp_path / "tuned.pt")
     seen = []
     original_init = MotionPredictor.__init__
 
@@ -82,3 +83,22 @@ def test_predict_applies_the_tuned_online_values_of_an_exported_file(tmp_path, m
     (config,) = seen
     assert config.process_noise == 3e-6 and config.conditioning_noise == 0.02
     assert config.horizon == 0.3  # the command-line flag wins over the file
+
+
+def test_predict_at_another_rate_says_so_and_maps_rows_to_input_samples(tmp_path, capsys):
+    """A recording at 4x the database's rate: a notice on stderr; each CSV row names its input sample."""
+    rec, db_path, _ = _files(tmp_path)
+    fast = rec.resample(4 * rec.rate)
+    fast_path = tmp_path / "fast.mot"
+    write_mot(fast_path, fast)
+    out = tmp_path / "fast.csv"
+    assert main(["predict", "--checkpoint", str(db_path), "--input", str(fast_path), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    rows = list(csv.DictReader(out.open()))
+    n_input = fast.values.shape[0]
+    assert f"{fast.rate:g} Hz" in err and f"{rec.rate:g} Hz" in err and "resampled" in err
+    assert f"{len(rows)} rows for {n_input} input samples" in err
+    assert abs(len(rows) - n_input / 4) <= 1
+    for r in rows:
+        k = int(r["input_index"])
+        assert abs(float(fast.times[k]) - float(r["time"])) <= 0.5 / fast.rate + 1e-9

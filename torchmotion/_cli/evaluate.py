@@ -45,6 +45,7 @@ def _tuned_online_values(path: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from torchmotion._cli import check_output_folder
     from torchmotion.cli import CLIError
     from torchmotion.evaluation.config import ConfigError, load_config
 
@@ -59,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
             cfg["_tuned"] = str(Path(args.tuned).resolve())
     except (ConfigError, ValueError, FileNotFoundError) as error:
         raise CLIError(str(error)) from None
-    out = Path(args.out) if args.out else Path("reports") / cfg["name"]
+    out = check_output_folder(args.out if args.out else str(Path("reports") / cfg["name"]))
 
     from torchmotion.evaluation.experiments import run_experiments
     from torchmotion.evaluation.report import write_report

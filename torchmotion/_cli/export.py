@@ -19,9 +19,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from torchmotion._cli import check_output_file
     from torchmotion.cli import CLIError
     from torchmotion.training.checkpoint import CheckpointError
 
+    check_output_file(args.out)
     try:
         if args.format == "database":
             from torchmotion.training.export import export_database

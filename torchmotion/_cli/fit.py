@@ -23,10 +23,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from torchmotion._cli import check_output_file
     from torchmotion.cli import CLIError
     from torchmotion.evaluation.config import load_config, resolve_root
     from torchmotion.training.learn import learn_database, load_dataset
 
+    check_output_file(args.out)
     try:
         cfg = load_config(args.config)
         models = cfg["models"]

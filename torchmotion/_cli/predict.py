@@ -2,9 +2,16 @@
 
     torchmotion predict --checkpoint checkpoints/paper_ppca.pt --input trial.mot --out trial_pred.csv --plot trial.png
 
-The CSV has one row per input sample: its index and time, whether it was valid, whether a motion is active
-(and detected/ended there), the onset sample, the selected model, per model the phase, phase speed and
-posterior probability, and per joint the predicted mean and standard deviation ``--horizon`` seconds ahead.
+The CSV has one row per sample the predictor ran on: its index and time, ``input_index`` (the recording's sample
+at that time), whether it was valid, whether a motion is active (and detected/ended there), the onset sample, the
+selected model, per model the phase, phase speed and posterior probability, and per joint the predicted mean and
+standard deviation ``--horizon`` seconds ahead.
+
+The predictor runs at the database's rate (its models, speeds and noise are per sample at that rate). A recording
+at another rate is resampled to it first, with a notice on stderr: the CSV then has one row per resampled sample
+(a 100 Hz recording and a 10 Hz database give a tenth of the rows), ``time`` in the recording's clock and
+``input_index`` the nearest input sample; without resampling ``input_index`` equals ``index``. Holding each output
+over the input samples in between would invent predictions the predictor never made.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import sys
 from pathlib import Path
 
 
@@ -21,7 +29,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--columns", default=None,
                         help="comma-separated recording columns to use as the database's joints, in its order "
                              "(default: the database's joint names)")
-    parser.add_argument("--out", required=True, help="CSV file to write (one row per sample)")
+    parser.add_argument("--out", required=True, help="CSV file to write (one row per sample at the database's rate; "
+                        "see input_index)")
     parser.add_argument("--plot", default=None, help="optional PNG: recording, onsets, predictions with 2-std bands")
     parser.add_argument("--horizon", type=float, default=None, help="prediction horizon in seconds (default 0.25)")
     parser.add_argument("--onset", default=None, choices=["dtw", "soft_dtw"], help="onset method (default dtw)")
@@ -48,15 +57,35 @@ def _load(args):
         raise ValueError(f"{args.input}: no column(s) {missing}; columns present: {list(recording.joint_names)} "
                          f"(choose them with --columns)")
     recording = recording.select(columns)
+    input_times = recording.times
     if abs(recording.rate - database.rate) > 1e-6 * database.rate:
+        n_input = len(recording.times)
         recording = recording.resample(database.rate)
-    return database, recording, tuned
+        print(f"torchmotion predict: note: {args.input} is sampled at {recording_rate(input_times):g} Hz, the database "
+              f"at {database.rate:g} Hz: the recording is resampled to {database.rate:g} Hz, so {args.out} has one "
+              f"row per resampled sample ({len(recording.times)} rows for {n_input} input samples; input_index "
+              "gives each row's input sample)", file=sys.stderr)
+    return database, recording, tuned, input_times
 
 
-def _write_csv(path: Path, names, joints, times, out) -> None:
+def recording_rate(times) -> float:
+    return float(1.0 / (times[1:] - times[:-1]).median()) if len(times) > 1 else float("nan")
+
+
+def nearest_index(input_times, times):
+    """Index of the input sample nearest each of ``times`` (both increasing)."""
+    import torch
+
+    right = torch.searchsorted(input_times, times).clamp(max=len(input_times) - 1)
+    left = (right - 1).clamp(min=0)
+    closer_left = (times - input_times[left]).abs() <= (input_times[right] - times).abs()
+    return torch.where(closer_left, left, right)
+
+
+def _write_csv(path: Path, names, joints, times, out, input_index) -> None:
     from torchmotion._atomic import atomic_open
 
-    header = ["index", "time", "valid", "active", "detected", "ended", "onset", "selected"]
+    header = ["index", "time", "input_index", "valid", "active", "detected", "ended", "onset", "selected"]
     header += [f"{k}_{n}" for k in ("phase", "speed", "posterior") for n in names]
     header += [f"{k}_{j}" for k in ("mean", "std") for j in joints] + ["nis"]
 
@@ -69,7 +98,7 @@ def _write_csv(path: Path, names, joints, times, out) -> None:
         writer.writerow(header)
         for t in range(len(times)):
             sel = int(out.selected[t])
-            row = [t, f"{float(times[t]):.6f}", int(out.valid_sample[t]), int(out.active[t]), int(out.detected[t]),
+            row = [t, f"{float(times[t]):.6f}", int(input_index[t]), int(out.valid_sample[t]), int(out.active[t]), int(out.detected[t]),
                    int(out.ended[t]), int(out.onset[t]), names[sel] if sel >= 0 else ""]
             for field in (out.phase[t], out.speed[t], post[t], out.mean[t], out.std[t]):
                 row += [fmt(float(x)) for x in field]
@@ -109,18 +138,23 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
+    from torchmotion._cli import check_output_file
     from torchmotion.cli import CLIError
     from torchmotion.online import MotionPredictor
 
+    check_output_file(args.out)
+    if args.plot:
+        check_output_file(args.plot, "--plot")
     try:
-        database, recording, tuned = _load(args)
+        database, recording, tuned, input_times = _load(args)
         changes = {k: getattr(args, k) for k in ("horizon", "onset", "phase") if getattr(args, k) is not None}
         config = dataclasses.replace(tuned, **changes)  # command-line flags win over the file's values
         predictor = MotionPredictor(database, config)
         with torch.no_grad():
             out = predictor.run(recording.values[None].to(predictor.tables.prior_mean.dtype))
         out = type(out)(*(x[0] for x in out))
-        _write_csv(Path(args.out), predictor.names, recording.joint_names, recording.times, out)
+        _write_csv(Path(args.out), predictor.names, recording.joint_names, recording.times, out,
+                   nearest_index(input_times, recording.times))
         if args.plot:
             _plot(Path(args.plot), recording, out, config.horizon)
     except (ValueError, FileNotFoundError, OSError) as error:

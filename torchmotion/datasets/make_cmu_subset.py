@@ -55,6 +55,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--root", default=None, help="shared data root holding cmu-mocap6/ (default: $TORCHMOTION_DATA or ../shared/data)")
     parser.add_argument("--out", default=str(SUBSET_PATH), help="archive to write")
     args = parser.parse_args(argv)
+    from torchmotion._cli import check_output_file
+    from torchmotion.cli import CLIError
+
+    try:
+        check_output_file(args.out)  # before the conversion, not after it
+    except CLIError as error:
+        parser.error(str(error))
     path = convert(args.root, args.out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0

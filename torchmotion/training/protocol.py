@@ -228,6 +228,14 @@ def main(argv: list[str] | None = None) -> int:
                         "its event files")
     args = parser.parse_args(argv)
     out_dir = Path(args.out)
+    if not (args.rescore or args.replot):
+        from torchmotion._cli import check_output_folder
+        from torchmotion.cli import CLIError
+
+        try:
+            check_output_folder(args.out)  # before hours of tuning, not after them
+        except CLIError as error:
+            parser.error(str(error))
     if args.rescore:
         for path in rescore([Path(p) for p in args.rescore]):
             print(f"report: {path}")
