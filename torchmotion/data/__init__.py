@@ -16,7 +16,7 @@ from torchmotion.data.acclaim import (
     read_skeleton_key,
 )
 from torchmotion.data.dataset import Fold, MotionDataset
-from torchmotion.data.errors import DataFileNotFoundError, DataFormatError, UnknownDatasetError
+from torchmotion.data.errors import DataFileNotFoundError, DataFormatError, TruncatedFileWarning, UnknownDatasetError
 from torchmotion.data.opensim import read_mot, read_sto, write_mot
 from torchmotion.data.recording import Demonstration, Recording, Segment
 from torchmotion.data.resample import interpolate_linear, uniform_times
@@ -26,6 +26,7 @@ __all__ = [
     "CMU_SKELETON",
     "DataFileNotFoundError",
     "DataFormatError",
+    "TruncatedFileWarning",
     "Demonstration",
     "Fold",
     "MotionDataset",

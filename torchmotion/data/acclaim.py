@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchmotion.data.errors import DataFormatError, check_file, where
+from torchmotion.data.errors import DataFormatError, check_ascii_numbers, check_file, warn_if_truncated, where
 from torchmotion.data.recording import Recording, Segment
 
 __all__ = [
@@ -54,7 +54,7 @@ def read_skeleton_key(path: str | Path) -> tuple[tuple[str, tuple[str, ...]], ..
     """Read a ``SkeletonJoints.key`` file: one line per bone, ``bone dof dof ...``."""
     path = check_file(path)
     skeleton = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    for number, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), start=1):
         tokens = line.split()
         if not tokens:
             continue
@@ -99,7 +99,12 @@ def read_amc(
     Raises:
         DataFileNotFoundError / DataFormatError naming file, line and channel for: an unknown bone, a bone with
         the wrong number of values, a non-numeric value, a frame missing a bone, frame numbers that do not
-        count up by one, a file without frames, a missing requested column.
+        count up by one, a file without frames, a missing requested column, a number written with non-ASCII
+        characters (``'١٢'``, ``'²'``).
+
+    Warns:
+        TruncatedFileWarning: the file does not end with a line end (cut inside its last number?). A file cut
+        anywhere else fails the last frame's field or bone count.
 
     Shape:
         ``values (T, D)`` with T frames and D channels.
@@ -117,7 +122,8 @@ def read_amc(
         position += len(dofs)
     n_bones = len(offsets)
 
-    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    raw_text = path.read_text(encoding="utf-8", errors="replace")
+    lines = raw_text.splitlines()
     in_radians = False
     frames: list[np.ndarray] = []
     current: np.ndarray | None = None
@@ -138,6 +144,13 @@ def read_amc(
         if text.startswith(":"):
             in_radians = in_radians or text.upper().startswith(":RADIANS")
             continue
+        if not text.isascii():
+            tokens = text.split()
+            bone_columns = None
+            if tokens[0] in offsets:
+                start, count = offsets[tokens[0]]
+                bone_columns = [None, *names[start : start + count]]
+            check_ascii_numbers(text, path, number, bone_columns)
         if text.isdigit():
             close_frame()
             if int(text) != len(frames) + 1:
@@ -177,6 +190,7 @@ def read_amc(
     close_frame()
     if not frames:
         raise DataFormatError(f"{path}: no frames (expected frame-number lines followed by bone lines)")
+    warn_if_truncated(path, raw_text, len(lines))
     table = np.stack(frames)
     bad = ~np.isfinite(table)
     if bad.any():
@@ -209,15 +223,18 @@ def read_cmu_labels(path: str | Path) -> torch.Tensor:
     """
     path = check_file(path)
     labels = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    text = path.read_text(encoding="utf-8", errors="replace")
+    lines = text.splitlines()
+    for number, line in enumerate(lines, start=1):
         for k, token in enumerate(line.split(), start=1):
-            if not token.isdigit() or not 1 <= int(token) <= len(CMU_ACTIONS):
-                raise DataFormatError(
-                    f"{where(path, number)}: label {k} is {token!r}, expected a class id 1..{len(CMU_ACTIONS)}"
-                )
+            # ASCII digits only: '²'.isdigit() is True but int('²') fails, and int('١٢') is 12
+            if not (token.isascii() and token.isdigit()) or not 1 <= int(token) <= len(CMU_ACTIONS):
+                raise DataFormatError(f"{where(path, number)}: label {k} is {token!r}, expected a class id "
+                                      f"1..{len(CMU_ACTIONS)} in ASCII digits")
             labels.append(int(token))
     if not labels:
         raise DataFormatError(f"{path}: no labels")
+    warn_if_truncated(path, text, len(lines))
     return torch.tensor(labels, dtype=torch.int64)
 
 

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
-__all__ = ["DataFormatError", "DataFileNotFoundError", "UnknownDatasetError", "where"]
+__all__ = ["DataFormatError", "DataFileNotFoundError", "UnknownDatasetError", "TruncatedFileWarning", "where"]
 
 
 class DataFormatError(ValueError):
@@ -18,6 +19,10 @@ class DataFormatError(ValueError):
 
 class DataFileNotFoundError(DataFormatError, FileNotFoundError):
     """The recording file does not exist (both a :class:`DataFormatError` and a ``FileNotFoundError``)."""
+
+
+class TruncatedFileWarning(UserWarning):
+    """A text recording that does not end with a line end: its last value may have been cut short."""
 
 
 class UnknownDatasetError(ValueError):
@@ -42,3 +47,30 @@ def check_file(path: str | Path) -> Path:
     if path.is_dir():
         raise DataFormatError(f"{path}: is a folder, expected a file")
     return path
+
+
+def warn_if_truncated(path: str | Path, text: str, n_lines: int) -> None:
+    """Warn (:class:`TruncatedFileWarning`) when ``text``, a whole file, does not end with a line end.
+
+    Every writer of these formats ends its last line; a file cut inside its last number still parses (``12.5``
+    cut to ``12.``), so a missing final line end is the one sign of it that the format leaves.
+    """
+    if text and not text.endswith(("\n", "\r")):
+        warnings.warn(TruncatedFileWarning(
+            f"{where(path, n_lines)}: the file does not end with a line end, so it may be truncated: the last value "
+            "read may have been cut short (check the file, e.g. against its source)"), stacklevel=3)
+
+
+def check_ascii_numbers(text: str, path: str | Path, line: int, columns=None) -> None:
+    """Refuse a line of numbers holding a non-ASCII character: Python and NumPy read other scripts' digits
+    (``'١٢'`` is 12) and a stray ``'²'`` would otherwise surface as a bare ``ValueError``."""
+    if text.isascii():
+        return
+    for k, token in enumerate(text.split()):
+        if not token.isascii():
+            bad = next(ch for ch in token if not ch.isascii())
+            column = columns[k] if columns is not None and k < len(columns) else None
+            raise DataFormatError(f"{where(path, line, column)}: expected a number in ASCII digits, found {token!r} "
+                                  f"(character {bad!r}, U+{ord(bad):04X})")
+    bad = next(ch for ch in text if not ch.isascii())  # a non-ASCII space between the numbers
+    raise DataFormatError(f"{where(path, line)}: non-ASCII character {bad!r} (U+{ord(bad):04X}) in a line of numbers")

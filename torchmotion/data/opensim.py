@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from torchmotion._atomic import atomic_open
-from torchmotion.data.errors import DataFormatError, check_file, where
+from torchmotion.data.errors import DataFormatError, check_ascii_numbers, check_file, warn_if_truncated, where
 from torchmotion.data.recording import Recording
 
 __all__ = ["read_mot", "read_sto", "write_mot"]
@@ -41,7 +41,10 @@ def _header_int(header: dict[str, str], key: str, path: Path) -> int | None:
     if key.lower() not in header:
         return None
     try:
-        return int(header[key.lower()])
+        value = header[key.lower()]
+        if not value.isascii():  # int('١٢') is 12
+            raise ValueError(value)
+        return int(value)
     except ValueError:
         raise DataFormatError(f"{path}: header field {key}={header[key.lower()]!r} is not an integer") from None
 
@@ -85,13 +88,18 @@ def read_mot(
         DataFileNotFoundError: no such file.
         DataFormatError: no ``endheader``, no ``time`` column, a missing requested column (the message lists the
             columns present), a row with the wrong number of cells or a non-numeric cell (file, line, column), a
-            NaN/inf cell, times that do not increase strictly, ``nRows``/``nColumns`` that disagree with the table.
+            NaN/inf cell, times that do not increase strictly, ``nRows``/``nColumns`` that disagree with the table,
+            a number written with non-ASCII characters (NumPy would read ``'١٢'`` as 12).
+
+    Warns:
+        TruncatedFileWarning: the file does not end with a line end (cut inside its last number?).
 
     Shape:
         ``values (T, D)``, ``times (T,)``.
     """
     path = check_file(path)
-    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    raw_text = path.read_text(encoding="utf-8", errors="replace")
+    lines = raw_text.splitlines()
     end, header = _parse_header(lines, path)
     body = [(i + 1, line) for i, line in enumerate(lines[end + 1 :], start=end + 1) if line.strip()]
     if not body:
@@ -106,6 +114,7 @@ def read_mot(
         raise DataFormatError(f"{where(path, label_line)}: duplicate column labels {duplicates}")
     rows = []
     for number, text in body[1:]:
+        check_ascii_numbers(text, path, number, labels)
         tokens = text.split()
         if len(tokens) != len(labels):
             raise DataFormatError(
@@ -140,6 +149,7 @@ def read_mot(
         raise DataFormatError(
             f"{where(path, line_numbers[k], 'time')}: times must increase strictly, found {times[k]} after {times[k - 1]}"
         )
+    warn_if_truncated(path, raw_text, len(lines))
     names = labels[1:]
     values = table[:, 1:]
     if header.get("indegrees", "yes").lower() == "no":
