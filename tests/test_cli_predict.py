@@ -102,3 +102,13 @@ def test_predict_at_another_rate_says_so_and_maps_rows_to_input_samples(tmp_path
     for r in rows:
         k = int(r["input_index"])
         assert abs(float(fast.times[k]) - float(r["time"])) <= 0.5 / fast.rate + 1e-9
+
+
+def test_predict_names_a_checkpoint_that_is_not_a_database(tmp_path, capsys):
+    junk = tmp_path / "notes.ckpt"
+    junk.write_bytes(b"#not a database\x00\x23" * 10)  # the 'Unsupported operand 35' came from such bytes
+    code = main(["predict", "--checkpoint", str(junk), "--input", str(tmp_path / "trial.mot"), "--out",
+                 str(tmp_path / "x.csv")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert f"{junk}: not a torchmotion database (expected a file written by MotionDatabase.save)" in err, err
