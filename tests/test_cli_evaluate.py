@@ -43,15 +43,13 @@ def test_evaluate_reports_bad_config_without_traceback(tmp_path, capsys):
 
 
 def test_evaluate_takes_the_tuned_online_values_of_an_exported_file(tmp_path, monkeypatch):
-    import torch
-
     from tests.online.helpers import paper_like_database
+    from torchmotion.models.database import write_database_file
 
     _, database = paper_like_database("ppca")
     raw = database.to_dict()
     raw["online"] = {"process_noise": 2.5e-5, "conditioning_noise": 0.05}
-    tuned = tmp_path / "tuned.pt"
-    torch.save(raw, tuned)
+    tuned = write_database_file(raw, tmp_path / "tuned.pt")  # a hand-made export: checksummed like a real one
     monkeypatch.chdir(REPO)
     rc = main(["evaluate", "--config", "configs/paper.yaml", "--tiny", "--out", str(tmp_path / "o"), "--no-progress",
                "--no-figures", "--tuned", str(tuned)])
