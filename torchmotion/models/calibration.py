@@ -14,6 +14,13 @@ future from its past, with that demonstration left out of the fit:
 (the per-sample marginal density, the quantity the 95 % bands summarise), over a log-spaced grid of scales.
 The past is ``n_past`` grid samples evenly in ``[0, split]`` (the paper conditions every 5 % of progress),
 the future ``n_future`` samples evenly in ``(split, 1]``. Only the demonstrations passed in are used.
+
+All candidate scales of one left-out fit share one eigendecomposition (:func:`future_given_past`): the
+predictive of the future given the past is that of the joint Gaussian of ``(y_past, y_future)``, whose past
+covariance ``A + alpha R`` (``A = H_p Sigma H_p^T``, ``R`` diagonal) whitens to ``R^{1/2} (A~ + alpha I) R^{1/2}``,
+so after one symmetric eigendecomposition ``A~ = Q Lambda Q^T`` every scale costs only divisions by
+``lambda_k + alpha``. Conditioning the latent once per scale (the former path: a ``T_p D x T_p D`` Cholesky and
+dense ``(F, D, m) x (m, m)`` products per scale) took 6 s per left-out fit for a 24-channel ProMP.
 """
 
 from __future__ import annotations
@@ -22,10 +29,7 @@ import math
 
 import torch
 
-from torchmotion.functional.conditioning import condition
-from torchmotion.functional.gaussian import linear_gaussian_mean_var
-
-__all__ = ["calibrate_noise_scale", "leave_one_out_scores"]
+__all__ = ["calibrate_noise_scale", "future_given_past", "leave_one_out_scores"]
 
 
 def _even(indices: torch.Tensor, k: int) -> torch.Tensor:
@@ -33,6 +37,49 @@ def _even(indices: torch.Tensor, k: int) -> torch.Tensor:
         return indices
     pick = torch.linspace(0, indices.numel() - 1, k).round().long()
     return indices[pick]
+
+
+def future_given_past(
+    mu: torch.Tensor,
+    Sigma: torch.Tensor,
+    H_past: torch.Tensor,
+    b_past: torch.Tensor,
+    H_future: torch.Tensor,
+    b_future: torch.Tensor,
+    noise: torch.Tensor,
+    y_past: torch.Tensor,
+    scales: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-sample predictive mean and variance of the future given the past, for every noise scale at once.
+
+    ``x ~ N(mu, Sigma)``, ``y_t = H_t x + b_t + eps_t``, ``eps_t ~ N(0, alpha diag(noise))``: the same numbers as
+    conditioning ``x`` on ``y_past`` with noise ``alpha * noise`` and evaluating
+    :func:`~torchmotion.functional.gaussian.linear_gaussian_mean_var` at the future phases, for each ``alpha``
+    (computed in float64 from one eigendecomposition of the whitened past covariance).
+
+    Shape:
+        ``mu`` ``(m,)``, ``Sigma`` ``(m, m)``, ``H_past`` ``(Tp, D, m)``, ``b_past`` ``(Tp, D)``, ``H_future``
+        ``(Tf, D, m)``, ``b_future`` ``(Tf, D)``, ``noise`` ``(D,)``, ``y_past`` ``(h, Tp, D)``, ``scales``
+        ``(A,)``; returns mean ``(h, A, Tf, D)`` and variance ``(A, Tf, D)``.
+    """
+    f64 = torch.float64
+    Tf, D, m = H_future.shape
+    Hp = H_past.to(f64).reshape(-1, m)  # (Tp D, m), time-major like y_past.reshape(h, -1)
+    Hf = H_future.to(f64).reshape(-1, m)
+    Sigma, mu, scales = Sigma.to(f64), mu.to(f64), scales.to(f64)
+    r = noise.to(f64)
+    r_past, r_future = r.repeat(H_past.shape[0]), r.repeat(Tf)
+    w = r_past.rsqrt()
+    HpS = Hp @ Sigma
+    # whitened past covariance without noise, and the whitened past-future cross covariance
+    lam, Q = torch.linalg.eigh(w[:, None] * (HpS @ Hp.mT) * w)
+    lam = lam.clamp_min(0.0)  # PSD up to rounding
+    Z = Q.mT @ (w[:, None] * (HpS @ Hf.mT))  # (Tp D, Tf D)
+    innov = Q.mT @ (w * (y_past.to(f64).reshape(y_past.shape[0], -1) - Hp @ mu - b_past.to(f64).reshape(-1))).mT
+    gain = 1.0 / (lam + scales[:, None])  # (A, Tp D)
+    mean = (Hf @ mu + b_future.to(f64).reshape(-1)) + (innov.mT[:, None, :] * gain) @ Z  # (h, A, Tf D)
+    var = ((Hf @ Sigma) * Hf).sum(-1) - gain @ (Z * Z) + scales[:, None] * r_future  # (A, Tf D)
+    return mean.reshape(*mean.shape[:2], Tf, D), var.reshape(-1, Tf, D)
 
 
 def leave_one_out_scores(
@@ -88,12 +135,12 @@ def leave_one_out_scores(
         )
         Hp, bp = sub.basis(grid[past])
         Hf, bf = sub.basis(grid[future])
-        noise = sub.noise_covariance * scales[:, None]  # (A, D)
-        held = demos[out]  # (h, N, D), conditioned for all scales at once: (h, A, ...)
-        mu, Sigma, _ = condition(sub.prior_mean, sub.prior_covariance, Hp, bp, noise, held[:, None, past])
-        mean, var = linear_gaussian_mean_var(Hf, bf, mu, Sigma, noise)  # (h, A, F, D)
-        y = held[:, None, future]
-        total = total - 0.5 * (((y - mean) ** 2) / var + var.log() + math.log(2 * math.pi)).sum((0, -2, -1))
+        held = demos[out]  # (h, N, D), predicted for all scales at once: (h, A, ...)
+        mean, var = future_given_past(sub.prior_mean, sub.prior_covariance, Hp, bp, Hf, bf, sub.noise_covariance,
+                                      held[:, past], scales)
+        y = held[:, None, future].to(mean.dtype)
+        score = -0.5 * (((y - mean) ** 2) / var + var.log() + math.log(2 * math.pi)).sum((0, -2, -1))
+        total = total + score.to(total.dtype)
     return total
 
 
