@@ -8,7 +8,7 @@ import torch
 
 from .dba import dba
 from .ltw import local_time_warp, pad_demos
-from .nlaaf import nlaaf, resample_linear
+from .nlaaf import nlaaf_float64, resample_linear
 from .warp import phase_grid
 
 __all__ = ["AlignedDemos", "align_demos", "METHODS"]
@@ -40,9 +40,9 @@ def _linear(demos, n_samples, **_):
 
 
 def _ltw_nlaaf(demos, n_samples, **ltw_options):
-    template = nlaaf(demos, n_samples, **ltw_options)
+    template = nlaaf_float64(demos, n_samples, **ltw_options)
     fit = local_time_warp(demos, template, **ltw_options)
-    return fit.values, fit.warps, template
+    return fit.values, fit.warps, template.to(fit.values.dtype)
 
 
 def _dba(demos, n_samples, n_iter: int = 5, **ltw_options):

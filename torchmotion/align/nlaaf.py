@@ -35,9 +35,16 @@ def nlaaf(demos, n_samples: int = 100, **ltw_options) -> torch.Tensor:
         ltw_options: passed to :func:`~torchmotion.align.ltw.local_time_warp`.
 
     Returns:
-        ``(N, D)`` template.
+        ``(N, D)`` template (computed in float64, returned in the demonstrations' dtype).
     """
-    items = list(resample_linear(demos, n_samples))
+    return nlaaf_float64(demos, n_samples, **ltw_options).to(pad_demos(demos)[0].dtype)
+
+
+def nlaaf_float64(demos, n_samples: int = 100, **ltw_options) -> torch.Tensor:
+    """:func:`nlaaf` before the cast to the demonstrations' dtype (``align_demos`` warps onto this float64 template:
+    a template rounded to float32 moves LTW's result by more than float32 rounding, see ``local_time_warp``)."""
+    values, lengths = pad_demos(demos)  # float64 throughout, as local_time_warp computes
+    items = list(resample_along(values.double(), lengths, phase_grid(n_samples).expand(values.shape[0], -1)))
     weights = [1.0] * len(items)
     grid = phase_grid(n_samples, items[0].dtype)
     while len(items) > 1:
