@@ -100,3 +100,78 @@ def test_bad_input():
         PPCA(2).fit(Y, -dur, JOINTS2, 100.0)
     with pytest.raises(ValueError, match="interpolation"):
         PPCA(2, interpolation="quintic")
+
+
+def _aligned_paper_like(seeds, N=100):
+    import numpy as np
+
+    from torchmotion.datasets import PAPER_LIKE_JOINTS, paper_like
+
+    grid = np.linspace(0, 1, N)
+    rows = []
+    for seed in seeds:
+        for d in paper_like(seed=seed, joints=PAPER_LIKE_JOINTS).demonstrations(label="squat"):
+            rows.append(np.stack([np.interp(grid, d.phase.double().numpy(), d.values[:, j].double().numpy())
+                                  for j in range(d.values.shape[1])], -1))
+    return torch.tensor(np.stack(rows)).reshape(len(rows), -1)
+
+
+def _assert_same_ppca(got, want, rtol):
+    (W, b, s2), (W0, b0, s20) = got, want
+    scale = float((W0 @ W0.mT).abs().max())
+    torch.testing.assert_close(W @ W.mT, W0 @ W0.mT, rtol=0, atol=rtol * scale)  # W is identified up to signs
+    torch.testing.assert_close(b, b0, rtol=0, atol=0)
+    torch.testing.assert_close(s2, s20, rtol=rtol, atol=0)
+
+
+def test_truncated_closed_form_equals_the_svd_on_paper_like():
+    """Four paper_like seeds, 3 joints, 100 samples: 376 squats x 300 values takes the subspace iteration."""
+    from torchmotion.models import ppca
+
+    Y = _aligned_paper_like(range(4))
+    assert min(Y.shape) >= ppca.EXACT_MAX_SIZE
+    assert ppca._top_eigenpairs_subspace(Y - Y.mean(0), 5, 13) is not None  # the fast path converged
+    _assert_same_ppca(ppca.ppca_closed_form(Y, 5), ppca.ppca_closed_form(Y, 5, method="exact"), rtol=1e-8)
+
+
+def test_truncated_closed_form_equals_the_svd_on_random_data():
+    """Smooth modes with gaps plus white noise (converges), and pure noise (no gap: the Gram fallback), on both
+    sides (more demonstrations than values and fewer)."""
+    from torchmotion.models import ppca
+
+    for n, N, D in ((400, 60, 5), (250, 100, 4)):
+        Y, _ = synthetic_demos(n=n, N=N, D=D, seed=n)
+        Y = Y.reshape(n, -1)
+        _assert_same_ppca(ppca.ppca_closed_form(Y, 3), ppca.ppca_closed_form(Y, 3, method="exact"), rtol=1e-8)
+    noise = torch.randn(300, 240, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    assert ppca._top_eigenpairs_subspace(noise - noise.mean(0), 5, 13) is None
+    _assert_same_ppca(ppca.ppca_closed_form(noise, 5), ppca.ppca_closed_form(noise, 5, method="exact"), rtol=1e-8)
+    wide = noise.mT.contiguous()[:, :260]  # (240, 260): the Gram side switches
+    _assert_same_ppca(ppca.ppca_closed_form(wide, 5), ppca.ppca_closed_form(wide, 5, method="exact"), rtol=1e-8)
+
+
+def test_truncated_closed_form_float32_and_gradients():
+    from torchmotion.models import ppca
+
+    Y, _ = synthetic_demos(n=400, N=60, D=5, seed=1)
+    Y = Y.reshape(400, -1)
+    W, b, s2 = ppca.ppca_closed_form(Y.float(), 3)
+    assert W.dtype == b.dtype == s2.dtype == torch.float32
+    W0, b0, s20 = ppca.ppca_closed_form(Y, 3, method="exact")
+    scale = float((W0 @ W0.mT).abs().max())
+    torch.testing.assert_close((W @ W.mT).double(), W0 @ W0.mT, rtol=0, atol=1e-4 * scale)
+    torch.testing.assert_close(s2.double(), s20, rtol=1e-3, atol=0)
+    # a Y that takes gradients goes through the differentiable SVD, as before
+    Yg = Y.clone().requires_grad_(True)
+    Wg, _, s2g = ppca.ppca_closed_form(Yg, 3)
+    (Wg.square().sum() + s2g).backward()
+    assert Yg.grad is not None and bool(torch.isfinite(Yg.grad).all())
+
+
+def test_truncated_closed_form_keeps_the_degenerate_data_error():
+    from torchmotion.models import ppca
+
+    g = torch.Generator().manual_seed(0)
+    Y = torch.randn(300, 2, generator=g, dtype=torch.float64) @ torch.randn(2, 400, generator=g, dtype=torch.float64)
+    with pytest.raises(ValueError, match="span fewer than 6 directions"):
+        ppca.ppca_closed_form(Y, 5)

@@ -7,9 +7,10 @@ On the ``N``-sample phase grid ``s_k = k / (N - 1)`` a demonstration, flattened 
     y = W x + \\bar b + \\varepsilon,\\qquad x \\sim \\mathcal N(0, I_m),\\;
     \\varepsilon \\sim \\mathcal N(0, \\sigma^2 I).
 
-Closed form (complete data): with the eigenvalues ``lambda_j`` of the ML sample covariance (from an SVD of the
-centred ``n x ND`` data, since ``n << ND``), ``sigma^2 = (tr C - sum_{j<=m} lambda_j) / (ND - m)`` (mean of the
-discarded eigenvalues over all ``ND - m`` discarded directions) and ``W = U_m (Lambda_m - sigma^2 I)^{1/2}``.
+Closed form (complete data): with the eigenvalues ``lambda_j`` of the ML sample covariance,
+``sigma^2 = (tr C - sum_{j<=m} lambda_j) / (ND - m)`` (mean of the discarded eigenvalues over all ``ND - m``
+discarded directions) and ``W = U_m (Lambda_m - sigma^2 I)^{1/2}``: only the top ``m`` eigenpairs and the trace
+are needed (see :func:`ppca_closed_form` for how they are found).
 EM (also with a mask of missing samples) treats ``[x; 1]`` as the latent so ``W`` and ``b`` are updated jointly;
 each iteration cannot decrease the likelihood and, on complete data, it converges to the closed form.
 Between grid points ``H(s)``, ``b(s)`` are natural cubic splines (or linear interpolation) through the grid
@@ -37,14 +38,59 @@ from torchmotion.models.base import TrajectoryModel
 __all__ = ["PPCA", "ppca_closed_form", "ppca_em"]
 
 
-def ppca_closed_form(Y: torch.Tensor, m: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """ML PPCA of complete data. Shape: ``Y`` ``(n, P)``; returns ``W (P, m)``, ``b (P,)``, ``sigma2 ()``."""
+#: Below this many demonstrations or values per demonstration the exact thin SVD is cheap: it is always used.
+EXACT_MAX_SIZE = 200
+#: Residual tolerance of the subspace iteration, relative to the largest eigenvalue, per dtype.
+SUBSPACE_TOLERANCE = {torch.float64: 1e-10, torch.float32: 1e-4}
+#: Subspace iterations before the exact eigendecomposition of the smaller Gram matrix takes over.
+SUBSPACE_MAX_ITERATIONS = 20
+
+
+def ppca_closed_form(
+    Y: torch.Tensor, m: int, method: str = "auto"
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """ML PPCA of complete data.
+
+    ``method``: ``"exact"`` takes the thin SVD of the centred data (the reference; differentiable). ``"auto"``
+    (default) takes it too when the data are small (fewer than :data:`EXACT_MAX_SIZE` demonstrations or values
+    per demonstration), when ``Y`` takes gradients, or when the block of ``m + max(m, 8)`` vectors is not much
+    smaller than the data; otherwise a block subspace iteration on the covariance operator
+    ``v -> Y_c^T (Y_c v) / n`` (never formed; a seeded random start, a Rayleigh-Ritz step every iteration), stopped
+    when every Ritz pair's residual ``||C v - theta v||`` is below :data:`SUBSPACE_TOLERANCE` (``1e-10`` in float64)
+    times the largest Ritz value. Then each eigenvalue is within ``tol^2 lambda_1^2 / gap`` of the exact one and
+    each vector within an angle of ``tol lambda_1 / gap``, ``gap`` its distance to the rest of the spectrum (W W^T
+    is what is identified: a column's sign is arbitrary, as the SVD's). A spectrum without a gap after the
+    top ``m`` (e.g. pure noise) does not converge in :data:`SUBSPACE_MAX_ITERATIONS`: then the exact
+    eigendecomposition of the smaller Gram matrix (``n x n`` or ``P x P``) gives the top pairs. The trace is always
+    exact.
+
+    Shape:
+        ``Y`` ``(n, P)``; returns ``W (P, m)``, ``b (P,)``, ``sigma2 ()``.
+    """
+    if method not in ("auto", "exact"):
+        raise ValueError(f"ppca_closed_form: method must be 'auto' or 'exact', got {method!r}")
     n, P = Y.shape
     b = Y.mean(0)
     Xc = Y - b
+    total = (Xc**2).sum() / n
+    block = m + max(m, 8)
+    exact = (
+        method == "exact"
+        or min(n, P) < EXACT_MAX_SIZE
+        or 3 * block > min(n, P)
+        or (Y.requires_grad and torch.is_grad_enabled())
+    )
+    if not exact:
+        top = _top_eigenpairs_subspace(Xc, m, block)
+        if top is None:
+            top = _top_eigenpairs_gram(Xc, m)
+        lam, V = top
+        sigma2 = (total - lam.sum()) / (P - m)
+        if bool(lam[m - 1] > sigma2) and bool(sigma2 > 0):
+            return V * (lam - sigma2).sqrt(), b, sigma2
+        # degenerate: the exact path below says how
     _, S, Vh = torch.linalg.svd(Xc, full_matrices=False)
     lam = S**2 / n
-    total = (Xc**2).sum() / n
     sigma2 = (total - lam[:m].sum()) / (P - m)
     if not bool(lam[m - 1] > sigma2) or not bool(sigma2 > 0):
         raise ValueError(
@@ -53,6 +99,39 @@ def ppca_closed_form(Y: torch.Tensor, m: int) -> tuple[torch.Tensor, torch.Tenso
         )
     W = Vh[:m].mT * (lam[:m] - sigma2).sqrt()
     return W, b, sigma2
+
+
+def _top_eigenpairs_subspace(Xc: torch.Tensor, m: int, block: int):
+    """Top ``m`` eigenpairs of ``C = Xc^T Xc / n`` by block subspace iteration, or ``None`` if not converged.
+
+    Shape: ``Xc`` ``(n, P)``; returns eigenvalues ``(m,)`` (descending) and eigenvectors ``(P, m)``.
+    """
+    n, P = Xc.shape
+    tol = SUBSPACE_TOLERANCE.get(Xc.dtype, 1e-4)
+    generator = torch.Generator(device=Xc.device).manual_seed(0)
+    V = torch.linalg.qr(torch.randn(P, block, generator=generator, dtype=Xc.dtype, device=Xc.device)).Q
+    for _ in range(SUBSPACE_MAX_ITERATIONS):
+        Z = Xc @ V  # (n, block)
+        CV = Xc.mT @ Z / n  # C V, (P, block)
+        theta, Q = torch.linalg.eigh(V.mT @ CV)  # Rayleigh-Ritz on span(V), ascending
+        theta, Q = theta.flip(0)[:m], Q.flip(1)[:, :m]
+        ritz = V @ Q
+        residual = (CV @ Q - ritz * theta).norm(dim=0)
+        if bool((residual <= tol * theta[0]).all()):
+            return theta, ritz
+        V = torch.linalg.qr(CV).Q
+    return None
+
+
+def _top_eigenpairs_gram(Xc: torch.Tensor, m: int):
+    """Top ``m`` eigenpairs of ``C = Xc^T Xc / n`` from the exact eigendecomposition of the smaller Gram matrix."""
+    n, P = Xc.shape
+    if n <= P:  # C's nonzero spectrum is that of Xc Xc^T / n; v = Xc^T u / sqrt(n lambda)
+        lam, U = torch.linalg.eigh(Xc @ Xc.mT / n)
+        lam, U = lam.flip(0)[:m], U.flip(1)[:, :m]
+        return lam, (Xc.mT @ U) / (n * lam).sqrt()
+    lam, V = torch.linalg.eigh(Xc.mT @ Xc / n)
+    return lam.flip(0)[:m], V.flip(1)[:, :m]
 
 
 def _em_step(Y, O, W, b, sigma2):
