@@ -23,6 +23,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._machine import machine_header  # noqa: E402
 from tests.online.helpers import aligned  # noqa: E402
 from torchmotion.datasets import paper_like  # noqa: E402
 from torchmotion.models import MotionDatabase  # noqa: E402
@@ -223,6 +224,7 @@ def main(argv: list[str] | None = None) -> None:
     args.quick = args.quick or args.smoke
     torch.set_num_threads(1)
     torch.manual_seed(0)
+    print(machine_header(args.dtype))
     dtype = getattr(torch, args.dtype)
     n = 3 if args.smoke else 100 if args.quick else 400
     db = database(dtype)

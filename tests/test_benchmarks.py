@@ -18,6 +18,15 @@ def _script(name: str):
     return module
 
 
+def _check_machine_header(out: str, dtype: str) -> None:
+    """The first line names the CPU, torch and its CPU capability, the dtype, the threads and the load."""
+    first = out.splitlines()[0]
+    assert first.startswith("machine: "), f"the benchmark's first line is not the machine header: {first!r}"
+    for part in (f"torch {torch.__version__}", f"CPU capability {torch.backends.cpu.get_cpu_capability()}",
+                 f"dtype {dtype}", "1 thread;", "load average "):
+        assert part in first, f"machine header {first!r} lacks {part!r}"
+
+
 def test_online_benchmark_runs_every_part(capsys):
     threads = torch.get_num_threads()
     try:
@@ -25,6 +34,7 @@ def test_online_benchmark_runs_every_part(capsys):
     finally:
         torch.set_num_threads(threads)  # (the script measures on one thread)
     out = capsys.readouterr().out
+    _check_machine_header(out, "float32")
     for line in ("onset rows update + rule", "onset rows update only", "IEKF update (3 models):",
                  "IEKF update (3 models, generic fn)", "intent (<= 30 obs", "conditioning (1 obs",
                  "aten ops per step inside a motion", "(no_grad)", "(inference_mode)", "full step idle",
