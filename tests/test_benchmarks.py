@@ -1,9 +1,10 @@
-"""The online benchmark script runs every part (a smoke run: small, no ``torch.compile``; its figures are read by
+"""The online and offline benchmark scripts run every part (a smoke run: small, no ``torch.compile``; its figures are read by
 people, never asserted). A change of the predictor's API once broke ``--part single`` unseen."""
 
 from __future__ import annotations
 
 import importlib.util
+import re
 from pathlib import Path
 
 import torch
@@ -41,3 +42,17 @@ def test_online_benchmark_runs_every_part(capsys):
                  "step for 64 streams, no_grad (>30% active)", "step for 64 streams, inference_mode (>30% active)"):
         assert line in out, f"bench_online.py --smoke printed no {line!r} line"
     assert out.count("mean per step: onset rows") == 2 and out.count("the same steps in thread CPU time") == 2
+
+
+def test_offline_benchmark_runs_every_part(capsys):
+    threads = torch.get_num_threads()
+    try:
+        _script("bench_offline").main(["--smoke"])
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr().out
+    _check_machine_header(out, "float64")
+    for line in ("== PPCA closed form", "== LTW/NLAAF alignment", "== calibrate_noise", "per left-out fit: new",
+                 "all 1 models: new"):
+        assert line in out, f"bench_offline.py --smoke printed no {line!r} line"
+    assert len(re.findall(r"ratio +[0-9.]+x", out)) == 3  # one new-against-former ratio per part

@@ -82,37 +82,13 @@ def test_calibration_input_errors(squats):
         model.calibrate_noise(Ytr, dur, groups=["S1"])
 
 
-def _scores_by_conditioning(model, demos, scales, past, future, groups):
-    """The former path, kept as the reference: the latent conditioned on the past once per scale (Kalman
-    update), then the per-sample marginal of each future sample."""
-    import math
-
-    from torchmotion.functional.conditioning import condition
-    from torchmotion.functional.gaussian import linear_gaussian_mean_var
-
-    grid = torch.linspace(0, 1, demos.shape[1], dtype=demos.dtype)
-    total = torch.zeros_like(scales)
-    for group in dict.fromkeys(groups):
-        out = torch.tensor([g == group for g in groups])
-        sub = type(model)(**model.config()).fit(demos[~out], torch.full((int((~out).sum()),), 2.0),
-                                                model.joint_names, model.rate)
-        Hp, bp = sub.basis(grid[past])
-        Hf, bf = sub.basis(grid[future])
-        noise = sub.noise_covariance * scales[:, None]
-        held = demos[out]
-        mu, Sigma, _ = condition(sub.prior_mean, sub.prior_covariance, Hp, bp, noise, held[:, None, past])
-        mean, var = linear_gaussian_mean_var(Hf, bf, mu, Sigma, noise)
-        y = held[:, None, future]
-        total = total - 0.5 * (((y - mean) ** 2) / var + var.log() + math.log(2 * math.pi)).sum((0, -2, -1))
-    return total
-
-
 @pytest.mark.parametrize("factory", [lambda: ProMP(n_basis=12), lambda: PPCA(n_latent=4)], ids=["promp", "ppca"])
 @pytest.mark.parametrize("by_subject", [False, True], ids=["per_demo", "per_subject"])
 def test_scores_equal_conditioning_once_per_scale(squats, factory, by_subject):
-    """The one-eigendecomposition scores equal the per-scale Kalman conditioning (rtol 1e-9 in float64) on
+    """The one-eigendecomposition scores equal the former per-scale Kalman conditioning (rtol 1e-9 in float64) on
     paper_like squats, leaving one demonstration or one subject out."""
-    from torchmotion.models.calibration import _even, leave_one_out_scores
+    from tests.models._calibration_reference import reference_leave_one_out_scores
+    from torchmotion.models.calibration import leave_one_out_scores
 
     joints, train, _ = squats
     train = [d for d in train if d.subject in ("S1", "S2", "S3")]
@@ -121,11 +97,8 @@ def test_scores_equal_conditioning_once_per_scale(squats, factory, by_subject):
     groups = [d.subject for d in train] if by_subject else list(range(n))
     model = factory().fit(Ytr, torch.full((n,), 2.0), joints, 100.0)
     scales = torch.logspace(-1, 4, 9, dtype=torch.float64)
-    grid = torch.linspace(0, 1, N, dtype=torch.float64)
-    samples = torch.arange(N)
-    past, future = _even(samples[grid <= 0.5], 10), _even(samples[grid > 0.5], 20)
     got = leave_one_out_scores(model, Ytr, torch.full((n,), 2.0), scales, groups=groups)
-    want = _scores_by_conditioning(model, Ytr, scales, past, future, groups)
+    want = reference_leave_one_out_scores(model, Ytr, torch.full((n,), 2.0), scales, groups=groups)
     torch.testing.assert_close(got, want, rtol=1e-9, atol=0)
 
 
@@ -143,3 +116,18 @@ def test_future_given_past_float32_matches_float64(squats):
     want = leave_one_out_scores(wide, Ytr, None, scales)
     assert got.dtype == torch.float32
     torch.testing.assert_close(got.double(), want, rtol=1e-4, atol=0)
+
+
+def test_scores_equal_the_former_path_for_24_channels():
+    """24 channels (the case that took 752 s for 6 models): more past values than latents, so the former path
+    took the information form of the update."""
+    from tests.models._calibration_reference import reference_leave_one_out_scores
+    from tests.models._data import synthetic_demos
+    from torchmotion.models.calibration import leave_one_out_scores
+
+    Y, dur = synthetic_demos(n=7, N=50, D=24, seed=3)
+    model = ProMP(n_basis=8).fit(Y, dur, [f"channel_{k}" for k in range(24)], 100.0)
+    scales = torch.logspace(-1, 4, 7, dtype=torch.float64)
+    got = leave_one_out_scores(model, Y, dur, scales)
+    want = reference_leave_one_out_scores(model, Y, dur, scales)
+    torch.testing.assert_close(got, want, rtol=1e-9, atol=0)
