@@ -37,7 +37,7 @@ from tests.models._data import synthetic_demos  # noqa: E402
 from torchmotion.align import align_demos  # noqa: E402
 from torchmotion.models import ProMP  # noqa: E402
 from torchmotion.models.calibration import leave_one_out_scores  # noqa: E402
-from torchmotion.models.ppca import ppca_closed_form  # noqa: E402
+from torchmotion.models.ppca import EXACT_MAX_SIZE, ppca_closed_form  # noqa: E402
 
 
 def timed(fn, repeats: int) -> tuple[list[float], object]:
@@ -79,7 +79,8 @@ def bench_ppca(sizes, repeats: int) -> None:
         gram, gram0 = W @ W.mT, W0 @ W0.mT
         agreement = (f"|W W^T - ref| / max {float((gram - gram0).abs().max() / gram0.abs().max()):.1e}, "
                      f"sigma^2 rel {float(((s2 - s20) / s20).abs()):.1e}")
-        row(f"n = {n:5d} demos", new, old, agreement)
+        path = "exact SVD (small)" if min(Y.shape) < EXACT_MAX_SIZE else "subspace iteration"
+        row(f"n = {n:5d} demos, {path}", new, old, agreement)
 
 
 def squat_demos(n: int) -> list[torch.Tensor]:
@@ -112,8 +113,8 @@ def bench_align(sizes, repeats: int, old_repeats: int) -> None:
 
 def bench_calibration(n_models: int, n_demos: int, n_basis: int, old_fits: int, repeats: int) -> None:
     D = 24
-    print(f"\n== calibrate_noise: {n_models} ProMPs of {D} channels (K = {n_basis}, m = {D * n_basis}), {n_demos} demos "
-          "each on 100 samples, 41 scales, leave one demo out ==")
+    print(f"\n== calibrate_noise: {n_models} ProMPs of {D} channels (K = {n_basis}, m = {D * n_basis}), "
+          f"{n_demos} demos each on 100 samples, 41 scales, leave one demo out ==")
     scales = torch.logspace(-1, 4, 41, dtype=torch.float64)
     joints = [f"channel_{k}" for k in range(D)]
     data = [synthetic_demos(n=n_demos, N=100, D=D, seed=k) for k in range(n_models)]

@@ -52,8 +52,11 @@ def test_closed_form_adam_equals_autograd_adam():
     phi = warp_bases(N, K, torch.float64)
     theta = 0.3 * torch.randn(n, K, generator=g, dtype=torch.float64)
     target = warp_from_params(0.3 * torch.randn(n, K, generator=g, dtype=torch.float64), N, phi)
-    misfit = lambda th: (((resample_along(values, lengths, warp_from_params(th, N, phi)) - reference) / scale) ** 2  # noqa: E731
-                         ).mean((-1, -2)) + 1e-3 * (th ** 2).mean(-1)
+
+    def misfit(th):
+        out = resample_along(values, lengths, warp_from_params(th, N, phi))
+        return (((out - reference) / scale) ** 2).mean((-1, -2)) + 1e-3 * (th ** 2).mean(-1)
+
     init = lambda th: ((warp_from_params(th, N, phi) - target) ** 2).mean(-1) * 100.0  # noqa: E731
     with torch.enable_grad():
         want_init, want_misfit = _fit(theta, init, 40, 0.1), _fit(theta, misfit, 40, 0.1)
