@@ -1,9 +1,10 @@
-"""The online benchmark script runs every part (a smoke run: small, no ``torch.compile``; its figures are read by
+"""The online and offline benchmark scripts run every part (a smoke run: small, no ``torch.compile``; its figures are read by
 people, never asserted). A change of the predictor's API once broke ``--part single`` unseen."""
 
 from __future__ import annotations
 
 import importlib.util
+import re
 from pathlib import Path
 
 import torch
@@ -18,6 +19,15 @@ def _script(name: str):
     return module
 
 
+def _check_machine_header(out: str, dtype: str) -> None:
+    """The first line names the CPU, torch and its CPU capability, the dtype, the threads and the load."""
+    first = out.splitlines()[0]
+    assert first.startswith("machine: "), f"the benchmark's first line is not the machine header: {first!r}"
+    for part in (f"torch {torch.__version__}", f"CPU capability {torch.backends.cpu.get_cpu_capability()}",
+                 f"dtype {dtype}", "1 thread;", "load average "):
+        assert part in first, f"machine header {first!r} lacks {part!r}"
+
+
 def test_online_benchmark_runs_every_part(capsys):
     threads = torch.get_num_threads()
     try:
@@ -25,6 +35,7 @@ def test_online_benchmark_runs_every_part(capsys):
     finally:
         torch.set_num_threads(threads)  # (the script measures on one thread)
     out = capsys.readouterr().out
+    _check_machine_header(out, "float32")
     for line in ("onset rows update + rule", "onset rows update only", "IEKF update (3 models):",
                  "IEKF update (3 models, generic fn)", "intent (<= 30 obs", "conditioning (1 obs",
                  "aten ops per step inside a motion", "(no_grad)", "(inference_mode)", "full step idle",
@@ -46,3 +57,17 @@ def test_output_dump_compares_equal_to_itself_and_finds_a_moved_value(tmp_path, 
     assert script.compare(moved, dump, rtol=1e-3) == 0
     out = capsys.readouterr().out
     assert "fold0/ppca/batched.phase: max |diff|" in out and "25 of 26 fields bit-identical" in out
+
+
+def test_offline_benchmark_runs_every_part(capsys):
+    threads = torch.get_num_threads()
+    try:
+        _script("bench_offline").main(["--smoke"])
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr().out
+    _check_machine_header(out, "float64")
+    for line in ("== PPCA closed form", "== LTW/NLAAF alignment", "== calibrate_noise", "per left-out fit: new",
+                 "all 1 models: new"):
+        assert line in out, f"bench_offline.py --smoke printed no {line!r} line"
+    assert len(re.findall(r"ratio +[0-9.]+x", out)) == 3  # one new-against-former ratio per part

@@ -80,3 +80,54 @@ def test_calibration_input_errors(squats):
         model.calibrate_noise(Ytr, dur, split=1.0)
     with pytest.raises(ValueError, match="group labels"):
         model.calibrate_noise(Ytr, dur, groups=["S1"])
+
+
+@pytest.mark.parametrize("factory", [lambda: ProMP(n_basis=12), lambda: PPCA(n_latent=4)], ids=["promp", "ppca"])
+@pytest.mark.parametrize("by_subject", [False, True], ids=["per_demo", "per_subject"])
+def test_scores_equal_conditioning_once_per_scale(squats, factory, by_subject):
+    """The one-eigendecomposition scores equal the former per-scale Kalman conditioning (rtol 1e-9 in float64) on
+    paper_like squats, leaving one demonstration or one subject out."""
+    from tests.models._calibration_reference import reference_leave_one_out_scores
+    from torchmotion.models.calibration import leave_one_out_scores
+
+    joints, train, _ = squats
+    train = [d for d in train if d.subject in ("S1", "S2", "S3")]
+    Ytr = _aligned(train)
+    n = Ytr.shape[0]
+    groups = [d.subject for d in train] if by_subject else list(range(n))
+    model = factory().fit(Ytr, torch.full((n,), 2.0), joints, 100.0)
+    scales = torch.logspace(-1, 4, 9, dtype=torch.float64)
+    got = leave_one_out_scores(model, Ytr, torch.full((n,), 2.0), scales, groups=groups)
+    want = reference_leave_one_out_scores(model, Ytr, torch.full((n,), 2.0), scales, groups=groups)
+    torch.testing.assert_close(got, want, rtol=1e-9, atol=0)
+
+
+def test_future_given_past_float32_matches_float64(squats):
+    """float32 models and demonstrations give float32 scores equal to the float64 ones to float32 precision."""
+    from torchmotion.models.calibration import leave_one_out_scores
+
+    joints, train, _ = squats
+    Ytr = _aligned(train[:14])
+    n = Ytr.shape[0]
+    scales = torch.logspace(-1, 4, 9, dtype=torch.float64)
+    wide = ProMP(n_basis=10).fit(Ytr, torch.full((n,), 2.0), joints, 100.0)
+    narrow = ProMP(n_basis=10).fit(Ytr.float(), torch.full((n,), 2.0), joints, 100.0)
+    got = leave_one_out_scores(narrow, Ytr.float(), None, scales.float())
+    want = leave_one_out_scores(wide, Ytr, None, scales)
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got.double(), want, rtol=1e-4, atol=0)
+
+
+def test_scores_equal_the_former_path_for_24_channels():
+    """24 channels (the case that took 752 s for 6 models): more past values than latents, so the former path
+    took the information form of the update."""
+    from tests.models._calibration_reference import reference_leave_one_out_scores
+    from tests.models._data import synthetic_demos
+    from torchmotion.models.calibration import leave_one_out_scores
+
+    Y, dur = synthetic_demos(n=7, N=50, D=24, seed=3)
+    model = ProMP(n_basis=8).fit(Y, dur, [f"channel_{k}" for k in range(24)], 100.0)
+    scales = torch.logspace(-1, 4, 7, dtype=torch.float64)
+    got = leave_one_out_scores(model, Y, dur, scales)
+    want = reference_leave_one_out_scores(model, Y, dur, scales)
+    torch.testing.assert_close(got, want, rtol=1e-9, atol=0)
