@@ -36,10 +36,12 @@ def test_segments_inside_with_rests(data):
             continue
         first, second = r.segments
         assert first.start >= 100 and T - second.end >= 100  # >= 1 s of rest before and after
-        assert second.start - first.end >= 60  # rest between the two demonstrations (0.6-3.0 s)
-        rests = [r.values[: first.start], r.values[first.end : second.start], r.values[second.end :]]
-        for rest in rests:  # no motion during rests: only sway and sensor noise
-            assert float((rest - rest.mean(0)).abs().max()) < 4.0
+        assert second.start - first.end >= 30  # rest between the two demonstrations (0.3-3.0 s, as short as real)
+        # no motion during rests: only sway, sensor noise and, in its first 0.5 s, the settling of the last motion
+        rests = [r.values[: first.start], r.values[first.end + 50 : second.start], r.values[second.end + 50 :]]
+        for rest in rests:
+            if len(rest):  # two sway components of 1.2 deg each: at most 4.8 deg from any mean, plus noise
+                assert float((rest - rest.mean(0)).abs().max()) < 5.3
         for s in r.segments:
             assert float(np.ptp(r.values[s.start : s.end, 1].numpy())) > 50.0  # hip flexion moves a lot
     gaps = [r.segments[1].start - r.segments[0].end for r in data.recordings if len(r.segments) == 2]

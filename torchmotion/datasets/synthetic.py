@@ -1,8 +1,10 @@
 """The embedded default dataset: synthetic squat, stoop and lifting trials shaped like the study's.
 
 Every number below that is not a modelling choice was read off the real OpenCap recordings in
-``../shared/data/opencap-expert1`` (one subject, 100 Hz, OpenSim coordinates). ``benchmarks/bench_datasets.py``
-prints the real and the synthetic figures side by side.
+``../shared/data/opencap-expert1`` (one subject, 100 Hz, OpenSim coordinates), measured with
+:mod:`torchmotion.datasets.realism`; ``benchmarks/dataset_realism.py`` prints the real and the synthetic figures
+side by side (and draws ``reports/paper/fig_data_realism.png``), ``tests/datasets/test_dataset_realism.py`` keeps
+them inside their target ranges.
 """
 
 from __future__ import annotations
@@ -31,23 +33,23 @@ STOOP_TRIALS = [6, 6, 6, 6, 6, 5, 6, 6]
 LIFT_KNEE = [6, 5, 6, 5, 6, 5, 6, 5]
 LIFT_SHOULDER = [5, 6, 5, 6, 5, 6, 5, 5]
 
-# Standing posture (empty-handed), degrees: squats1 hip_flexion_r 5th percentile 5.0, arm_flex_r ~8 between reps.
+# Standing posture (empty-handed), degrees: squats1 hip_flexion_r 5th percentile 5.0, arm_flex_r 4-20 between reps.
 STAND = {"arm_flex_r": 8.0, "hip_flexion_r": 5.0, "knee_angle_r": 2.0}
 # Holding the box in front raises the shoulder elevation and flexes the hip a little.
 HOLD = {"arm_flex_r": 20.0, "hip_flexion_r": 3.0, "knee_angle_r": 1.0}
 
 # Down-and-up motions: peak angle, phase of reaching the peak, phase held there (grasp/release of the box).
-# Squat peaks = squats1 means (hip 104.9, arm 138.9 over 5 repetitions). The hip-flexion onset is the same for
-# both motions (initial slope peak/phase^2 within 15 %); they part later: the stoop peaks lower and sooner in
-# hip and shoulder, with nearly straight knees.
+# Squat peaks: hip = squats1 mean 104.9; arm = squats1 + squatsAsym1 mean 125.6 (the measured peak of a
+# repetition sits ~3 deg over the nominal one: timing and noise spread it). The hip-flexion onset is the same for
+# both motions (hip at 20 % of the motion 70 vs 67 deg, initial slope within 5 %); they part later: the stoop
+# peaks lower and sooner in hip and shoulder, with nearly straight knees.
 DOWN_UP = {
-    "squat": {"arm_flex_r": (138.0, 0.45, 0.08), "hip_flexion_r": (105.0, 0.42, 0.10), "knee_angle_r": (100.0, 0.42, 0.10)},
-    "stoop": {"arm_flex_r": (98.0, 0.38, 0.08), "hip_flexion_r": (88.0, 0.36, 0.10), "knee_angle_r": (22.0, 0.36, 0.10)},
+    "squat": {"arm_flex_r": (126.0, 0.42, 0.06), "hip_flexion_r": (105.0, 0.41, 0.06), "knee_angle_r": (100.0, 0.41, 0.06)},
+    "stoop": {"arm_flex_r": (88.0, 0.36, 0.06), "hip_flexion_r": (88.0, 0.35, 0.06), "knee_angle_r": (22.0, 0.35, 0.06)},
 }
-# Nominal durations, s, onset to end of the raised-cosine motion. Measured like the real repetitions (hip flexion
-# more than 2 deg over standing, which misses the slow start and end), 2.5 s reads as 2.17 s: the mean of the 10
-# repetitions of squats1 + squatsAsym1 (1.89-2.43 s). The stoop is a little quicker.
-NOMINAL_DURATION = {"squat": 2.5, "stoop": 2.3, "lift_knee": 1.5, "lift_shoulder": 2.6}
+# Nominal durations, s, labelled onset to labelled end. The real repetitions (hip moving faster than 15 deg/s,
+# torchmotion.datasets.realism) last 2.17 +- 0.13 s (10 repetitions of squats1 + squatsAsym1, 1.97-2.50 s).
+NOMINAL_DURATION = {"squat": 2.2, "stoop": 2.05, "lift_knee": 1.5, "lift_shoulder": 2.6}
 # Lifts start bent over the box on the ground and end with the box on the rack: (start, end, phase centre of the
 # change, phase width of the change) per joint. Above-shoulder: stand up first, then raise the box.
 LIFT = {
@@ -55,19 +57,54 @@ LIFT = {
     "lift_shoulder": {"arm_flex_r": (55.0, 150.0, 0.65, 0.6), "hip_flexion_r": (95.0, 8.0, 0.35, 0.6), "knee_angle_r": (90.0, 4.0, 0.35, 0.6)},
 }
 SUBJECT_SPEED_STD, TRIAL_SPEED_STD = 0.045, 0.043  # sqrt(0.045^2 + 0.043^2) = 0.0622 = sqrt(0.0038691)
-NOISE_STD = 0.5  # white sensor noise, degrees
-SWAY = 0.6  # amplitude of slow postural sway (0.15-0.4 Hz), degrees
+
+# Shape of a down-and-up: the rise leaves rest abruptly (velocity at the onset RISE_START x its peak, the peak
+# velocity at 30 % of the rise, then a long slowing into the peak), as the real hip does (its velocity peaks at
+# ~0.1 of the repetition, ~0.25 of the rise, and is already 15-30 deg/s where the motion becomes visible).
+# The fall ends with FALL_END_SPEED x its peak velocity and settles into the rest exponentially (the real hip ends
+# a repetition ~4 deg over standing and drifts down during the rest).
+RISE_EXPONENT, RISE_START = 3.0, 0.01
+FALL_TRUNCATION = 0.07  # sin(pi * 0.07) = 0.22: end velocity over peak velocity of the fall
+# Variation, std per joint (arm, hip, knee) or shared. Within a subject (per trial, and per demonstration inside a
+# trial) it reproduces the real subject's repetition spread (arm 18.7, hip 7.9 deg, mean over the motion);
+# between subjects the same kinds of terms, about 1.2x larger, so that pooled over the 8 subjects the spread is
+# ~1.6x the within-subject one.
+WITHIN = {"offset": (9.0, 2.5, 2.5), "gain": (0.12, 0.06, 0.06), "peak_shift": 0.035, "arm_shift": 0.05,
+          "arm_warp": 0.45, "a1": 0.17, "a2": 0.10,
+          "demo_offset": (2.0, 0.8, 0.8), "demo_gain": (0.04, 0.02, 0.02), "demo_shift": 0.015}
+BETWEEN_SCALE = 1.8
+BETWEEN = {key: (tuple(BETWEEN_SCALE * x for x in value) if isinstance(value, tuple) else BETWEEN_SCALE * value)
+           for key, value in WITHIN.items() if not key.startswith("demo_")}
+BETWEEN["arm_warp"] = 0.25  # not 1.6x: a wider squeeze of the arm's bell than this reads as a plateau, not as a person
+SETTLE = (0.05, 0.02)  # the fall stops this fraction (mean, std) of the amplitude over rest, then settles
+NOISE_STD = 0.07  # white sensor noise, degrees (the real files: 0.05-0.075 by the same robust estimate)
+SWAY = 1.2  # amplitude of each of two slow postural sway components (0.2-0.8 Hz), degrees
+MIDDLE_REST = (0.3, 3.0)  # rest between the two demonstrations of a trial, s, log-uniform
+OUTER_REST = (1.0, 2.0)  # rest before the first and after the last demonstration, s, uniform
 
 
 def _rise(s: np.ndarray) -> np.ndarray:
-    """0 -> 1 on [0, 1] with zero slope at both ends (raised cosine)."""
+    """0 -> 1 on [0, 1] with zero slope at both ends (raised cosine); the lifts' change of posture."""
     return 0.5 - 0.5 * np.cos(np.pi * np.clip(s, 0.0, 1.0))
 
 
-def _bump(s: np.ndarray, peak: float, hold: float) -> np.ndarray:
-    """0 at s=0, rises to 1 at ``peak``, stays until ``peak + hold``, back to 0 at s=1."""
-    up = _rise(s / peak)
-    down = 1.0 - _rise((s - peak - hold) / (1.0 - peak - hold))
+def _abrupt_rise(u: np.ndarray) -> np.ndarray:
+    """0 -> 1 on [0, 1] with velocity (u + c)(1 - u)^(b - 1): non-zero at 0 (abrupt onset), zero at 1."""
+    w = 1.0 - np.clip(u, 0.0, 1.0)
+    b, c = RISE_EXPONENT, RISE_START
+    return ((1 + c) * (1 - w**b) / b - (1 - w ** (b + 1)) / (b + 1)) / ((1 + c) / b - 1 / (b + 1))
+
+
+def _truncated_fall(u: np.ndarray) -> np.ndarray:
+    """0 -> 1 on [0, 1], zero slope at 0, still moving at 1 (a raised cosine cut at 1 - FALL_TRUNCATION)."""
+    a = np.pi * (1.0 - FALL_TRUNCATION)
+    return (1.0 - np.cos(a * np.clip(u, 0.0, 1.0))) / (1.0 - np.cos(a))
+
+
+def _bump(s: np.ndarray, peak: float, hold: float, settle: float) -> np.ndarray:
+    """0 at s=0, rises to 1 at ``peak``, stays until ``peak + hold``, falls to ``settle`` at s=1."""
+    up = _abrupt_rise(s / peak)
+    down = 1.0 - (1.0 - settle) * _truncated_fall((s - peak - hold) / (1.0 - peak - hold))
     return np.where(s < peak, up, np.where(s <= peak + hold, 1.0, down))
 
 
@@ -76,28 +113,61 @@ def _warp(tau: np.ndarray, a1: float, a2: float) -> np.ndarray:
     return tau + a1 / np.pi * np.sin(np.pi * tau) + a2 / (2 * np.pi) * np.sin(2 * np.pi * tau)
 
 
+def _normal(rng, std) -> dict:
+    return {j: rng.normal(0.0, s) for j, s in zip(PAPER_LIKE_JOINTS, std)}
+
+
 class _Subject:
-    def __init__(self, rng: np.random.Generator, joints: Sequence[str]):
-        self.base = {j: STAND[j] + rng.normal(0.0, 2.5) for j in joints}
-        self.gain = {j: 1.0 + rng.normal(0.0, 0.08) for j in joints}
-        self.peak_shift = rng.normal(0.0, 0.025)
-        self.a1, self.a2 = rng.normal(0.0, 0.12), rng.normal(0.0, 0.08)
+    """Between-subject terms: posture offsets, amplitude gains, timing of the peak (the arm's on its own) and
+    timing shape, speed."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.base = {j: STAND[j] + o for j, o in _normal(rng, BETWEEN["offset"]).items()}
+        self.gain = {j: 1.0 + g for j, g in _normal(rng, BETWEEN["gain"]).items()}
+        shift, arm = rng.normal(0.0, BETWEEN["peak_shift"]), rng.normal(0.0, BETWEEN["arm_shift"])
+        self.peak_shift = {j: shift + (arm if j == "arm_flex_r" else 0.0) for j in PAPER_LIKE_JOINTS}
+        self.a1, self.a2 = rng.normal(0.0, BETWEEN["a1"]), rng.normal(0.0, BETWEEN["a2"])
+        self.arm_warp = rng.normal(0.0, BETWEEN["arm_warp"])
         self.speed_z = rng.normal()
 
 
-def _down_up(label, s, subject, trial, joints, holding_start, holding_end):
+def _trial_draw(rng) -> dict:
+    """Within-subject terms of one trial, and of each of its two demonstrations."""
+    trial = {"offset": _normal(rng, WITHIN["offset"]), "gain": {j: 1.0 + g for j, g in _normal(rng, WITHIN["gain"]).items()},
+             "peak_shift": rng.normal(0.0, WITHIN["peak_shift"]), "arm_shift": rng.normal(0.0, WITHIN["arm_shift"]),
+             "arm_warp": rng.normal(0.0, WITHIN["arm_warp"]),
+             "a1": rng.normal(0.0, WITHIN["a1"]),
+             "a2": rng.normal(0.0, WITHIN["a2"])}
+    trial["demos"] = [{"offset": _normal(rng, WITHIN["demo_offset"]),
+                       "gain": {j: 1.0 + g for j, g in _normal(rng, WITHIN["demo_gain"]).items()},
+                       "peak_shift": rng.normal(0.0, WITHIN["demo_shift"]),
+                       "settle": float(np.clip(rng.normal(*SETTLE), 0.005, 0.1))} for _ in range(2)]
+    return trial
+
+
+def _down_up(label, s, subject, trial, demo, joints, holding_start, holding_end):
     """Noise-free joint angles of one squat/stoop at phases ``s``: (T, D)."""
     out = np.empty((len(s), len(joints)))
+    # the arm keeps its own timing between the common onset and end (shoulder and hip are not locked together)
+    arm_warp = float(np.clip(subject.arm_warp + trial["arm_warp"], -0.6, 0.6))
     for d, j in enumerate(joints):
         peak, p, hold = DOWN_UP[label][j]
-        p = float(np.clip(p + subject.peak_shift + trial["peak_shift"], 0.25, 0.6))
-        base = subject.base[j] + trial["offset"][j]
-        amplitude = (peak - STAND[j]) * subject.gain[j] * trial["gain"][j]
+        s_j = _warp(s, 0.0, arm_warp) if j == "arm_flex_r" else s
+        shift = subject.peak_shift[j] + trial["peak_shift"] + demo["peak_shift"]
+        p = float(np.clip(p + shift + (trial["arm_shift"] if j == "arm_flex_r" else 0.0), 0.25, 0.6))
+        base = subject.base[j] + trial["offset"][j] + demo["offset"][j]
+        amplitude = (peak - STAND[j]) * subject.gain[j] * trial["gain"][j] * demo["gain"][j]
         # holding offset: present before the rise (put-down) and/or after the fall (pick-up)
-        before = HOLD[j] * holding_start * (1.0 - _rise(s / p))
-        after = HOLD[j] * holding_end * _rise((s - p - hold) / (1.0 - p - hold))
-        out[:, d] = base + amplitude * _bump(s, p, hold) + before + after
+        before = HOLD[j] * holding_start * (1.0 - _abrupt_rise(s_j / p))
+        after = HOLD[j] * holding_end * _truncated_fall((s_j - p - hold) / (1.0 - p - hold))
+        out[:, d] = base + amplitude * _bump(s_j, p, hold, demo["settle"]) + before + after
     return out
+
+
+def _posture(subject, trial, demo, holding) -> np.ndarray:
+    """Standing at rest, holding the box or not: (1, D) over PAPER_LIKE_JOINTS."""
+    return np.array([[subject.base[j] + trial["offset"][j] + demo["offset"][j] + HOLD[j] * holding
+                      for j in PAPER_LIKE_JOINTS]])
 
 
 def _lift(label, s, subject, trial, joints):
@@ -107,19 +177,9 @@ def _lift(label, s, subject, trial, joints):
         start = start + trial["offset"][j]
         end = subject.base[j] - STAND[j] + end + trial["offset"][j]
         change = (end - start) * subject.gain[j] * trial["gain"][j]
-        c = centre + subject.peak_shift + trial["peak_shift"]
+        c = centre + subject.peak_shift[j] + trial["peak_shift"]
         out[:, d] = start + change * _rise((s - c + width / 2) / width)
     return out
-
-
-def _trial_draw(rng, joints):
-    return {
-        "offset": {j: rng.normal(0.0, 1.5) for j in joints},
-        "gain": {j: 1.0 + rng.normal(0.0, 0.04) for j in joints},
-        "peak_shift": rng.normal(0.0, 0.01),
-        "a1": rng.normal(0.0, 0.05),
-        "a2": rng.normal(0.0, 0.04),
-    }
 
 
 def _phases(n: int, subject: _Subject, trial: dict) -> np.ndarray:
@@ -130,11 +190,40 @@ def _phases(n: int, subject: _Subject, trial: dict) -> np.ndarray:
     return _warp(np.linspace(0.0, 1.0, n), a1, a2)
 
 
+def _settling(T: int, ends: Sequence[int], motions: Sequence[np.ndarray], rests: Sequence[np.ndarray]) -> np.ndarray:
+    """After each down-and-up the joints settle from where the fall stopped onto the rest posture, exponentially,
+    with the fall's own final velocity (so position and velocity run on continuously): (T, D), added to the
+    clean signal from each motion's end on (into the next motion too, when the rest is short)."""
+    out = np.zeros((T, motions[0].shape[1]))
+    for end, motion, rest in zip(ends, motions, rests):
+        excess = motion[-1] - rest  # (D,) where the fall stopped, over the rest posture
+        velocity = (motion[-1] - motion[-2]) * RATE  # deg/s, falling: sign opposite to the excess
+        tau = np.clip(np.abs(excess) / np.maximum(np.abs(velocity), 1e-6), 0.05, 0.4)
+        lag = np.arange(1, T - end + 1)[:, None] / RATE
+        out[end:] += excess * np.exp(-lag / tau)
+    return out
+
+
 def _noise(rng, T, D):
     t = np.arange(T) / RATE
-    freq = rng.uniform(0.15, 0.4, size=D)
-    sway = SWAY * np.sin(2 * np.pi * freq * t[:, None] + rng.uniform(0, 2 * np.pi, size=D))
+    freq = rng.uniform(0.2, 0.8, size=(2, D))
+    phase = rng.uniform(0, 2 * np.pi, size=(2, D))
+    sway = SWAY * np.sin(2 * np.pi * freq[:, None, :] * t[None, :, None] + phase[:, None, :]).sum(0)
     return sway + rng.normal(0.0, NOISE_STD, size=(T, D))
+
+
+def _check_arguments(seed, joints) -> tuple[str, ...]:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"paper_like: seed must be a non-negative integer, got {seed!r}")
+    if isinstance(joints, str) or not isinstance(joints, Sequence):
+        raise ValueError(f"paper_like: joints must be a sequence of joint names, got {joints!r}")
+    joints = tuple(joints)
+    unknown = [j for j in joints if j not in PAPER_LIKE_JOINTS]
+    if unknown or not joints:
+        raise DataFormatError(f"paper_like: unknown joints {unknown}; available: {', '.join(PAPER_LIKE_JOINTS)}")
+    if len(set(joints)) != len(joints):
+        raise ValueError(f"paper_like: joints must not repeat, got {joints}")
+    return joints
 
 
 def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexion_r")) -> MotionDataset:
@@ -143,7 +232,7 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
     Contents (counts are numbers of :class:`~torchmotion.data.Segment`, i.e. demonstrations):
 
     - 47 raw squat trials and 47 raw stoop trials (6 per subject, 5 for S3 squat and S6 stoop). Each holds two
-      demonstrations, each one down-and-up motion: rest, pick the box up, rest (0.6-3.0 s), put it down, rest.
+      demonstrations, each one down-and-up motion: rest, pick the box up, rest (0.3-3.0 s), put it down, rest.
       One trial per subject and motion starts with the box already held (put down first, then pick up).
       -> 94 ``squat`` and 94 ``stoop`` demonstrations, tagged ``pick_up`` / ``put_down``.
     - 87 lifts, already segmented (one recording = one demonstration, from box lift-off to rest on the rack):
@@ -155,40 +244,55 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
             = 0.0038691 (ddof=1) and mean 1 (before durations are rounded to whole samples)  # phase speed
         duration = T_nom[a] / v ; n = round(duration * 100) + 1
         s_k = tau_k + a1/pi sin(pi tau_k) + a2/(2 pi) sin(2 pi tau_k)     # true phase, tau_k = k/(n-1)
-              (a1, a2: subject timing shape, std 0.12/0.08, plus trial std 0.05/0.04)
-        y_k = base + gain * (peak - stand) * bump(s_k; p, hold) + holding-box offset + sway + noise
-              base: subject offset (std 2.5 deg) + trial offset (1.5); gain: subject (8 %) x trial (4 %);
-              p: peak phase, shifted per subject (std 0.025) and trial (0.01); noise: white 0.5 deg plus
-              0.6 deg postural sway at 0.15-0.4 Hz.
+        y_k = base + gain * (peak - stand) * bump(s_k; p, hold, settle) + holding-box offset
+              + settling of the previous motion + sway + noise
+        bump: rise 0 -> 1 on [0, p] with velocity (u + 0.01)(1 - u)^2 (the motion is visible from the labelled
+              onset on: ~13 deg/s hip at the first sample, peak velocity at 30 % of the rise), hold, then a
+              raised-cosine fall cut short at ``settle`` (~5 % of the amplitude) still moving; in the rest that
+              follows the joint settles exponentially with the fall's own final velocity.
+        Within a subject (per trial; smaller per demonstration): offsets arm/hip 9/2.5 deg, gains 12/6 %, peak
+              phase 0.035 (the arm another 0.05), timing a1/a2 0.17/0.10, the arm's own bell width 0.45.
+        Between subjects: the same terms 1.8x larger (the arm's bell width 0.25), so that pooled over the
+              8 subjects the spread is 1.5-1.6x one subject's (1.8x averaged over seeds 0-5).
+        noise: white 0.07 deg plus two sway components of 1.2 deg at 0.2-0.8 Hz. Rests: 1-2 s before the first
+              and after the last demonstration, 0.3-3.0 s (log-uniform) between the two.
 
-    Calibration against ``opencap-expert1`` (OpenSim IK, 100 Hz):
+    Calibration (``benchmarks/dataset_realism.py``; real: squats1 + squatsAsym1, repetitions by the
+    visible-motion rule; paper_like seed 0: labelled squats; before: the generator up to issue 14):
 
-    - ``squats1.mot`` hip_flexion_r: standing 5.0 deg (5th percentile), 5 repetition peaks 101.1-107.7 deg
-      (mean 104.9) -> squat hip peak 105 at phase 0.42 (real peaks at 0.40-0.54 of the repetition, mean ~0.44).
-    - ``squats1.mot`` arm_flex_r: between repetitions 4-20 deg, peaks 131.6-144.9 (mean 138.9; squatsAsym1
-      92-122) -> squat 8 -> 138 deg (synthetic peaks 137.4 +- 7.4). knee_angle_r 0 -> 95-105 -> squat knee 100.
-    - synthetic squat hip peaks 106.4 +- 9.4 deg (real 10 repetitions 105.4 +- 4.6; the wider spread is the
-      8 subjects' variation).
-    - repetition durations, measured on both with the same rule (hip flexion more than 2 deg over standing,
-      ``benchmarks/bench_datasets.py``): squats1 + squatsAsym1 2.17 +- 0.18 s (10 repetitions, 1.89-2.43 s);
-      synthetic squats with T_nom = 2.5 s read 2.16 +- 0.14 s (the rule misses the slow raised-cosine start and
-      end); stoop T_nom = 2.3 s. Phase of the hip peak: real 0.44 +- 0.05, synthetic 0.46 +- 0.05.
-    - ``STS1.mot``: seated hip flexion ~80-85, peak 100.7 deg, arm up to 77.6 deg -> lifts start bent at hip
-      95 deg, arm 55 deg.
-    - stoop (no real recording here): hip peak 88, shoulder 98, knee 22 deg: same hip onset as the squat
-      (raised-cosine rise, initial slope 105/0.42^2 vs 88/0.36^2 deg per phase^2, within 15 %), so the
-      motions look alike during the first ~15 % and part later (shoulder 138 vs 98 at the peak).
+    =====================================================  =================  ===============  ===============
+    statistic                                              real (1 subject)   paper_like       before
+    =====================================================  =================  ===============  ===============
+    spread within a subject, arm / hip (deg)               18.7 / 7.9         20.4 / 6.9       7.5 / 3.6
+    spread pooled over the 8 subjects, arm / hip           --                 30.0 / 10.9      9.4 / 8.0
+    arm elevation peak, mean +- std within a subject       125.6 +- 15.7      120.7 +- 18.5    137.4 +- 7.4 (all)
+    white noise (robust, second differences), deg          0.06 / 0.06        0.07 / 0.07      0.50 / 0.50
+    sway: std in 0.25 s of rest, arm / hip (deg)           0.85 / 0.85        0.70 / 0.55      0.48 / 0.49
+    rest between repetitions (s)                           0.25-0.63          0.34-2.40        0.62-2.98
+    onset abruptness (hip velocity, first 50 ms / std)     0.28               0.34             ~0.05 (zero slope)
+    duration (s), CV                                       2.17, 0.062        2.22, 0.062      2.52, 0.064
+    =====================================================  =================  ===============  ===============
+
+    The hip peaks are unchanged (105 deg squat, real 104.9); stoop (no real recording here): hip 88, shoulder 88,
+    knee 22 deg, peaks sooner: its hip at 20 % of the motion is within ~3 deg of the squat's (the same onset), the
+    two part later (shoulder 126 vs 88 at the peak). ``STS1.mot``: seated hip flexion ~80-85, peak 100.7 deg, arm
+    up to 77.6 deg -> lifts start bent at hip 95 deg, arm 55 deg (the lifts keep their raised-cosine change).
 
     Ground truth: ``Segment(start, end, label, tag, speed)`` with ``speed = T_nom / duration``,
     ``Recording.phase`` the true phase (NaN in rests), ``Recording.meta["box_held_at_start"]``, and
     ``MotionDataset.meta`` holding ``nominal_durations`` and ``phase_speed_variance``.
 
     Args:
-        seed: everything is drawn from ``numpy.random.default_rng(seed)``; same seed, same data.
+        seed: a non-negative integer; everything is drawn from ``numpy.random.default_rng(seed)``: same seed,
+            same data.
         joints: a subset of :data:`PAPER_LIKE_JOINTS`, in the order wanted.
 
     Returns:
         The dataset (values float32 degrees, times float64 seconds).
+
+    Raises:
+        ValueError: ``seed`` not a non-negative integer, ``joints`` not a sequence of names or repeating one;
+            :class:`~torchmotion.data.DataFormatError` (a ValueError) for unknown joints.
 
     Shape:
         each recording ``values (T, D)`` with D = ``len(joints)``.
@@ -198,20 +302,18 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
         >>> data.counts()
         {'lift_knee': 44, 'lift_shoulder': 43, 'squat': 94, 'stoop': 94}
     """
-    joints = tuple(joints)
-    unknown = [j for j in joints if j not in PAPER_LIKE_JOINTS]
-    if unknown or not joints:
-        raise DataFormatError(f"paper_like: unknown joints {unknown}; available: {', '.join(PAPER_LIKE_JOINTS)}")
+    joints = _check_arguments(seed, joints)
     rng = np.random.default_rng(seed)
-    subjects = [_Subject(rng, PAPER_LIKE_JOINTS) for _ in range(N_SUBJECTS)]
+    subjects = [_Subject(rng) for _ in range(N_SUBJECTS)]
     # Draw every trial's parameters first, so that the speeds can be standardised over the whole set.
     plans = []
+    low, high = np.log(MIDDLE_REST)
     for label, trials in (("squat", SQUAT_TRIALS), ("stoop", STOOP_TRIALS)):
         for i, n_trials in enumerate(trials):
             held = int(rng.integers(n_trials))
             for k in range(n_trials):
-                trial = _trial_draw(rng, PAPER_LIKE_JOINTS)
-                rests = (rng.uniform(1.0, 2.0), rng.uniform(0.6, 3.0), rng.uniform(1.0, 2.0))
+                trial = _trial_draw(rng)
+                rests = (rng.uniform(*OUTER_REST), float(np.exp(rng.uniform(low, high))), rng.uniform(*OUTER_REST))
                 plans.append((label, i, k, k == held, trial, rests, rng.normal(size=2)))
     z = np.array([[subjects[p[1]].speed_z, *p[6]] for p in plans])  # subject z, trial z per demo (2 demos)
     raw = np.concatenate([1 + SUBJECT_SPEED_STD * z[:, 0] + TRIAL_SPEED_STD * z[:, 1],
@@ -224,31 +326,39 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
     for (label, i, k, held, trial, rests, _), v in zip(plans, speeds):
         subject = subjects[i]
         order = [("put_down", True, False), ("pick_up", False, True)] if held else [("pick_up", False, True), ("put_down", True, False)]
-        pieces, segments, phase_pieces, cursor = [], [], [], 0
+        pieces, segments, phase_pieces, motions, cursor = [], [], [], [], 0
         for d, (tag, hold_start, hold_end) in enumerate(order):
+            demo = trial["demos"][d]
             rest = int(round(rests[d] * RATE))
-            posture = _down_up(label, np.zeros(1), subject, trial, PAPER_LIKE_JOINTS, hold_start, hold_start)
+            posture = _posture(subject, trial, demo, hold_start)
             pieces.append(np.repeat(posture, rest, axis=0))
             phase_pieces.append(np.full(rest, np.nan))
             cursor += rest
+            if motions:
+                motions[-1].append(posture[0])  # the rest the previous motion settles into
             n = int(round(NOMINAL_DURATION[label] / v[d] * RATE)) + 1
             s = _phases(n, subject, trial)
-            pieces.append(_down_up(label, s, subject, trial, PAPER_LIKE_JOINTS, hold_start, hold_end))
+            motion = _down_up(label, s, subject, trial, demo, PAPER_LIKE_JOINTS, hold_start, hold_end)
+            pieces.append(motion)
             phase_pieces.append(s)
             speed = NOMINAL_DURATION[label] / ((n - 1) / RATE)
             segments.append(Segment(cursor, cursor + n, label, tag=tag, speed=speed))
             cursor += n
+            motions.append([cursor, motion])
         rest = int(round(rests[2] * RATE))
-        final_hold = order[-1][2]
-        pieces.append(np.repeat(_down_up(label, np.ones(1), subject, trial, PAPER_LIKE_JOINTS, final_hold, final_hold), rest, axis=0))
+        posture = _posture(subject, trial, trial["demos"][-1], order[-1][2])
+        motions[-1].append(posture[0])
+        pieces.append(np.repeat(posture, rest, axis=0))
         phase_pieces.append(np.full(rest, np.nan))
-        recordings.append(_recording(rng, pieces, phase_pieces, columns, joints, i, f"{label}_{k + 1:02d}", segments,
+        clean = np.concatenate(pieces)
+        clean += _settling(len(clean), *zip(*motions))
+        recordings.append(_recording(rng, [clean], phase_pieces, columns, joints, i, f"{label}_{k + 1:02d}", segments,
                                      {"box_held_at_start": held}))
 
     for label, counts in (("lift_knee", LIFT_KNEE), ("lift_shoulder", LIFT_SHOULDER)):
         for i, n_trials in enumerate(counts):
             for k in range(n_trials):
-                trial = _trial_draw(rng, PAPER_LIKE_JOINTS)
+                trial = _trial_draw(rng)
                 v = 1 + SUBJECT_SPEED_STD * subjects[i].speed_z + TRIAL_SPEED_STD * rng.normal()
                 n = int(round(NOMINAL_DURATION[label] / v * RATE)) + 1
                 s = _phases(n, subjects[i], trial)
