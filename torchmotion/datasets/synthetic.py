@@ -66,16 +66,23 @@ SUBJECT_SPEED_STD, TRIAL_SPEED_STD = 0.045, 0.043  # sqrt(0.045^2 + 0.043^2) = 0
 RISE_EXPONENT, RISE_START = 3.0, 0.01
 FALL_TRUNCATION = 0.07  # sin(pi * 0.07) = 0.22: end velocity over peak velocity of the fall
 # Variation, std per joint (arm, hip, knee) or shared. Within a subject (per trial, and per demonstration inside a
-# trial) it reproduces the real subject's repetition spread (arm 18.7, hip 7.9 deg, mean over the motion);
-# between subjects the same kinds of terms, about 1.2x larger, so that pooled over the 8 subjects the spread is
-# ~1.6x the within-subject one.
+# trial) it reproduces the real subject's repetition spread (arm 18.7, hip 7.9 deg, mean over the motion).
+# Between subjects the same kinds of terms, scaled so that pooled over the 8 subjects the spread is ~1.8x the
+# within-subject one for both joints (the middle of 1.5-2x: people differ clearly more than one person's
+# repetitions, as in the study, without one subject's motions reading as another's): the arm's own terms 1.9x,
+# the hip's, knee's and the shared timing 1.3x. One scale for all (1.8x) gave the hip 2.2x and the arm 1.9x: the
+# hip's spread is mostly its posture offset, which pools fully, the arm's partly its bell width, whose
+# between-subject term stays small (BETWEEN_ARM_WARP).
 WITHIN = {"offset": (9.0, 2.5, 2.5), "gain": (0.12, 0.06, 0.06), "peak_shift": 0.035, "arm_shift": 0.05,
           "arm_warp": 0.45, "a1": 0.17, "a2": 0.10,
           "demo_offset": (2.0, 0.8, 0.8), "demo_gain": (0.04, 0.02, 0.02), "demo_shift": 0.015}
-BETWEEN_SCALE = 1.8
-BETWEEN = {key: (tuple(BETWEEN_SCALE * x for x in value) if isinstance(value, tuple) else BETWEEN_SCALE * value)
-           for key, value in WITHIN.items() if not key.startswith("demo_")}
-BETWEEN["arm_warp"] = 0.25  # not 1.6x: a wider squeeze of the arm's bell than this reads as a plateau, not as a person
+BETWEEN_SCALE = {"arm": 1.9, "hip_knee": 1.3, "timing": 1.3}
+BETWEEN_ARM_WARP = 0.25  # a wider squeeze of the arm's bell than this reads as a plateau, not as a person
+_ARM, _REST = BETWEEN_SCALE["arm"], BETWEEN_SCALE["hip_knee"]
+BETWEEN = {"offset": tuple(k * x for k, x in zip((_ARM, _REST, _REST), WITHIN["offset"])),
+           "gain": tuple(k * x for k, x in zip((_ARM, _REST, _REST), WITHIN["gain"])),
+           "arm_shift": _ARM * WITHIN["arm_shift"], "arm_warp": BETWEEN_ARM_WARP,
+           **{key: BETWEEN_SCALE["timing"] * WITHIN[key] for key in ("peak_shift", "a1", "a2")}}
 SETTLE = (0.05, 0.02)  # the fall stops this fraction (mean, std) of the amplitude over rest, then settles
 NOISE_STD = 0.07  # white sensor noise, degrees (the real files: 0.05-0.075 by the same robust estimate)
 SWAY = 1.2  # amplitude of each of two slow postural sway components (0.2-0.8 Hz), degrees
@@ -119,16 +126,54 @@ def _normal(rng, std) -> dict:
 
 class _Subject:
     """Between-subject terms: posture offsets, amplitude gains, timing of the peak (the arm's on its own) and
-    timing shape, speed."""
+    timing shape, speed; from one row ``z`` of the cohort's standardised normal draws (:func:`_cohort`)."""
 
-    def __init__(self, rng: np.random.Generator):
-        self.base = {j: STAND[j] + o for j, o in _normal(rng, BETWEEN["offset"]).items()}
-        self.gain = {j: 1.0 + g for j, g in _normal(rng, BETWEEN["gain"]).items()}
-        shift, arm = rng.normal(0.0, BETWEEN["peak_shift"]), rng.normal(0.0, BETWEEN["arm_shift"])
+    N_TERMS = 12
+
+    def __init__(self, z: np.ndarray):
+        z = iter(z)
+        self.base = {j: STAND[j] + s * next(z) for j, s in zip(PAPER_LIKE_JOINTS, BETWEEN["offset"])}
+        self.gain = {j: 1.0 + s * next(z) for j, s in zip(PAPER_LIKE_JOINTS, BETWEEN["gain"])}
+        shift, arm = BETWEEN["peak_shift"] * next(z), BETWEEN["arm_shift"] * next(z)
         self.peak_shift = {j: shift + (arm if j == "arm_flex_r" else 0.0) for j in PAPER_LIKE_JOINTS}
-        self.a1, self.a2 = rng.normal(0.0, BETWEEN["a1"]), rng.normal(0.0, BETWEEN["a2"])
-        self.arm_warp = rng.normal(0.0, BETWEEN["arm_warp"])
-        self.speed_z = rng.normal()
+        self.a1, self.a2 = BETWEEN["a1"] * next(z), BETWEEN["a2"] * next(z)
+        self.arm_warp = BETWEEN["arm_warp"] * next(z)
+        self.speed_z = next(z)
+
+
+# Columns of a subject's z (the order _Subject reads them), grouped by the joint whose spread they make: the
+# shared timing terms first, then the joint's own offset and gain (and for the arm its own timing).
+_SHARED_TIMING = (6, 8, 9)  # peak_shift, a1, a2
+_JOINT_TERMS = ((0, 3, 7, 10), (1, 4), (2, 5))  # arm: offset, gain, arm_shift, arm_warp; hip; knee
+_SPEED = 11
+
+
+def _cohort(rng: np.random.Generator) -> list[_Subject]:
+    """The 8 subjects, with each between-subject term balanced over the cohort, as the phase speeds are.
+
+    With 8 people, raw normal draws would make the cohort's spread the luck of the seed: over seeds 0-7 the
+    pooled / within-subject spread of the arm ran 1.3-2.6x and its mean peak 90-143 deg, mostly because a sample
+    of 8 correlates a joint's offset and gain by +-0.5 (which adds to or cancels at the peak). So every term is
+    centred and scaled to std 1 over the cohort, and the terms that shape one joint are made uncorrelated
+    (Gram-Schmidt, elementwise sums: no BLAS in the generator): the designed spread is the spread of every cohort.
+    """
+    z = rng.normal(size=(N_SUBJECTS, _Subject.N_TERMS))
+    z = z - z.mean(0)
+    done: list[int] = []
+
+    def orthonormalise(column: int, against) -> None:
+        for other in against:
+            z[:, column] -= (z[:, column] * z[:, other]).sum() / N_SUBJECTS * z[:, other]
+        z[:, column] /= math.sqrt((z[:, column] ** 2).sum() / N_SUBJECTS)
+        done.append(column)
+
+    for column in _SHARED_TIMING:
+        orthonormalise(column, list(done))
+    for terms in _JOINT_TERMS:
+        for k, column in enumerate(terms):
+            orthonormalise(column, [*_SHARED_TIMING, *terms[:k]])
+    orthonormalise(_SPEED, [])
+    return [_Subject(row) for row in z]
 
 
 def _trial_draw(rng) -> dict:
@@ -218,8 +263,10 @@ def _check_arguments(seed, joints) -> tuple[str, ...]:
     if isinstance(joints, str) or not isinstance(joints, Sequence):
         raise ValueError(f"paper_like: joints must be a sequence of joint names, got {joints!r}")
     joints = tuple(joints)
+    if not joints:
+        raise ValueError(f"paper_like: joints must name at least one of {', '.join(PAPER_LIKE_JOINTS)}, got none")
     unknown = [j for j in joints if j not in PAPER_LIKE_JOINTS]
-    if unknown or not joints:
+    if unknown:
         raise DataFormatError(f"paper_like: unknown joints {unknown}; available: {', '.join(PAPER_LIKE_JOINTS)}")
     if len(set(joints)) != len(joints):
         raise ValueError(f"paper_like: joints must not repeat, got {joints}")
@@ -252,8 +299,10 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
               follows the joint settles exponentially with the fall's own final velocity.
         Within a subject (per trial; smaller per demonstration): offsets arm/hip 9/2.5 deg, gains 12/6 %, peak
               phase 0.035 (the arm another 0.05), timing a1/a2 0.17/0.10, the arm's own bell width 0.45.
-        Between subjects: the same terms 1.8x larger (the arm's bell width 0.25), so that pooled over the
-              8 subjects the spread is 1.5-1.6x one subject's (1.8x averaged over seeds 0-5).
+        Between subjects: the same terms, the arm's own 1.9x larger, the hip's, the knee's and the shared
+              timing 1.3x (the arm's bell width 0.25), balanced over the cohort (each term centred to std 1 and
+              uncorrelated with the others that shape the same joint), so that pooled over the 8 subjects the
+              spread is 1.6/1.7x one subject's (arm/hip; 1.9/1.8x averaged over seeds 0-7, 1.57-2.20 each).
         noise: white 0.07 deg plus two sway components of 1.2 deg at 0.2-0.8 Hz. Rests: 1-2 s before the first
               and after the last demonstration, 0.3-3.0 s (log-uniform) between the two.
 
@@ -263,13 +312,14 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
     =====================================================  =================  ===============  ===============
     statistic                                              real (1 subject)   paper_like       before
     =====================================================  =================  ===============  ===============
-    spread within a subject, arm / hip (deg)               18.7 / 7.9         20.4 / 6.9       7.5 / 3.6
-    spread pooled over the 8 subjects, arm / hip           --                 30.0 / 10.9      9.4 / 8.0
-    arm elevation peak, mean +- std within a subject       125.6 +- 15.7      120.7 +- 18.5    137.4 +- 7.4 (all)
+    spread within a subject, arm / hip (deg)               18.7 / 7.9         21.2 / 7.3       7.5 / 3.6
+    spread pooled over the 8 subjects, arm / hip           --                 33.2 / 12.3      9.4 / 8.0
+    pooled / within, arm / hip                             --                 1.57 / 1.68      1.25 / 2.22
+    arm elevation peak, mean +- std within a subject       125.6 +- 15.7      127.4 +- 18.9    137.4 +- 7.4 (all)
     white noise (robust, second differences), deg          0.06 / 0.06        0.07 / 0.07      0.50 / 0.50
-    sway: std in 0.25 s of rest, arm / hip (deg)           0.85 / 0.85        0.70 / 0.55      0.48 / 0.49
+    sway: std in 0.25 s of rest, arm / hip (deg)           0.85 / 0.85        0.65 / 0.59      0.48 / 0.49
     rest between repetitions (s)                           0.25-0.63          0.34-2.40        0.62-2.98
-    onset abruptness (hip velocity, first 50 ms / std)     0.28               0.34             ~0.05 (zero slope)
+    onset abruptness (hip velocity, first 50 ms / std)     0.28               0.37             ~0.05 (zero slope)
     duration (s), CV                                       2.17, 0.062        2.22, 0.062      2.52, 0.064
     =====================================================  =================  ===============  ===============
 
@@ -291,7 +341,7 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
         The dataset (values float32 degrees, times float64 seconds).
 
     Raises:
-        ValueError: ``seed`` not a non-negative integer, ``joints`` not a sequence of names or repeating one;
+        ValueError: ``seed`` not a non-negative integer, ``joints`` not a sequence of names, empty or repeating one;
             :class:`~torchmotion.data.DataFormatError` (a ValueError) for unknown joints.
 
     Shape:
@@ -304,7 +354,7 @@ def paper_like(seed: int = 0, joints: Sequence[str] = ("arm_flex_r", "hip_flexio
     """
     joints = _check_arguments(seed, joints)
     rng = np.random.default_rng(seed)
-    subjects = [_Subject(rng) for _ in range(N_SUBJECTS)]
+    subjects = _cohort(rng)
     # Draw every trial's parameters first, so that the speeds can be standardised over the whole set.
     plans = []
     low, high = np.log(MIDDLE_REST)
