@@ -6,11 +6,11 @@ after it and comparing::
     python benchmarks/dump_outputs.py --out /tmp/before.pt            # on the old tree
     python benchmarks/dump_outputs.py --out /tmp/after.pt --compare /tmp/before.pt
 
-What is dumped: for each model type (PPCA, ProMP) and each of the first ``--folds`` leave-one-subject-out folds
-of ``paper_like(seed=0)``, a database learned on the training subjects (linear time normalisation: alignment
-does not touch the online step and is the slow part), and every ``StepOutput`` field of
-``MotionPredictor.run`` over the held-out subject's recordings, batched (so the batched code paths run), plus
-the first recording alone (the single-stream paths). The comparison prints, per field, whether the two dumps
+What is dumped: for each model type (PPCA, ProMP) and each of the first ``--folds`` leave-one-subject-out folds of
+``paper_like(seed=0)``, a database learned on the training subjects (linear time normalisation: alignment does not
+touch the online step and is the slow part), and every ``StepOutput`` field of ``MotionPredictor.run`` over the
+held-out subject's recordings, batched (so the batched code paths run), plus the one of them with the most onsets
+found, alone (the single-stream paths, through a motion). The comparison prints, per field, whether the two dumps
 are bit-identical and otherwise the largest difference, and exits 1 when a field differs beyond ``--rtol``.
 Both dumps must come from the same generator and settings (the dump records them and the comparison checks).
 """
@@ -49,7 +49,10 @@ def dump(folds: int, max_streams: int, kinds: tuple[str, ...] = ("ppca", "promp"
             Y = torch.stack([torch.cat([s, s[-1:].expand(T - s.shape[0], -1)]) for s in streams])
             with torch.no_grad():
                 batched = predictor.run(Y.to(db.models[0].prior_mean.dtype))
-                single = predictor.run(streams[0][None].to(db.models[0].prior_mean.dtype))
+                # the single-stream paths through a motion: the recording with the most onsets found (the study's
+                # rule finds only some of paper_like's, so the first recording may have none)
+                best = int(batched.detected.sum(-1).argmax())
+                single = predictor.run(streams[best][None].to(db.models[0].prior_mean.dtype))
             out[f"fold{k}/{kind}/batched"] = batched._asdict()
             out[f"fold{k}/{kind}/single"] = single._asdict()
     return out

@@ -35,7 +35,9 @@ def test_online_benchmark_runs_every_part(capsys):
 
 def test_output_dump_compares_equal_to_itself_and_finds_a_moved_value(tmp_path, capsys):
     script = _script("dump_outputs")
-    dump = script.dump(folds=1, max_streams=2, kinds=("ppca",))
+    # 8 of S1's recordings: the study's onset rule finds 3 onsets in them (paper_like seed 0), none in the first 2
+    dump = script.dump(folds=1, max_streams=8, kinds=("ppca",))
+    assert bool(dump["fold0/ppca/batched"]["detected"].any()) and bool(dump["fold0/ppca/single"]["detected"].any())
     assert script.compare(dump, dump, rtol=0.0) == 0
     moved = {key: dict(value) for key, value in dump.items()}
     phase = moved["fold0/ppca/batched"]["phase"].clone()

@@ -23,7 +23,9 @@ def _one_thread():
 def _files(tmp_path):
     data, database = paper_like_database("ppca")
     db_path = database.save(tmp_path / "db.pt")
-    rec = motion_recordings(data)[0]
+    # S1/squat_05: the study's onset rule finds its pick-up (at q = 8 deg it finds 5 of the 24 onsets of S1's and
+    # S2's squats, even with their subjects in the database: the arm's posture offset, see tests/online/test_onset.py)
+    rec = next(r for r in motion_recordings(data) if (r.subject, r.trial) == ("S1", "squat_05"))
     rec_path = tmp_path / "trial.mot"
     write_mot(rec_path, rec)
     return rec, db_path, rec_path

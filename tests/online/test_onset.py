@@ -28,6 +28,14 @@ from torchmotion.online import MotionPredictor, OnlineConfig
 from torchmotion.online.onset import detect_onset, init_rows, update_rows
 
 
+#: The onset rule's tolerance here: q = 16 deg, not the study's 8. These tests check that the row variants decide
+#: alike, which needs matches to compare; how many onsets the study's rule finds is the evaluation's business.
+#: On paper_like (seed 0, database of every subject) the best window at a labelled onset deviates from the model
+#: mean by a median 8.5 deg per joint (quantiles 10/90 %: 2.8 / 17.7; the arm's posture alone spreads 17 deg over
+#: the trials of one subject, as the real subject's 17.7): 46 % of the onsets lie under 8 deg, 86 % under 16.
+RULE = {"q_deg": 16.0}
+
+
 def recompute(tables, window_values, cfg):
     """The paper's rule on freshly computed windowed DTWs: (found (B,), start offset (B,), cost (B,))."""
     r3 = cfg.r3(tables.n_joints)
@@ -59,7 +67,7 @@ def test_streaming_onsets_equal_recomputed_window(variant, monkeypatch):
     T = min(min(r.values.shape[0] for r in recs), 700)
     Y = torch.stack([r.values[:T] for r in recs]).double()
     B = Y.shape[0]
-    modes = {name: OnlineConfig(onset_rows=name, **rule) for name in ("staggered", "window", "spring")}
+    modes = {name: OnlineConfig(onset_rows=name, **RULE, **rule) for name in ("staggered", "window", "spring")}
     tables = MotionPredictor(database).tables
     rows = {name: init_rows(tables, cfg, B) for name, cfg in modes.items()}
     never = torch.zeros(B, dtype=torch.long)
@@ -121,7 +129,7 @@ def test_few_due_streams_of_a_large_batch_decide_as_the_whole_batch(monkeypatch)
     monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
     Y, tables = _six_recordings(400)
     B, T = Y.shape[:2]
-    cfg = OnlineConfig()
+    cfg = OnlineConfig(**RULE)
     rows = init_rows(tables, cfg, B)
     g = torch.Generator().manual_seed(0)
     min_start = torch.tensor([0, 0, 50, 0, 120, 0])
@@ -145,7 +153,7 @@ def test_reset_rows_forgets_exactly_the_ended_streams(monkeypatch):
 
     _, database = paper_like_database("ppca")
     tables = MotionPredictor(database).tables
-    cfg = OnlineConfig()
+    cfg = OnlineConfig(**RULE)
     g = torch.Generator().manual_seed(0)
     rows, start = init_rows(tables, cfg, 5)
     rows = torch.rand(rows.shape, generator=g, dtype=rows.dtype)
@@ -171,7 +179,7 @@ def test_rows_of_streams_inside_a_motion_may_be_forgotten(monkeypatch):
     monkeypatch.setattr(streaming_dtw, "_MANY_CELLS", 0)
     Y, tables = _six_recordings(300)
     B, T = Y.shape[:2]
-    cfg = OnlineConfig()
+    cfg = OnlineConfig(**RULE)
     # motions of 40 samples, at random times, per stream (inside: no row update, reset at the end)
     inside_at, skipped = _motion_schedule(B, T, seed=1)
     carried, forgetting = init_rows(tables, cfg, B), init_rows(tables, cfg, B)
@@ -236,7 +244,7 @@ def test_large_batch_rows_decide_alike_whatever_their_undefined_cells_hold(dtype
     Y[4, 100:130] += 1e3  # far from every model: no live column, rows left alone (stay), then live again
     tables = MotionPredictor(copy.deepcopy(database).to(dtype)).tables  # (Module.to: in place, the cached one kept)
     B = Y.shape[0]
-    cfg = OnlineConfig()
+    cfg = OnlineConfig(**RULE)
     r3 = cfg.r3(tables.n_joints)
     if poison == "deterministic":
         value = float("nan")
@@ -300,7 +308,7 @@ def test_defined_rows_let_a_few_streams_of_a_large_batch_go_on_whole(monkeypatch
                         lambda t: torch.full_like(t, float("nan") if t.is_floating_point() else 200))
     Y, tables = _six_recordings(300)
     B, T = Y.shape[:2]
-    cfg = OnlineConfig()
+    cfg = OnlineConfig(**RULE)
     generic, large = init_rows(tables, cfg, B), init_rows(tables, cfg, B)
     never, idle = torch.zeros(B, dtype=torch.long), torch.ones(B, dtype=torch.bool)
     some = torch.tensor([0, 2, 3, 5])

@@ -49,7 +49,14 @@ def test_reference_is_the_mean_at_the_stream_rate():
         n = int(tables.reference_mask[i].sum())
         assert n == int(round(float(model.duration) * model.rate)) + 1
         s = torch.linspace(0, 1, n, dtype=torch.float64)
-        torch.testing.assert_close(tables.reference[i, :n], model.mean(s), atol=1e-3, rtol=0)
+        # linear interpolation on the tables' grid (spacing h) is off by at most h^2/8 max|m''|; paper_like's abrupt
+        # onset makes the mean bend hardest just after phase 0 (seed 0: bound 1.0-1.2e-3 deg, error up to 1.04e-3)
+        fine = torch.linspace(0, 1, 20001, dtype=torch.float64)
+        m = model.mean(fine)
+        curvature = ((m[2:] - 2 * m[1:-1] + m[:-2]) / (fine[1] - fine[0]) ** 2).abs().amax(0)
+        bound = curvature / (8 * (tables.grid_size - 1) ** 2)
+        err = (tables.reference[i, :n] - model.mean(s)).abs().amax(0)
+        assert (err <= 1.01 * bound + 1e-9).all(), (err, bound)
 
 
 def test_spread_table_is_evenly_spread_by_span():
