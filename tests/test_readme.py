@@ -26,6 +26,24 @@ def test_readme_opens_with_two_commands_and_the_second_is_what_ci_runs():
     assert "pip install -q torch==2.13.0" in tests and "torch==2.13.0" in ci
 
 
+def test_readme_main_job_leaves_the_clone_clean():
+    """The main job writes into an ignored folder, never over the committed reports."""
+    import shlex
+
+    from torchmotion.cli import build_parser
+
+    main_job = _bash_blocks()[0].strip().split("&&")[-1].strip()
+    argv = shlex.split(main_job)
+    assert argv[0].endswith("torchmotion")
+    args = build_parser().parse_args(argv[1:])
+    assert args.out is None or not args.out.startswith("reports"), "the README must not overwrite reports/"
+    ignored = [line.strip() for line in (REPO_ROOT / ".gitignore").read_text().splitlines()]
+    assert "/runs/" in ignored, "the evaluate command's default output folder runs/ must be ignored by git"
+    from torchmotion._cli import evaluate
+
+    assert evaluate.default_out("paper").parts[0] == "runs"
+
+
 def test_readme_python_tour_runs(tmp_path):
     (block,) = re.findall(r"```python\n(.*?)```", README, flags=re.S)
     (tmp_path / "checkpoints").mkdir()

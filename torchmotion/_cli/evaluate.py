@@ -1,7 +1,8 @@
 """``torchmotion evaluate --config CONFIG [--quick] [--out DIR]``: the study's experiments with baselines.
 
 Learns PPCA and ProMP databases per cross-validation fold, plays the held-out recordings through the online
-predictor, and writes ``report.md``, ``results.json`` and figures into DIR (default ``reports/<config name>``).
+predictor, and writes ``report.md``, ``results.json`` and figures into DIR (default ``runs/<config name>``, an untracked folder: running the
+README leaves the clone clean; ``bash reports/make_reports.sh`` refreshes the committed reports).
 """
 
 from __future__ import annotations
@@ -19,13 +20,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "when that file is absent the built-in paper defaults are used)")
     parser.add_argument("--quick", action="store_true", help="reduced run (the config's quick block): under two minutes")
     parser.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # the test suite's smoke run
-    parser.add_argument("--out", default=None, help="output folder (default reports/<config name>)")
+    parser.add_argument("--out", default=None, help="output folder (default runs/<config name>; the committed reports are refreshed by "
+                             "bash reports/make_reports.sh)")
     parser.add_argument("--no-progress", action="store_true", help="do not draw the progress bar on stderr")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--tuned", default=None, metavar="FILE",
                         help="a file written by `torchmotion export`: its tuned online values (Q, P0, R scale, "
                              "rho_cond^2, gamma) replace the config's online block; the models are still learned "
                              "per fold")
+
+
+def default_out(name: str) -> Path:
+    """Where a run writes without ``--out``: an untracked folder (``/runs/`` is in .gitignore)."""
+    return Path("runs") / name
 
 
 def _tuned_online_values(path: str) -> dict:
@@ -59,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
             cfg["_tuned"] = str(Path(args.tuned).resolve())
     except (ConfigError, ValueError, FileNotFoundError) as error:
         raise CLIError(str(error)) from None
-    out = Path(args.out) if args.out else Path("reports") / cfg["name"]
+    out = Path(args.out) if args.out else default_out(cfg["name"])
 
     from torchmotion.evaluation.experiments import run_experiments
     from torchmotion.evaluation.report import write_report
