@@ -11,7 +11,7 @@ trainer:
   num_nodes: 1
   max_epochs: 12
   log_every_n_steps: 1
-  enable_progress_bar: false
+  enable_progress_bar: true  # on stderr
   num_sanity_val_steps: 0
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 import torch
@@ -97,7 +98,11 @@ def test_fit_learns_a_database_from_a_minimal_config(tmp_path, capsys):
                       "align: {method: linear, n_samples: 40}\nevaluation: {max_train_demos: 4}\n")
     out = tmp_path / "db.pt"
     assert main(["fit", "--config", str(config), "--model", "promp", "--subjects", "S1,S2", "--out", str(out)]) == 0
-    assert "learned promp models ['squat', 'stoop'] from 2 subject(s)" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "learned promp models ['squat', 'stoop'] from 2 subject(s)" in captured.out
+    # it says how long it took (wall and CPU) and where it wrote; what it did goes to stderr, not stdout
+    assert re.search(r"in [0-9.]+ s wall, [0-9.]+ s CPU -> " + re.escape(str(out)), captured.out)
+    assert "aligned 4 squat demonstrations (linear" in captured.err and "aligned" not in captured.out
     db = MotionDatabase.load(out)
     assert db.names == ["squat", "stoop"] and db.rate == 100.0 and len(db.joint_names) == 2
     assert type(db.models[0]).__name__ == "ProMP"

@@ -57,6 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     module = importlib.import_module(f"torchmotion._cli.{args._module}")
+    from torchmotion._progress import log_to_stderr, show_progress
+
+    log_to_stderr()  # what each stage is doing, on stderr; stdout keeps the one-line summary
+    show_progress(False if getattr(args, "no_progress", False) else None)
     try:
         return int(module.run(args) or 0)
     except CLIError as error:

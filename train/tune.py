@@ -15,6 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 from lightning.pytorch.cli import LightningCLI  # noqa: E402
 
+from torchmotion._progress import Stopwatch, log_to_stderr  # noqa: E402
 from torchmotion.training.datamodule import FoldDataModule  # noqa: E402
 from torchmotion.training.system import TuningSystem  # noqa: E402
 
@@ -27,8 +28,14 @@ class TuneCLI(LightningCLI):
 
 
 def main(args: list[str] | None = None, run: bool = True) -> TuneCLI:
-    return TuneCLI(TuningSystem, FoldDataModule, args=args, run=run, seed_everything_default=0,
-                   save_config_kwargs={"overwrite": True})
+    log_to_stderr()  # the data module's set-up (alignment, model fitting) says what it is doing
+    clock = Stopwatch()
+    cli = TuneCLI(TuningSystem, FoldDataModule, args=args, run=run, seed_everything_default=0,
+                  save_config_kwargs={"overwrite": True})
+    if run:
+        where = cli.trainer.log_dir or "."
+        print(f"{cli.subcommand} done in {clock}: logs, config.yaml and checkpoints in {where}")
+    return cli
 
 
 if __name__ == "__main__":

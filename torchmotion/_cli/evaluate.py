@@ -22,7 +22,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # the test suite's smoke run
     parser.add_argument("--out", default=None, help="output folder (default runs/<config name>; the committed reports are refreshed by "
                              "bash reports/make_reports.sh)")
-    parser.add_argument("--no-progress", action="store_true", help="do not draw the progress bar on stderr")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (it is drawn when stderr is a terminal; "
+                             "the log lines stay)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--tuned", default=None, metavar="FILE",
                         help="a file written by `torchmotion export`: its tuned online values (Q, P0, R scale, "
@@ -52,9 +53,11 @@ def _tuned_online_values(path: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from torchmotion._progress import Stopwatch, log
     from torchmotion.cli import CLIError
     from torchmotion.evaluation.config import ConfigError, load_config
 
+    clock = Stopwatch()
     config = args.config
     if config == DEFAULT_CONFIG and not Path(config).is_file():
         config = None  # outside a checkout: the built-in defaults are configs/paper.yaml's settings
@@ -75,8 +78,9 @@ def run(args: argparse.Namespace) -> int:
         state = run_experiments(cfg, progress=not args.no_progress)
     except (ConfigError, FileNotFoundError) as error:
         raise CLIError(str(error)) from None
+    log.info("writing the report%s into %s", "" if args.no_figures else " and figures", out)
     summary = write_report(state, out, figures=False if args.no_figures else None)
     print(f"wrote {out / 'report.md'}, {out / 'results.json'}" +
           (f" and {len(summary['figures'])} figures" if summary["figures"] else "") +
-          f" ({state.seconds:.0f} s)", file=sys.stdout)
+          f" in {clock}", file=sys.stdout)
     return 0

@@ -8,7 +8,6 @@ minimal one needs only ``dataset`` and ``models`` keys. Every subject's demonstr
 from __future__ import annotations
 
 import argparse
-import time
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -23,10 +22,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from torchmotion._progress import Stopwatch, log
     from torchmotion.cli import CLIError
     from torchmotion.evaluation.config import load_config, resolve_root
     from torchmotion.training.learn import learn_database, load_dataset
 
+    clock = Stopwatch()
     try:
         cfg = load_config(args.config)
         models = cfg["models"]
@@ -35,20 +36,21 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"{cfg['_path'] or 'config'}: models has no {kind!r} entry; present: {sorted(models)}")
         ds = cfg["dataset"]
         root = resolve_root(cfg)
+        log.info("loading dataset %r", ds["name"])
         data = load_dataset(ds["name"], None if root is None else str(root), ds.get("options"), cfg.get("joints"))
         subjects = [s.strip() for s in args.subjects.split(",")] if args.subjects else None
         if subjects:
             unknown = sorted(set(subjects) - set(data.subjects))
             if unknown:
                 raise ValueError(f"--subjects: {unknown} not in dataset {data.name!r}; subjects: {data.subjects}")
-        start = time.perf_counter()
+        log.info("learning %s models of %s from %d subject(s) of %r", kind, ", ".join(cfg["labels"]),
+                 len(subjects or data.subjects), data.name)
         database = learn_database(data, cfg["labels"], subjects, kind, models[kind], args.align or cfg["align"]["method"],
                                   int(cfg["align"]["n_samples"]),
                                   args.max_demos or cfg["evaluation"].get("max_train_demos"))
-        elapsed = time.perf_counter() - start
         database.save(args.out)
     except (ValueError, FileNotFoundError, KeyError) as error:
         raise CLIError(str(error)) from None
     print(f"learned {kind} models {list(database.names)} from {len(subjects or data.subjects)} subject(s) of "
-          f"{data.name!r} ({len(data.joint_names)} joints, {data.rate:g} Hz) in {elapsed:.1f} s -> {args.out}")
+          f"{data.name!r} ({len(data.joint_names)} joints, {data.rate:g} Hz) in {clock} -> {args.out}")
     return 0

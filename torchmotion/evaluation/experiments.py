@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 import torch
 
 from torchmotion.evaluation.folds import FoldData, make_folds
-from torchmotion.evaluation.progress import Progress
+from torchmotion._progress import Stopwatch, log
+from torchmotion._progress import progress as progress_bar
 
 __all__ = ["learn_database", "online_config", "run_streams", "run_experiments", "RunState"]
 
@@ -55,7 +56,9 @@ def learn_database(train: dict[str, list[torch.Tensor]], kind: str, cfg: dict, r
         method = (align_methods or {}).get(label, cfg["align"]["method"])
         key = (fold, label, method)
         if align_cache is None or key not in align_cache:
+            clock = Stopwatch()
             a = align_demos([d.to(torch.float64) for d in demos], rate, method=method, n_samples=n)
+            log.info("fold %s: aligned %d %s demonstrations (%s) in %s", fold, len(demos), label, method, clock)
             if align_cache is None:
                 aligned[label] = (a.values, a.durations)
                 continue
@@ -146,7 +149,8 @@ class RunState:
     instances: dict = field(default_factory=dict)  # kind -> list of instance dicts
     lifting: dict = field(default_factory=dict)  # kind -> list of instance dicts
     timing: dict = field(default_factory=dict)  # kind -> name -> list of seconds
-    examples: dict = field(default_factory=dict)  # kind -> Fig. 4 data of one demonstration
+    examples: dict = field(default_factory=dict)  # kind -> {(fold, trial, segment): Fig. 4 data of a demonstration}
+    figure_captions: dict = field(default_factory=dict)  # figure file -> caption (written by report.write_figures)
     seconds: float = 0.0
     cpu_seconds: float = 0.0
 
@@ -161,7 +165,8 @@ def run_experiments(cfg: dict, progress: bool = True, data=None) -> RunState:
 
     Args:
         cfg: a config from :func:`torchmotion.evaluation.config.load_config`.
-        progress: draw the stderr progress bar over folds.
+        progress: draw the stderr progress bar over folds (False: none; True: as
+            :func:`torchmotion._progress.show_progress` decides, by default when stderr is a terminal).
         data: an already loaded dataset (tests); default loads the config's.
     """
     # The predictor's steps are many tiny ops: intra-op threads only add synchronisation (20x slower measured on
@@ -188,32 +193,41 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
     ev = cfg["evaluation"]
     cache: dict = {}  # learned databases per (fold, model type, labels)
     aligned: dict = {}  # aligned demonstrations per (fold, label, method), shared by the model types
-    bar = Progress(len(folds) * len(kinds), f"evaluate {cfg['name']}", enabled=progress)
-    for fold in folds:
+    log.info("evaluating %s: %d fold(s) x %s, %d held-out stream(s)", cfg["name"], len(folds), " and ".join(kinds),
+             sum(len(f.streams) for f in folds))
+    bar = progress_bar(total=len(folds) * len(kinds), desc=f"evaluate {cfg['name']}", unit="fold-model",
+                       enabled=progress)
+
+    def stage(fold, kind, what):
+        bar.set_postfix_str(f"fold {fold.name} {kind}: {what}")
+
+    for number, fold in enumerate(folds, 1):
+        clock = Stopwatch()
         for kind in kinds:
-            bar.draw(f"fold {fold.name} {kind}: learning")
             key = (fold.name, kind, tuple(sorted(fold.train)))
             if key not in cache:
+                stage(fold, kind, "aligning and learning")
                 t0 = time.perf_counter()
                 cache[key] = learn_database(fold.train, kind, cfg, info["rate"], info["joints"],
                                             align_cache=aligned, fold=fold.name)
                 state.time(kind, "learn_database", time.perf_counter() - t0)
             db = cache[key]
             if fold.streams:
-                bar.draw(f"fold {fold.name} {kind}: streams")
+                stage(fold, kind, f"{len(fold.streams)} streams")
                 outputs, per_sample = run_streams(db, fold.streams, ocfg, ev["levels"])
                 state.time(kind, "predictor_step", per_sample)
                 evaluate_streams(state, kind, fold, db, outputs, ocfg)
                 if ev.get("iekf_runs", True):
-                    bar.draw(f"fold {fold.name} {kind}: phase runs")
+                    stage(fold, kind, "IEKF/MHE phase runs")
                     evaluate_phase_runs(state, kind, fold, db, ocfg)
             if ev.get("lifting", True) and info["lift_labels"] and fold.lift_test and fold.lift_train:
-                bar.draw(f"fold {fold.name} {kind}: lifting")
+                stage(fold, kind, "lifting")
                 key3 = (fold.name, kind, "lifting")
                 if key3 not in cache:
                     cache[key3] = _lifting_database(fold, kind, cfg, info, aligned)
                 evaluate_lifting(state, kind, fold, cache[key3], ocfg)
-            bar.update(f"fold {fold.name} {kind}")
+            bar.update()
+        log.info("fold %s (%d/%d) done in %s", fold.name, number, len(folds), clock)
     bar.close()
     state.seconds = time.perf_counter() - start
     state.cpu_seconds = time.process_time() - cpu_start  # wall time on a shared machine overstates the cost

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import lightning.pytorch as L
 import torch
 
+from torchmotion._progress import log
 from torchmotion.training.learn import learn_database, load_dataset
 from torchmotion.training.pairs import FoldSplit, PairDataset, collate_pairs, fold_split
 
@@ -79,8 +80,11 @@ class FoldDataModule(L.LightningDataModule):
         if self.database is not None:
             return
         h = self.hparams
+        log.info("tuning set-up: loading dataset %r", h.dataset)
         data = load_dataset(h.dataset, h.root, h.options, h.joints)
         self.split = fold_split(data.subjects, h.fold, h.n_tune)
+        log.info("fold %d: %s models learned on %s, noise tuned on %s, %s held out", h.fold, h.model,
+                 ", ".join(self.split.train), ", ".join(self.split.tune), self.split.test)
         self.database = learn_database(data, h.labels, self.split.train, h.model, h.model_options, h.align,
                                        h.n_samples, h.max_demos)
         index = {name: k for k, name in enumerate(self.database.names)}

@@ -10,6 +10,8 @@ from collections.abc import Sequence
 
 import torch
 
+from torchmotion._progress import Stopwatch, log, progress
+
 __all__ = ["load_dataset", "learn_database"]
 
 
@@ -57,10 +59,17 @@ def learn_database(data, labels: Sequence[str] | None = None, subjects: Sequence
         raise ValueError(f"dataset {data.name!r}: fewer than 2 demonstrations of {missing} for subjects "
                          f"{list(subjects) if subjects else 'all'}; labels present: {sorted(by_label)}")
     aligned = {}
-    for label in labels:
+    bar = progress(labels, desc=f"align ({align})", unit="motion")
+    for label in bar:
         demos = by_label[label][:max_demos] if max_demos else by_label[label]
+        bar.set_postfix_str(f"{label}: {len(demos)} demonstrations")
+        clock = Stopwatch()
         result = align_demos([d.values.to(torch.float64) for d in demos], data.rate, method=align,
                              n_samples=n_samples)
         aligned[label] = (result.values, result.durations)
-    return MotionDatabase.from_aligned(aligned, model=model, joint_names=tuple(data.joint_names), rate=data.rate,
-                                       **dict(model_options or {}))
+        log.info("aligned %d %s demonstrations (%s, %d phase samples) in %s", len(demos), label, align, n_samples, clock)
+    clock = Stopwatch()
+    database = MotionDatabase.from_aligned(aligned, model=model, joint_names=tuple(data.joint_names), rate=data.rate,
+                                           **dict(model_options or {}))
+    log.info("fitted %s models of %s in %s", model, ", ".join(labels), clock)
+    return database
