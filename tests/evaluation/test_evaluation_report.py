@@ -65,3 +65,22 @@ def test_write_report_files(tmp_path):
     assert "framework 10.00 vs hold_last 4.00" in md
     assert "fig3_phase_ppca.png" in summary["figures"] and (tmp_path / "fig3_phase_ppca.png").stat().st_size > 1000
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def test_report_quotes_the_study_only_for_its_own_motions_and_counts_folds_in_words(tmp_path):
+    state = _state()
+    write_report(state, tmp_path / "a", figures=False)
+    md = (tmp_path / "a" / "report.md").read_text()
+    assert "1 fold (subject held out: S1), 1 held-out stream with 2 labelled demonstrations" in md
+    assert "| IEKF success (%) | 50.00 | 92.55 |" in md and "quoted for orientation only" in md
+    other = _state()
+    other.info = {**other.info, "labels": ["jumping_jack", "knee_raise"], "folds": ["13"], "possible_folds": 2}
+    for r in other.instances["ppca"]:
+        r["label"] = {"squat": "jumping_jack", "stoop": "knee_raise"}[r["label"]]
+    write_report(other, tmp_path / "b", figures=False)
+    md = (tmp_path / "b" / "report.md").read_text()
+    assert "1 of the 2 folds of the full protocol (subject held out: 13)" in md
+    # none of the study's figures for squats and stoops beside another pair of motions: 92.55 %, 87 %, 77 %
+    assert "92.55" not in md and "| 77 |" not in md and "study (PPCA)" not in md and "study PPCA" not in md
+    assert "| IEKF success (%) | 50.00 |" in md and "baselines scored on the same instances" in md
+    assert json.loads((tmp_path / "b" / "results.json").read_text())["study"] is None

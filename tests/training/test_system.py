@@ -64,6 +64,9 @@ def test_tensorboard_holds_the_named_scalars_and_a_figure(tmp_path):
     acc = EventAccumulator(logger.log_dir)
     acc.Reload()
     assert "val/predictions" in acc.Tags()["images"]
+    # hp_metric is the validation score, not Lightning's placeholder -1
+    assert scalars["hp_metric"][-1][1] == pytest.approx(scalars["val/lpd"][-1][1], rel=1e-6)
+    assert scalars["hp_metric"][-1][1] != -1
 
 
 def test_resume_continues_where_it_stopped_and_reload(tmp_path):

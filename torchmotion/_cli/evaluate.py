@@ -81,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     log.info("writing the report%s into %s", "" if args.no_figures else " and figures", out)
     summary = write_report(state, out, figures=False if args.no_figures else None)
     print(f"wrote {out / 'report.md'}, {out / 'results.json'}" +
-          (f" and {len(summary['figures'])} figures" if summary["figures"] else "") +
+          (f" and {len(summary['figures'])} figure{'s' if len(summary['figures']) > 1 else ''}"
+           if summary["figures"] else "") +
           f" in {clock}", file=sys.stdout)
     return 0

@@ -193,8 +193,9 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
     ev = cfg["evaluation"]
     cache: dict = {}  # learned databases per (fold, model type, labels)
     aligned: dict = {}  # aligned demonstrations per (fold, label, method), shared by the model types
-    log.info("evaluating %s: %d fold(s) x %s, %d held-out stream(s)", cfg["name"], len(folds), " and ".join(kinds),
-             sum(len(f.streams) for f in folds))
+    n_streams = sum(len(f.streams) for f in folds)
+    log.info("evaluating %s: %d fold%s x %s, %d held-out stream%s", cfg["name"], len(folds),
+             "" if len(folds) == 1 else "s", " and ".join(kinds), n_streams, "" if n_streams == 1 else "s")
     bar = progress_bar(total=len(folds) * len(kinds), desc=f"evaluate {cfg['name']}", unit="fold-model",
                        enabled=progress)
 

@@ -158,6 +158,7 @@ def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
 
     key = (lambda r: r.subject) if cfg["cv"] == "subject" else (lambda r: f"{r.subject}/{r.trial}")
     groups = list(dict.fromkeys(key(r) for r in recordings if any(s.label in labels for s in r.segments)))
+    n_groups = len(groups)  # the folds of the full protocol; evaluation.folds (--quick) runs the first few
     if ev.get("folds"):
         if cfg["cv"] == "trial":  # a trial holds one motion: take the first folds of each motion in turn
             first = {key(r): next(s.label for s in r.segments if s.label in labels) for r in recordings
@@ -206,6 +207,7 @@ def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
         "joints": list(data.joint_names),
         "rate": rate,
         "folds": [f.name for f in folds],
+        "possible_folds": n_groups,
         "streams": sum(len(f.streams) for f in folds),
         "test_demonstrations": sum(len(s.segments) for f in folds for s in f.streams),
     }

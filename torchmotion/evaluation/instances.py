@@ -123,9 +123,13 @@ def _oracle(db, names, label, Yseg, true_phase, level, rho2, every):
 
 
 def _maybe_example(state, kind, fold, stream, k, out, db, names, det, rate) -> None:
-    """Keep Fig. 4 data: the first demonstration of the first label that is registered at every level with the
-    right model selected each time (as the study's figure); failing that, the first one registered at all."""
-    if kind in state.examples or det is None:
+    """Keep Fig. 4 candidates: every demonstration of the first label registered at every level.
+
+    They are kept per model type under the same key ``(fold, trial, segment)``, so that the figure can show the
+    same demonstration for PPCA and ProMP (the first one with the right model selected at every level under
+    both, as the study's figure; failing that, the first one both registered) — see ``report._pick_example``.
+    """
+    if det is None:
         return
     start, end, label = stream.segments[k]
     if label != state.info["labels"][0]:
@@ -144,8 +148,6 @@ def _maybe_example(state, kind, fold, stream, k, out, db, names, det, rate) -> N
                        "std": std, "posterior": {n: float(p) for n, p in zip(names, post)},
                        "nis": snap["nis"] if snap["nis"] == snap["nis"] else None})
     example = {"fold": fold.name, "trial": stream.trial, "label": label, "start": start, "end": end,
-                            "onset": det, "values": Y, "rate": rate, "joints": state.info["joints"], "panels": panels}
-    if all(p["selected"] == label for p in panels):
-        state.examples[kind] = example
-    else:
-        state.examples.setdefault(f"_fallback_{kind}", example)
+               "onset": det, "values": Y, "rate": rate, "joints": state.info["joints"], "panels": panels,
+               "correct": all(p["selected"] == label for p in panels)}
+    state.examples.setdefault(kind, {})[(fold.name, stream.trial, k)] = example

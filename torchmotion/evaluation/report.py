@@ -52,11 +52,12 @@ def write_report(state, out_dir: str | os.PathLike, figures: bool | None = None)
     summary = summarise(state)
     summary["config"] = state.cfg
     summary["versions"] = versions()
-    summary["study"] = STUDY
+    summary["study"] = STUDY if quotes_study(state.cfg, summary["data"]) else None  # not for other motions
     figs = []
     if state.cfg["evaluation"].get("figures", True) if figures is None else figures:
         figs = write_figures(state, out)
     summary["figures"] = figs
+    summary["figure_captions"] = state.figure_captions if figs else {}
     summary["records"] = _records(state)
     atomic_write_text(out / "results.json", json.dumps(_jsonable(summary), indent=1, sort_keys=False) + "\n")
     atomic_write_text(out / "report.md", render_markdown(summary))
@@ -100,6 +101,20 @@ def _table(header, rows) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _count(n: int, noun: str) -> str:
+    """``1 fold``, ``2 folds``."""
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
+def quotes_study(cfg: dict, data: dict) -> bool:
+    """The study's figures are quoted beside a run only when it recognises the study's motions (squat, stoop).
+
+    Its numbers for squats and stoops say nothing about another pair of motions (OpenCap's squat against
+    sit-to-stand, CMU's exercise routines), which are compared with their own baselines instead.
+    """
+    return sorted(data.get("labels", [])) == ["squat", "stoop"]
+
+
 def render_markdown(s: dict) -> str:
     cfg, data = s["config"], s["data"]
     all_kinds = list(s["models"])
@@ -108,10 +123,13 @@ def render_markdown(s: dict) -> str:
     levels = [str(float(x)) for x in cfg["evaluation"]["levels"]]
     lv = lambda l: f"{round(float(l) * 100)} %"  # noqa: E731
     md = [f"# torchmotion evaluation: `{cfg['name']}`\n"]
+    n_folds, possible = len(data["folds"]), data.get("possible_folds", len(data["folds"]))
+    folds = f"{n_folds} of the {possible} folds of the full protocol" if possible > n_folds else _count(n_folds, "fold")
     md.append(
         f"Dataset `{data['dataset']}`, motions {', '.join(data['labels'])}, joints {', '.join(data['joints'])} at "
-        f"{data['rate']:g} Hz; {len(data['folds'])} folds ({cfg['cv']} held out: {', '.join(map(str, data['folds']))}), "
-        f"{data['streams']} held-out streams with {data['test_demonstrations']} labelled demonstrations. "
+        f"{data['rate']:g} Hz; {folds} ({cfg['cv']} held out: "
+        f"{', '.join(map(str, data['folds']))}), {_count(data['streams'], 'held-out stream')} with "
+        f"{_count(data['test_demonstrations'], 'labelled demonstration')}. "
         f"Config `{os.path.relpath(cfg['_path']) if cfg.get('_path') else 'defaults'}`"
         f"{' (' + cfg['_mode'] + ')' if cfg.get('_mode') else ''}; run time {s['seconds']:.0f} s wall, {s.get('cpu_seconds', 0):.0f} s CPU; "
         f"torch {s['versions']['torch']}, torchmotion {s['versions']['torchmotion']}, python {s['versions']['python']}.\n"
@@ -119,7 +137,15 @@ def render_markdown(s: dict) -> str:
     if data.get("dropped_labels"):
         md.append("Motions left out because the segmentation found too few repetitions to learn from in some fold "
                   f"(fewest training repetitions): {data['dropped_labels']}.\n")
-    md.append("The study's figures (8 real subjects, Vicon + OpenSim) are quoted for orientation only: the data differ.\n")
+    quote = quotes_study(cfg, data)
+    if quote:
+        md.append("The study's figures (8 real subjects, Vicon + OpenSim) are quoted for orientation only: the data "
+                  "differ.\n")
+    else:
+        md.append(f"The study's figures are not quoted here: they are for squats and stoops of its 8 subjects, not "
+                  f"for {' and '.join(data['labels'])}. Compare the framework with the baselines scored on the same "
+                  "instances of this run (nearest-neighbour DTW, unconditioned mean, hold last observation, "
+                  "oracle).\n")
 
     kinds = [k for k in all_kinds if "onset" in K[k]]
     if kinds:
@@ -148,7 +174,9 @@ def render_markdown(s: dict) -> str:
                 ["avg cumulative distance MHE(10) → full MHE"] + [_f(K[k].get("phase", {}).get("dist_mhe"), 3) for k in kinds] + [st["dist_mhe"]],
                 ["time per IEKF estimate (ms)"] + [_f(K[k]["timing_ms"].get("iekf_update"), 3) for k in kinds] + [st["iekf_ms"]],
                 ["time per MHE(10) estimate (ms)"] + [_f(K[k]["timing_ms"].get("mhe10_estimate"), 3) for k in kinds] + [st["mhe_ms"]]]
-        md.append(_table([""] + [title[k] for k in kinds] + ["study (PPCA)"], rows))
+        if not quote:
+            rows = [r[:-1] for r in rows]
+        md.append(_table([""] + [title[k] for k in kinds] + (["study (PPCA)"] if quote else []), rows))
         md.append("The IEKF alone tracks the true model's prior mean (the phase module on its own, as in the study); "
                   "inside the predictor the selected model's filter tracks its conditioned mean, started at the "
                   "labelled onset. IEKF time is per sample for all demonstrations of one label in a batch.\n")
@@ -163,8 +191,9 @@ def render_markdown(s: dict) -> str:
                           ("Overall performance (%)", "overall")):
             ours = [_f(K[k].get("demonstrations") if key is None else K[k]["intent"]["all"][key], 1) for k in kinds]
             stud = [STUDY["intent"][k].get({None: "demos"}.get(key, key), "–") for k in kinds]
-            rows.append([name] + ours + stud)
-        md.append(_table([""] + [title[k] for k in kinds] + [f"study {title[k]}" for k in kinds], rows))
+            rows.append([name] + ours + (stud if quote else []))
+        md.append(_table([""] + [title[k] for k in kinds] + ([f"study {title[k]}" for k in kinds] if quote else []),
+                         rows))
         rows = []
         for l in levels:
             rows.append([lv(l)] + sum(([_f(K[k]["intent"][l]["accuracy"], 1), _f(K[k]["intent"][l]["overall"], 1),
@@ -181,12 +210,14 @@ def render_markdown(s: dict) -> str:
         for l in levels:
             for k in kinds:
                 p = K[k]["prediction"][l]
-                rows.append([lv(l), title[k], _f(p["framework"]["mae_deg"]), _f(STUDY["prediction"][k].get(float(l))),
-                             _f(p["model_mean"]["mae_deg"]), _f(p["hold_last"]["mae_deg"]), _f(p["oracle"]["mae_deg"]),
-                             _f(p["framework"]["nlpd"]), _f(p["framework"]["coverage95_pct"], 1),
-                             _f(p["oracle"]["coverage95_pct"], 1), p["framework"]["n"]])
-        md.append(_table(["level", "model", "framework", "study", "unconditioned mean", "hold last obs.", "oracle (true phase+model)",
-                          "framework NLPD", "framework 95 % coverage", "oracle 95 % coverage", "elements"], rows))
+                rows.append([lv(l), title[k], _f(p["framework"]["mae_deg"])]
+                            + ([_f(STUDY["prediction"][k].get(float(l)))] if quote else [])
+                            + [_f(p["model_mean"]["mae_deg"]), _f(p["hold_last"]["mae_deg"]), _f(p["oracle"]["mae_deg"]),
+                               _f(p["framework"]["nlpd"]), _f(p["framework"]["coverage95_pct"], 1),
+                               _f(p["oracle"]["coverage95_pct"], 1), p["framework"]["n"]])
+        md.append(_table(["level", "model", "framework"] + (["study"] if quote else [])
+                         + ["unconditioned mean", "hold last obs.", "oracle (true phase+model)", "framework NLPD",
+                            "framework 95 % coverage", "oracle 95 % coverage", "elements"], rows))
         md.append("Framework, unconditioned mean and hold-last are scored on the same registered instances, from the sample "
                   "after the last conditioning to the end of the shorter of prediction and truth; the oracle on every "
                   "demonstration (it needs no onset or phase estimate; its 'true phase' is the data set's own where known "
@@ -195,9 +226,10 @@ def render_markdown(s: dict) -> str:
                   "element (nats); coverage: share of true samples inside the predicted 95 % band (the study did not "
                   "report calibration).\n")
         rows = [[title[k], _f(K[k]["timing_ms"].get("prediction_of_remainder"), 3),
-                 _f(K[k]["timing_ms"].get("oracle_conditioning_and_prediction"), 3), STUDY["conditioning_ms"][k]] for k in kinds]
-        md.append(_table(["model", "predicting the remainder (ms)", "oracle: up to 16 conditionings + prediction (ms)",
-                          "study: one conditioning (ms)"], rows))
+                 _f(K[k]["timing_ms"].get("oracle_conditioning_and_prediction"), 3)]
+                + ([STUDY["conditioning_ms"][k]] if quote else []) for k in kinds]
+        md.append(_table(["model", "predicting the remainder (ms)", "oracle: up to 16 conditionings + prediction (ms)"]
+                         + (["study: one conditioning (ms)"] if quote else []), rows))
 
     kinds = [k for k in all_kinds if "lifting" in K[k]]
     if kinds:
@@ -206,11 +238,15 @@ def render_markdown(s: dict) -> str:
         for l in levels:
             for k in kinds:
                 p = K[k]["lifting"][l]
-                rows.append([lv(l), title[k], _f(p["accuracy"], 1), STUDY["lifting"]["accuracy"], _f(p["framework"]["mae_deg"]),
-                             _f(STUDY["lifting"][k].get(float(l))), _f(p["model_mean"]["mae_deg"]), _f(p["hold_last"]["mae_deg"]),
+                study = [STUDY["lifting"]["accuracy"], _f(STUDY["lifting"][k].get(float(l)))] if quote else ["", ""]
+                rows.append([lv(l), title[k], _f(p["accuracy"], 1), study[0], _f(p["framework"]["mae_deg"]), study[1],
+                             _f(p["model_mean"]["mae_deg"]), _f(p["hold_last"]["mae_deg"]),
                              _f(p["framework"]["coverage95_pct"], 1)])
-        md.append(_table(["level", "model", "accuracy (%)", "study", "MAE framework", "study", "unconditioned mean",
-                          "hold last obs.", "95 % coverage"], rows))
+            if not quote:
+                rows = [[c for j, c in enumerate(r) if j not in (3, 5)] for r in rows]
+        header = ["level", "model", "accuracy (%)", "study", "MAE framework", "study", "unconditioned mean",
+                  "hold last obs.", "95 % coverage"]
+        md.append(_table(header if quote else [c for j, c in enumerate(header) if j not in (3, 5)], rows))
 
     md.append("## Where the framework loses to a baseline\n")
     losses = s["losses_to_baselines"]
@@ -228,75 +264,156 @@ def render_markdown(s: dict) -> str:
                       f"{d['baseline']} {_f(d['baseline_value'])} (gap {_f(d['gap'])})")
     if s.get("figures"):
         md.append("\n## Figures\n")
+        captions = s.get("figure_captions") or {}
         for f in s["figures"]:
             md.append(f"![{f}]({f})\n")
+            if captions.get(f):
+                md.append(f"*{f}*: {captions[f]}\n")
     return "\n".join(md) + "\n"
 
 
 # ---------------------------------------------------------------------------------------------------- figures
+TITLE = {"ppca": "PPCA", "promp": "ProMP"}
+
+
 def write_figures(state, out: Path) -> list[str]:
+    """Fig. 3 per model type and Fig. 4; returns the file names (captions in ``state.figure_captions``)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    names = []
+    captions = {}
     for kind, runs in state.phase_runs.items():
-        if not runs:
-            continue
-        fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-        for r in runs:
-            t = torch.arange(r["speed"].numel()) / state.info["rate"]
-            color, alpha, z = ("tab:blue", 0.9, 3) if r["failed"] else ("0.6", 0.35, 1)
-            axes[0].plot(t, r["speed"], color=color, alpha=alpha, lw=0.8, zorder=z)
-            axes[1].plot(t, r["phase"], color=color, alpha=alpha, lw=0.8, zorder=z)
-        n_fail = sum(r["failed"] for r in runs)
-        axes[0].set(xlabel="time since onset (s)", ylabel="phase speed v", title=f"{kind.upper()}: phase speed")
-        axes[1].set(xlabel="time since onset (s)", ylabel="phase s", title=f"phase; failures (blue): {n_fail}/{len(runs)}")
-        axes[1].axhline(state.cfg["evaluation"]["failure_phase"], color="tab:red", ls="--", lw=0.8)
-        name = f"fig3_phase_{kind}.png"
-        _savefig(fig, out / name)
-        plt.close(fig)
-        names.append(name)
-    for kind in list(state.cfg["models"]):
-        if kind not in state.examples and f"_fallback_{kind}" in state.examples:
-            state.examples[kind] = state.examples[f"_fallback_{kind}"]  # no fully correct example in this run
-    if any(k in state.examples for k in state.cfg["models"]):
-        names.append(_fig4(state, out, plt))
-    return names
+        if runs:
+            name = f"fig3_phase_{kind}.png"
+            captions[name] = _fig3(state, kind, runs, out / name, plt)
+    examples = _pick_example(state)
+    if examples:
+        captions["fig4_prediction.png"] = _fig4(state, examples, out / "fig4_prediction.png", plt)
+    state.figure_captions = captions
+    return list(captions)
 
 
-def _fig4(state, out: Path, plt) -> str:
-    kinds = [k for k in state.cfg["models"] if k in state.examples]
+def _fig3(state, kind: str, runs: list, path: Path, plt) -> str:
+    from matplotlib.lines import Line2D
+
+    threshold = state.cfg["evaluation"]["failure_phase"]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    for r in runs:
+        t = torch.arange(r["speed"].numel()) / state.info["rate"]
+        color, alpha, z = ("tab:blue", 0.9, 3) if r["failed"] else ("0.6", 0.35, 1)
+        axes[0].plot(t, r["speed"], color=color, alpha=alpha, lw=0.8, zorder=z)
+        axes[1].plot(t, r["phase"], color=color, alpha=alpha, lw=0.8, zorder=z)
+    n_fail = sum(r["failed"] for r in runs)
+    axes[0].set(xlabel="time since the labelled onset (s)", ylabel="phase speed v (1 = the model's mean pace)",
+                title=f"{TITLE.get(kind, kind)}: estimated phase speed")
+    axes[1].set(xlabel="time since the labelled onset (s)", ylabel="phase s (0 = onset, 1 = end)",
+                title=f"{TITLE.get(kind, kind)}: estimated phase, {n_fail} of {len(runs)} runs failed")
+    axes[1].axhline(threshold, color="tab:red", ls="--", lw=0.8)
+    handles = [Line2D([], [], color="0.6", lw=1.2, label=f"run that reached phase {threshold:g}"),
+               Line2D([], [], color="tab:blue", lw=1.2, label=f"failure: final phase below {threshold:g}"),
+               Line2D([], [], color="tab:red", ls="--", lw=0.8, label="failure threshold")]
+    axes[1].legend(handles=handles, fontsize=7, loc="upper left")
+    _savefig(fig, path)
+    plt.close(fig)
+    return (f"{TITLE.get(kind, kind)}, IV-B: the IEKF's phase speed (left) and phase (right) for every labelled "
+            f"demonstration, each run alone from its labelled onset against its true model ({len(runs)} runs); "
+            f"blue: the {n_fail} runs whose final phase stayed below {threshold:g} (counted as failures).")
+
+
+def _pick_example(state) -> dict:
+    """One demonstration for every model type of Fig. 4: the same one for all where possible.
+
+    Preference: registered at every level by every model type with the right model selected each time (as the
+    study's figure); then registered by all, with the most right selections; then each type's own first.
+    """
+    kinds = [k for k in state.cfg["models"] if state.examples.get(k)]
+    if not kinds:
+        return {}
+    common = [key for key in state.examples[kinds[0]] if all(key in state.examples[k] for k in kinds)]
+    if common:
+        right = lambda key: sum(p["selected"] == state.examples[k][key]["label"]  # noqa: E731
+                                for k in kinds for p in state.examples[k][key]["panels"])
+        best = max(common, key=right)  # max keeps the first of equals: the run's order
+        return {k: state.examples[k][best] for k in kinds}
+    picked = {}
+    for k in kinds:
+        candidates = list(state.examples[k].values())
+        picked[k] = next((c for c in candidates if c["correct"]), candidates[0])
+    return picked
+
+
+def _fig4(state, examples: dict, path: Path, plt) -> str:
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    kinds = list(examples)
     levels = [float(x) for x in state.cfg["evaluation"]["levels"]]
-    D = min(3, len(state.info["joints"]))  # the first three joints (the CMU routines have eleven)
-    fig, axes = plt.subplots(D * len(kinds), len(levels), figsize=(4 * len(levels), 2.4 * D * len(kinds)), squeeze=False)
-    for ki, kind in enumerate(kinds):
-        ex = state.examples[kind]
+    joints = state.info["joints"]
+    D = min(3, len(joints))  # the first three joints (the CMU routines have eleven)
+    fig = plt.figure(figsize=(4 * len(levels), 2.5 * D * len(kinds) + 1.1), layout="constrained")
+    blocks = fig.subfigures(len(kinds), 1, squeeze=False)[:, 0]
+    same = len({(e["fold"], e["trial"], e["start"]) for e in examples.values()}) == 1
+    for block, kind in zip(blocks, kinds):
+        ex = examples[kind]
         rate, onset, end = ex["rate"], ex["onset"], ex["end"]
-        lo, hi = max(0, onset - 20), min(ex["values"].shape[0], end + 40)
+        lo, hi = max(0, min(onset, ex["start"]) - 20), min(ex["values"].shape[0], end + 40)
         t = torch.arange(lo, hi) / rate
+        axes = block.subplots(D, len(levels), squeeze=False, sharex=True)
+        block.suptitle(f"{TITLE.get(kind, kind)}: {ex['label']} demonstration of {ex['trial']} (fold {ex['fold']} "
+                       f"held out)", fontsize=10, fontweight="bold")
         for li, panel in enumerate(ex["panels"]):
             tp = panel["t"]
             ft = torch.arange(tp + 1, tp + 1 + panel["mean"].shape[0]) / rate
             for d in range(D):
-                ax = axes[ki * D + d, li]
-                ax.plot(t, ex["values"][lo:hi, d], color="k", lw=1, label="truth")
-                ax.plot(ft, panel["mean"][:, d], color="tab:orange", lw=1.2, label="prediction")
+                ax = axes[d, li]
+                ax.plot(t, ex["values"][lo:hi, d], color="k", lw=1)
+                ax.plot(ft, panel["mean"][:, d], color="tab:orange", lw=1.2)
                 ax.fill_between(ft.numpy(), (panel["mean"][:, d] - 1.96 * panel["std"][:, d]).numpy(),
-                                (panel["mean"][:, d] + 1.96 * panel["std"][:, d]).numpy(), color="tab:orange", alpha=0.25)
+                                (panel["mean"][:, d] + 1.96 * panel["std"][:, d]).numpy(), color="tab:orange",
+                                alpha=0.25, lw=0)
                 ax.axvline(tp / rate, color="tab:blue", lw=1)
-                ax.axvline(onset / rate, color="0.5", lw=0.8, ls=":")
+                ax.axvline(onset / rate, color="0.4", lw=0.9, ls=":")
+                ax.axvline(ex["start"] / rate, color="tab:green", lw=0.9, ls="--")
+                ax.tick_params(labelsize=7)
                 if li == 0:
-                    ax.set_ylabel(f"{kind.upper()}\n{ex['joints'][d]} (deg)", fontsize=8)
+                    ax.set_ylabel(f"{joints[d]} (deg)", fontsize=8)
+                if d == D - 1:
+                    ax.set_xlabel("time in the recording (s)", fontsize=8)
                 if d == 0:
                     p = panel["posterior"].get(ex["label"], float("nan"))
                     nis = "–" if panel["nis"] is None else f"{panel['nis']:.2f}"
-                    ax.set_title(f"{round(panel['level'] * 100)} %: p({ex['label']})={p:.2f}, NIS({len(ex['joints'])} df)={nis}", fontsize=8)
-        axes[0, 0].legend(fontsize=7, loc="best")
-    for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
-    name = "fig4_prediction.png"
-    _savefig(fig, out / name)
+                    mark = "" if panel["selected"] == ex["label"] else " (wrong)"
+                    notes = []
+                    if li and panel["t"] == ex["panels"][li - 1]["t"]:
+                        notes.append("reached at the same sample as the level before (the phase jumped)")
+                    left = panel["mean"].shape[0]
+                    if left < 5:  # too short to see: say why
+                        notes.append(f"{left} sample{'' if left == 1 else 's'} left to predict: the estimated "
+                                     "phase was at its end")
+                    ax.set_title(f"at {round(panel['level'] * 100)} %: selected {panel['selected']}{mark}\n"
+                                 f"p({ex['label']}) = {p:.2f}, NIS = {nis} ({len(joints)} df)"
+                                 + "".join(f"\n{n}" for n in notes), fontsize=8)
+    handles = [Line2D([], [], color="k", lw=1, label="recorded joint angle"),
+               Line2D([], [], color="tab:orange", lw=1.2, label="prediction of the selected model"),
+               Patch(color="tab:orange", alpha=0.25, label="95 % band of the prediction"),
+               Line2D([], [], color="tab:blue", lw=1, label="last observation used (the level reached)"),
+               Line2D([], [], color="0.4", ls=":", lw=0.9, label="detected onset"),
+               Line2D([], [], color="tab:green", ls="--", lw=0.9, label="labelled onset")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
+    _savefig(fig, path)
     plt.close(fig)
-    return name
+    missing = [TITLE.get(k, k) for k in state.cfg["models"] if k not in examples]
+    which = ("the same demonstration for every model type" if same and len(kinds) > 1 else
+             f"{TITLE.get(kinds[0], kinds[0])} only" if len(kinds) == 1 else
+             "no demonstration was registered at every level by every model type, so each block shows its own")
+    if missing:
+        which += (f"; {' and '.join(missing)} registered no {examples[kinds[0]]['label']} demonstration at every "
+                  "level in this run")
+    return (f"IV-D: the online predictor on one held-out {examples[kinds[0]]['label']} demonstration "
+            f"({which}); columns: the prediction made when the selected model's phase reached "
+            f"{', '.join(f'{round(l * 100)} %' for l in levels)}; rows: the first {D} of {len(joints)} joints. "
+            "Orange: the mean of the selected model conditioned on what was observed, with its 95 % band; "
+            "titles: the selected model, its posterior probability and the normalised innovation squared of the "
+            "last conditioning.")

@@ -12,33 +12,49 @@ from torchmotion.training.objective import Episode, EpisodeResult
 __all__ = ["prediction_figure", "read_scalars", "plot_scalars"]
 
 
-def prediction_figure(batch: Episode, result: EpisodeResult, names: Sequence[str], count: int = 3):
-    """Observed prefix, true future and the selected model's predicted mean +- 2 std, first joint of each episode."""
+def prediction_figure(batch: Episode, result: EpisodeResult, names: Sequence[str], joint_names: Sequence[str] = (),
+                      count: int = 3):
+    """Per episode (rows) and joint (columns): observed prefix, true future, the selected model's mean +- 2 std.
+
+    ``names`` are the motions of the database, ``joint_names`` its joints (default ``joint 0``, ...).
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     count = min(count, batch.y.shape[0])
     D = batch.y.shape[-1]
-    fig, axes = plt.subplots(count, D, figsize=(4 * D, 2.4 * count), squeeze=False)
+    joints = list(joint_names) if len(joint_names) == D else [f"joint {d}" for d in range(D)]
+    fig, axes = plt.subplots(count, D, figsize=(4 * D, 2.4 * count + 0.7), squeeze=False, layout="constrained")
     selected = result.log_posterior.argmax(-1)
+    posterior = result.log_posterior.detach().exp()
     for i in range(count):
         m, f = batch.mask[i], batch.future_mask[i]
         t, tf = batch.t[i, m], batch.t_future[i, f]
         mean, std = result.mean[i, f].detach(), result.std[i, f].detach()
+        label, chosen = names[int(batch.label[i])], names[int(selected[i])]
+        right = "" if chosen == label else " (wrong)"
         for d in range(D):
             ax = axes[i, d]
-            ax.plot(t, batch.y[i, m, d], "k-", lw=1.2, label="observed")
-            ax.plot(tf, batch.y_future[i, f, d], "k--", lw=1.0, label="true future")
-            ax.plot(tf, mean[:, d], "C0-", lw=1.2, label=f"predicted ({names[int(selected[i])]})")
+            ax.plot(t, batch.y[i, m, d], "k-", lw=1.2)
+            ax.plot(tf, batch.y_future[i, f, d], "k--", lw=1.0)
+            ax.plot(tf, mean[:, d], "C0-", lw=1.2)
             ax.fill_between(tf.numpy(), (mean[:, d] - 2 * std[:, d]).numpy(), (mean[:, d] + 2 * std[:, d]).numpy(),
                             color="C0", alpha=0.25, lw=0)
-            ax.set_title(f"{names[int(batch.label[i])]} at {100 * float(batch.progress[i]):.0f} %, joint {d}",
-                         fontsize=8)
+            ax.set_title(f"{label} observed to {100 * float(batch.progress[i]):.0f} %: selected {chosen}{right}, "
+                         f"p = {float(posterior[i, selected[i]]):.2f}", fontsize=8)
+            ax.set_ylabel(f"{joints[d]} (deg)", fontsize=8)
             ax.tick_params(labelsize=7)
-    axes[0, 0].legend(fontsize=6)
-    fig.tight_layout()
+            if i == count - 1:
+                ax.set_xlabel("time since the onset (s)", fontsize=8)
+    handles = [Line2D([], [], color="k", lw=1.2, label="observed prefix"),
+               Line2D([], [], color="k", ls="--", lw=1.0, label="true future"),
+               Line2D([], [], color="C0", lw=1.2, label="predicted mean of the selected model"),
+               Patch(color="C0", alpha=0.25, label="±2 std band")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=7, frameon=False)
     return fig
 
 

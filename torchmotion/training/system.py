@@ -76,6 +76,8 @@ class TuningSystem(L.LightningModule):
         conditioning_every: conditioning step in phase (the study's 5 %).
         levels: progress levels reported separately.
         figures: log a figure of predictions with bands at every validation epoch (TensorBoard only).
+            ``hp_metric`` (TensorBoard's hparams view) is the mean log predictive density of the validation pairs,
+            then of the held-out subject's after ``test``.
         stride: the data's sample stride (linked from the data module by ``train/tune.py``); export turns the
             tuned per-kept-step ``Q`` into a per-sample one with it.
         onset: ``"labelled"`` (each pair's prefix starts at its labelled onset) or ``"soft_dtw"`` (every model's
@@ -226,6 +228,9 @@ class TuningSystem(L.LightningModule):
         if scores is None:
             return
         metrics = {f"{stage}/{k}": v for k, v in scores.compute().items() if not k.startswith("count")}
+        # TensorBoard's hparams view shows hp_metric (Lightning's placeholder is -1): the mean log predictive
+        # density of the true futures, on the tuning subjects' fixed levels (val), then on the held-out subject (test)
+        metrics["hp_metric"] = metrics[f"{stage}/lpd"]
         self.log_dict(metrics, sync_dist=True)
 
     def on_validation_epoch_end(self) -> None:
@@ -253,7 +258,8 @@ class TuningSystem(L.LightningModule):
         with torch.no_grad():
             result = self(batch)
         names = list(self._database.names)
-        experiment.add_figure("val/predictions", prediction_figure(batch, result, names), self.global_step)
+        joints = list(getattr(self._database, "joint_names", []) or [])
+        experiment.add_figure("val/predictions", prediction_figure(batch, result, names, joints), self.global_step)
 
     @classmethod
     def from_checkpoint(cls, path: str) -> "TuningSystem":
