@@ -82,3 +82,36 @@ def test_predict_applies_the_tuned_online_values_of_an_exported_file(tmp_path, m
     (config,) = seen
     assert config.process_noise == 3e-6 and config.conditioning_noise == 0.02
     assert config.horizon == 0.3  # the command-line flag wins over the file
+
+
+def test_predict_writes_opensim_storage_that_reads_back(tmp_path, capsys):
+    from torchmotion.data import read_sto
+
+    rec, db_path, rec_path = _files(tmp_path)
+    csv_path, sto_path, horizon = tmp_path / "pred.csv", tmp_path / "pred.sto", 0.2
+    for path in (csv_path, sto_path):
+        assert main(["predict", "--checkpoint", str(db_path), "--input", str(rec_path), "--out", str(path),
+                     "--horizon", str(horizon)]) == 0
+    rows = list(csv.DictReader(csv_path.open()))
+    sto = read_sto(sto_path, dtype=torch.float64)
+    assert sto.values.shape[0] == rec.values.shape[0] == len(rows)
+    assert {"arm_flex_r", "hip_flexion_r", "arm_flex_r_std", "active", "posterior_squat"} <= set(sto.joint_names)
+    # the time column is the time each prediction is about: the input's time plus the horizon
+    torch.testing.assert_close(sto.times, rec.times.double() + horizon, atol=1e-9, rtol=0)
+    assert abs(sto.rate - rec.rate) < 1e-6 * rec.rate
+    column = {name: sto.values[:, j] for j, name in enumerate(sto.joint_names)}
+    active = torch.tensor([r["active"] == "1" for r in rows])
+    assert active.any() and (~active).any()
+    assert torch.equal(column["active"] == 1, active)
+    # inside a motion: the CSV's predicted mean, std and posterior; idle: the last observed angle, std 0
+    mean_csv = torch.tensor([float(r["mean_arm_flex_r"]) for r in rows if r["active"] == "1"], dtype=torch.float64)
+    torch.testing.assert_close(column["arm_flex_r"][active], mean_csv, rtol=1e-5, atol=1e-4)
+    std_csv = torch.tensor([float(r["std_hip_flexion_r"]) for r in rows if r["active"] == "1"], dtype=torch.float64)
+    torch.testing.assert_close(column["hip_flexion_r_std"][active], std_csv, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(column["arm_flex_r"][~active], rec.values[~active, 0].double(), rtol=1e-6, atol=1e-6)
+    assert (column["hip_flexion_r_std"][~active] == 0).all()
+    post_csv = torch.tensor([float(r["posterior_stoop"] or "nan") for r in rows], dtype=torch.float64)
+    defined = post_csv.isfinite()
+    assert defined[active].all()
+    torch.testing.assert_close(column["posterior_stoop"][defined], post_csv[defined], rtol=1e-5, atol=1e-6)
+    assert (column["posterior_stoop"][~defined] == 0).all()  # no posterior while idle: 0 in the storage file

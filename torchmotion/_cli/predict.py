@@ -5,6 +5,8 @@
 The CSV has one row per input sample: its index and time, whether it was valid, whether a motion is active
 (and detected/ended there), the onset sample, the selected model, per model the phase, phase speed and
 posterior probability, and per joint the predicted mean and standard deviation ``--horizon`` seconds ahead.
+With ``--out x.sto`` (or ``.mot``) the predicted poses are written as OpenSim storage instead (see
+:func:`_write_sto`), to load beside the recording in OpenSim.
 """
 
 from __future__ import annotations
@@ -21,8 +23,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--columns", default=None,
                         help="comma-separated recording columns to use as the database's joints, in its order "
                              "(default: the database's joint names)")
-    parser.add_argument("--out", required=True, help="CSV file to write (one row per sample)")
-    parser.add_argument("--plot", default=None, help="optional PNG: recording, onsets, predictions with 2-std bands")
+    parser.add_argument("--out", required=True,
+                        help="file to write, one row per sample: .csv (every output) or .sto/.mot (OpenSim storage "
+                             "of the predicted poses, time shifted by the horizon, with std and posterior columns)")
+    parser.add_argument("--plot", default=None, help="optional PNG: recording, onsets, predictions with 2-std bands "
+                        "coloured by the selected model, and each model's posterior log-odds")
     parser.add_argument("--horizon", type=float, default=None, help="prediction horizon in seconds (default 0.25)")
     parser.add_argument("--onset", default=None, choices=["dtw", "soft_dtw"], help="onset method (default dtw)")
     parser.add_argument("--phase", default=None, choices=["iekf", "mhe"], help="phase method (default iekf)")
@@ -77,28 +82,94 @@ def _write_csv(path: Path, names, joints, times, out) -> None:
             writer.writerow(row)
 
 
-def _plot(path: Path, recording, out, horizon: float) -> None:
+def _write_sto(path: Path, names, joints, times, recording, out, horizon: float) -> None:
+    """OpenSim storage of the predicted poses, to play beside the recording (``inDegrees=yes``).
+
+    Row ``k`` is the pose predicted for ``times[k] + horizon`` from the samples up to ``times[k]``: its time
+    column is ``times[k] + horizon``. Each joint column is the selected model's predicted mean inside a motion
+    and, while no motion is active, the last observed angle (the predictor's best guess then: holding still),
+    so every cell is a finite number as OpenSim expects. ``<joint>_std`` is the predicted std (0 while idle),
+    ``active`` is 1 inside a motion, ``posterior_<model>`` the posterior probability of each model (0 where
+    the predictor has none).
+    """
+    import torch
+
+    from torchmotion.data import Recording, write_mot
+
+    active = out.active.to(torch.bool)
+    observed = recording.values.to(out.mean.dtype)
+    mean = torch.where(active[:, None] & torch.isfinite(out.mean), out.mean, observed)
+    std = torch.where(active[:, None] & torch.isfinite(out.std), out.std, torch.zeros_like(out.std))
+    posterior = torch.nan_to_num(out.log_posterior.exp(), nan=0.0)
+    columns = [*joints, *(f"{j}_std" for j in joints), "active", *(f"posterior_{n}" for n in names)]
+    values = torch.cat([mean, std, active[:, None].to(mean.dtype), posterior.to(mean.dtype)], dim=1)
+    table = Recording(times=times.to(torch.float64) + horizon, values=values.double(), joint_names=tuple(columns),
+                      rate=recording.rate, trial=f"{recording.trial or path.stem} predicted {horizon:g} s ahead")
+    write_mot(path, table)
+
+
+def _log_odds(log_posterior):
+    """log p / (1 - p) per model, computed from log p without forming 1 - p (p = 1 - 1e-114 stays finite)."""
+    import torch
+
+    M = log_posterior.shape[-1]
+    others = torch.stack([torch.logsumexp(log_posterior[..., [j for j in range(M) if j != m]], -1)
+                          for m in range(M)], -1) if M > 1 else torch.full_like(log_posterior, float("-inf"))
+    return log_posterior - others
+
+
+def _plot(path: Path, recording, out, horizon: float, names=()) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     from torchmotion._atomic import atomic_open
 
     t = recording.times.numpy()
     D = recording.values.shape[1]
-    fig, axes = plt.subplots(D, 1, figsize=(10, 2.6 * D), sharex=True, squeeze=False)
-    mean, std = out.mean.numpy(), out.std.numpy()
-    for d, ax in enumerate(axes[:, 0]):
-        ax.plot(t, recording.values[:, d].numpy(), color="k", lw=1, label="recording")
-        ax.plot(t + horizon, mean[:, d], color="C0", lw=1, label=f"prediction {horizon:g} s ahead")
-        ax.fill_between(t + horizon, mean[:, d] - 2 * std[:, d], mean[:, d] + 2 * std[:, d], color="C0", alpha=0.2)
-        for k in out.detected.nonzero().flatten().tolist():
-            ax.axvline(t[int(out.onset[k])], color="C3", ls="--", lw=1)
+    names = list(names) or [f"model {m}" for m in range(out.log_posterior.shape[-1])]
+    fig, axes = plt.subplots(D + 1, 1, figsize=(10, 2.4 * (D + 1) + 0.6), sharex=True, squeeze=False,
+                             layout="constrained")
+    mean, std, selected = out.mean.numpy(), out.std.numpy(), out.selected.numpy()
+    onsets = [t[int(out.onset[k])] for k in out.detected.nonzero().flatten().tolist()]
+    colours = {m: f"C{m % 10}" for m in range(len(names))}
+    for d, ax in enumerate(axes[:D, 0]):
+        ax.plot(t, recording.values[:, d].numpy(), color="k", lw=1)
+        for m in range(len(names)):
+            # the prediction drawn in the colour of the model selected when it was made (gaps: idle or other model)
+            chosen = selected == m
+            if not chosen.any():
+                continue
+            mu = np.where(chosen, mean[:, d], np.nan)
+            sd = np.where(chosen, std[:, d], np.nan)
+            ax.plot(t + horizon, mu, color=colours[m], lw=1)
+            ax.fill_between(t + horizon, mu - 2 * sd, mu + 2 * sd, color=colours[m], alpha=0.2, lw=0)
+        for onset in onsets:
+            ax.axvline(onset, color="C3", ls="--", lw=1)
         ax.set_ylabel(f"{recording.joint_names[d]} (deg)")
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("time (s); dashed: detected onsets")
-    fig.tight_layout()
+    ax = axes[D, 0]
+    clip = 20.0
+    log_odds = np.clip(_log_odds(out.log_posterior.double()).numpy(), -clip, clip)
+    for m, name in enumerate(names):
+        ax.plot(t, log_odds[:, m], color=colours[m], lw=1, label=f"{name}")
+    for onset in onsets:
+        ax.axvline(onset, color="C3", ls="--", lw=1)
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set_ylim(-clip - 1, clip + 1)
+    ax.set_ylabel(f"posterior log-odds\nlog p/(1-p), clipped at ±{clip:g}\n(0: p = 0.5; blank: idle)", fontsize=8)
+    ax.set_xlabel("time in the recording (s)")
+    used = [m for m in range(len(names)) if (selected == m).any()]
+    handles = [Line2D([], [], color="k", lw=1, label="recording")]
+    handles += [Line2D([], [], color=colours[m], lw=1, label=f"prediction {horizon:g} s ahead, {names[m]} selected")
+                for m in used]
+    handles += [Patch(color="0.5", alpha=0.3, label="±2 std band of the prediction"),
+                Line2D([], [], color="C3", ls="--", lw=1, label="detected onset")]
+    ax.legend(title="log-odds of", fontsize=7, title_fontsize=7, loc="upper right", ncol=len(names))
+    fig.legend(handles=handles, loc="outside upper center", ncol=3, fontsize=8, frameon=False)
     with atomic_open(path, "wb") as handle:
         fig.savefig(handle, format="png", dpi=100)
     plt.close(fig)
@@ -109,9 +180,11 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
+    from torchmotion._progress import Stopwatch
     from torchmotion.cli import CLIError
     from torchmotion.online import MotionPredictor
 
+    clock = Stopwatch()
     try:
         database, recording, tuned = _load(args)
         changes = {k: getattr(args, k) for k in ("horizon", "onset", "phase") if getattr(args, k) is not None}
@@ -120,12 +193,16 @@ def run(args: argparse.Namespace) -> int:
         with torch.no_grad():
             out = predictor.run(recording.values[None].to(predictor.tables.prior_mean.dtype))
         out = type(out)(*(x[0] for x in out))
-        _write_csv(Path(args.out), predictor.names, recording.joint_names, recording.times, out)
+        if Path(args.out).suffix.lower() in (".sto", ".mot"):
+            _write_sto(Path(args.out), predictor.names, recording.joint_names, recording.times, recording, out,
+                       config.horizon)
+        else:
+            _write_csv(Path(args.out), predictor.names, recording.joint_names, recording.times, out)
         if args.plot:
-            _plot(Path(args.plot), recording, out, config.horizon)
+            _plot(Path(args.plot), recording, out, config.horizon, predictor.names)
     except (ValueError, FileNotFoundError, OSError) as error:
         raise CLIError(str(error)) from None
     n = int(out.detected.sum())
     print(f"{len(recording.times)} samples at {database.rate:g} Hz, {n} motion onset(s) -> {args.out}"
-          + (f", {args.plot}" if args.plot else ""))
+          + (f", {args.plot}" if args.plot else "") + f" in {clock}")
     return 0
