@@ -44,8 +44,12 @@ def test_readme_main_job_leaves_the_clone_clean():
     assert evaluate.default_out("paper").parts[0] == "runs"
 
 
+def _python_blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", README, flags=re.S)
+
+
 def test_readme_python_tour_runs(tmp_path):
-    (block,) = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+    block = _python_blocks()[0]
     (tmp_path / "checkpoints").mkdir()
     script = tmp_path / "tour.py"
     script.write_text("import torch\ntorch.set_num_threads(1)\n" + block + "\nprint('tour ok', out.active.shape)\n")
@@ -53,3 +57,17 @@ def test_readme_python_tour_runs(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert "tour ok" in done.stdout
     assert (tmp_path / "checkpoints" / "paper_ppca.pt").is_file()
+
+
+def test_readme_movement_primitives_example_runs(tmp_path):
+    """The "Coming from movement_primitives" example learns from time-stamped demonstrations and prints."""
+    (block,) = [b for b in _python_blocks() if "ProMP(n_basis" in b]
+    script = tmp_path / "promp_example.py"
+    script.write_text("import torch\ntorch.set_num_threads(1)\n" + block)
+    done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    printed = re.search(r"mean at s=0.5 \[([-0-9.e]+), [-0-9.e]+\], conditioned \[([-0-9.e]+), [-0-9.e]+\], "
+                        r"samples \(5, 51, 2\)", done.stdout)
+    assert printed, done.stdout
+    # conditioning on 70 deg at mid-motion moves the shoulder's mean there from the demonstrations' mean
+    assert abs(float(printed.group(2)) - 70.0) < abs(float(printed.group(1)) - 70.0)
