@@ -40,11 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="torchmotion",
         description="Recognise and predict ongoing human motions with probabilistic motion models.",
+        allow_abbrev=False,  # --out must not be reached by --o, nor a typo by its prefix
     )
     parser.add_argument("--version", action="version", version=f"torchmotion {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in _available().items():
-        sub_parser = sub.add_parser(name, help=help_text, description=help_text)
+        sub_parser = sub.add_parser(name, help=help_text, description=help_text, allow_abbrev=False)
         sub_parser.set_defaults(_module=module)
         importlib.import_module(f"torchmotion._cli.{module}").configure(sub_parser)
     return parser

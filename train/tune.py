@@ -30,8 +30,9 @@ class TuneCLI(LightningCLI):
 def main(args: list[str] | None = None, run: bool = True) -> TuneCLI:
     log_to_stderr()  # the data module's set-up (alignment, model fitting) says what it is doing
     clock = Stopwatch()
+    # allow_abbrev=False: a misspelt or shortened option (--data.fol 1) is an error, not silently --data.fold
     cli = TuneCLI(TuningSystem, FoldDataModule, args=args, run=run, seed_everything_default=0,
-                  save_config_kwargs={"overwrite": True})
+                  save_config_kwargs={"overwrite": True}, parser_kwargs={"allow_abbrev": False})
     if run:
         where = cli.trainer.log_dir or "."
         print(f"{cli.subcommand} done in {clock}: logs, config.yaml and checkpoints in {where}")

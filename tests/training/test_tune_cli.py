@@ -42,3 +42,32 @@ def test_tune_script_fits_and_saves_its_config_beside_the_checkpoints(tmp_path):
     assert "last.ckpt" in checkpoints
     assert cli.datamodule.split.test == "S3" and "S3" not in cli.datamodule.split.train
     assert cli.model.noise.values().gamma != 10.0  # the soft-DTW onset put gamma in the graph
+
+
+def test_tune_script_rejects_abbreviated_options_and_its_help_has_no_raw_markup(capsys):
+    tune = _tune_module()
+    config = str(REPO_ROOT / "configs" / "tune.yaml")
+    assert tune.main(["--config", config, "--data.fold", "1"], run=False).config["data"]["fold"] == 1
+    with pytest.raises(SystemExit):
+        tune.main(["--config", config, "--data.fol", "1"], run=False)  # not silently --data.fold
+    assert "--data.fol" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # the subcommand's parser too (the way users run it)
+        tune.main(["fit", "--config", config, "--data.fol", "1", "--print_config"])
+    assert exit_.value.code != 0 and "--data.fol" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        tune.main(["--help"], run=False)
+    text = capsys.readouterr().out
+    # the system's and data module's options (Lightning's trainer, optimizer and scheduler texts are theirs)
+    ours = text[text.index("\n  --model.database"):text.index("\n  --data.num_workers")]
+    assert "``" not in ours and ":class:" not in ours
+    # one option's text per option: model_options has its own, not run into model's
+    model_help = ours[ours.index("\n  --data.model MODEL"):ours.index("\n  --data.model_options")]
+    assert "model_options" not in model_help and "ppca or promp" in model_help
+
+
+def test_torchmotion_cli_rejects_abbreviated_options(capsys):
+    from torchmotion.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["fit", "--o", "x.pt"])
+    assert "--o" in capsys.readouterr().err

@@ -27,20 +27,25 @@ class FoldDataModule(L.LightningDataModule):
     """(observed prefix, future) pairs of one cross-validation fold.
 
     Args:
-        dataset: dataset registry name (``paper_like`` is embedded).
+        dataset: dataset registry name (paper_like is embedded).
         root: folder of a dataset that reads files.
-        options: dataset loader options (``paper_like``: ``seed``...).
+        options: dataset loader options (paper_like: seed, ...).
         joints: joint names to keep (None = all).
         labels: motions of the database (None = all labels of the dataset).
         fold: index of the held-out subject among the sorted subjects.
         n_tune: number of tuning subjects (taken cyclically after the held-out one).
-        model: ``ppca`` or ``promp``. model_options: its constructor options.
-        align: demonstration alignment method. n_samples: phase grid of the models.
+        model: model kind of the database, ppca or promp.
+        model_options: constructor options of the model (ppca: n_latent; promp: n_basis, ...).
+        align: demonstration alignment method (ltw_nlaaf, dba, linear).
+        n_samples: phase grid of the models.
         max_demos: at most this many training demonstrations per label (None = all).
         max_pairs: at most this many tuning / test demonstrations (None = all; for quick runs).
-        batch_size: pairs per training batch. eval_batch_size: pairs per validation / test batch. progress_low, progress_high: range of the random cut during training.
+        batch_size: pairs per training batch.
+        eval_batch_size: pairs per validation / test batch.
+        progress_low: lower end of the random cut during training (fraction of the demonstration).
+        progress_high: upper end of the random cut during training.
         levels: fixed cuts of validation and test.
-        stride: keep every stride-th sample of a pair (shorter unrolled filter; ``Q`` is then per kept sample).
+        stride: keep every stride-th sample of a pair (shorter unrolled filter; Q is then per kept sample).
         lead_in: samples of the recording before each labelled onset served with every pair (for the system's
             soft-DTW onset; 0 = none).
         num_workers: DataLoader workers.

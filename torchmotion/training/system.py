@@ -64,11 +64,11 @@ class TuningSystem(L.LightningModule):
     """Learns the noise parameters of the online pipeline end to end.
 
     Args:
-        database: path of a database file (``torchmotion fit``); None takes the data module's fold database
-            at ``setup`` (the fold protocol), or the one restored from a checkpoint.
+        database: path of a database file (written by torchmotion fit); None takes the data module's fold
+            database at setup (the fold protocol), or the one restored from a checkpoint.
         initial: starting noise values by name (missing names: the study's hand-set values).
-        tune: names of the parameters to learn (others stay at ``initial``); ``gamma`` only matters with a
-            soft-DTW onset.
+        tune: names of the parameters to learn (the others stay at their initial values); gamma only matters
+            with a soft-DTW onset.
         cross_entropy_weight: weight of the intent cross-entropy in the loss.
         lr: Adam learning rate on the log-parameters (a relative step per update).
         iekf_iterations: unrolled IEKF iterations per sample.
@@ -76,14 +76,14 @@ class TuningSystem(L.LightningModule):
         conditioning_every: conditioning step in phase (the study's 5 %).
         levels: progress levels reported separately.
         figures: log a figure of predictions with bands at every validation epoch (TensorBoard only).
-            ``hp_metric`` (TensorBoard's hparams view) is the mean log predictive density of the validation pairs,
-            then of the held-out subject's after ``test``.
-        stride: the data's sample stride (linked from the data module by ``train/tune.py``); export turns the
-            tuned per-kept-step ``Q`` into a per-sample one with it.
-        onset: ``"labelled"`` (each pair's prefix starts at its labelled onset) or ``"soft_dtw"`` (every model's
-            onset is the differentiable soft-DTW expected onset over the lead-in and the first ``window``
-            samples, so ``gamma`` is learned too; needs a data module with ``lead_in > 0``).
-        window: ``X``, samples in the onset query.
+            TensorBoard's hp_metric is the mean log predictive density of the validation pairs, then of the
+            held-out subject's after test.
+        stride: the data's sample stride (linked from the data module by train/tune.py); export turns the
+            tuned per-kept-step Q into a per-sample one with it.
+        onset: labelled (each pair's prefix starts at its labelled onset) or soft_dtw (every model's onset is
+            the differentiable soft-DTW expected onset over the lead-in and the first window samples, so gamma
+            is learned too; needs a data module with lead_in > 0).
+        window: X, samples in the onset query.
 
     Shape:
         batches are :class:`~torchmotion.training.objective.Episode` s; see there.
