@@ -212,7 +212,7 @@ def single_stream(pred, db, dtype, n: int, quick: bool, compile: bool = True) ->
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser()
+    parser = argparse.ArgumentParser(allow_abbrev=False)
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
     parser.add_argument("--smoke", action="store_true",
                         help="every part once, small (64 streams, no torch.compile): that the script runs, not a timing")

@@ -275,7 +275,7 @@ def onset_rate(cfg, folds, dbs, ocfg, meta):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0], allow_abbrev=False)
     parser.add_argument("--folds", type=int, default=2)
     parser.add_argument("--align", default="ltw_nlaaf", help="ltw_nlaaf (the config's) or linear (faster)")
     parser.add_argument("--kind", default="ppca", choices=["ppca", "promp"])

@@ -68,6 +68,8 @@ def test_tune_script_rejects_abbreviated_options_and_its_help_has_no_raw_markup(
 def test_torchmotion_cli_rejects_abbreviated_options(capsys):
     from torchmotion.cli import main
 
-    with pytest.raises(SystemExit):
-        main(["fit", "--o", "x.pt"])
-    assert "--o" in capsys.readouterr().err
+    # the old parser took these as --checkpoint and --out (and returned 2 for the missing file, no SystemExit)
+    with pytest.raises(SystemExit) as exit_:
+        main(["export", "--check", "missing.ckpt", "--o", "x.pt"])
+    assert exit_.value.code == 2 and "--check" in capsys.readouterr().err
+

@@ -51,7 +51,7 @@ def convert(root: str | Path | None, out: str | Path = SUBSET_PATH) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--root", default=None, help="shared data root holding cmu-mocap6/ (default: $TORCHMOTION_DATA or ../shared/data)")
     parser.add_argument("--out", default=str(SUBSET_PATH), help="archive to write")
     args = parser.parse_args(argv)
