@@ -17,8 +17,13 @@ trainer:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: runs/tune, name: fold0}
   callbacks:
+    # the best epoch by val/loss (epoch=E-step=S.ckpt) ...
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {monitor: val/loss, mode: min, save_last: true, save_top_k: 1}
+      init_args: {monitor: val/loss, mode: min, save_top_k: 1}
+    # ... and last.ckpt, the last epoch, overwritten every epoch: a monitored callback's save_last writes only
+    # when its monitor improves (Lightning 2.6), so its last.ckpt would be the best epoch again
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args: {filename: last, save_top_k: 1, enable_version_counter: false}
 model:
   database: null            # null: the fold's database, learned by the data module on the training subjects
   initial: null             # null: the study's hand-set values (Q 1e-4, P0 0.0038691, rho_cond^2 0.001, R = sigma_avg^2)

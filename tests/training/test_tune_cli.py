@@ -44,7 +44,7 @@ def test_tune_script_fits_and_saves_its_config_beside_the_checkpoints(tmp_path):
     assert cli.model.noise.values().gamma != 10.0  # the soft-DTW onset put gamma in the graph
 
 
-def test_tune_script_rejects_abbreviated_options_and_its_help_has_no_raw_markup(capsys):
+def test_tune_script_rejects_abbreviated_options_and_its_help_has_no_raw_markup(capsys, tmp_path):
     tune = _tune_module()
     config = str(REPO_ROOT / "configs" / "tune.yaml")
     assert tune.main(["--config", config, "--data.fold", "1"], run=False).config["data"]["fold"] == 1
@@ -54,6 +54,12 @@ def test_tune_script_rejects_abbreviated_options_and_its_help_has_no_raw_markup(
     with pytest.raises(SystemExit) as exit_:  # the subcommand's parser too (the way users run it)
         tune.main(["fit", "--config", config, "--data.fol", "1", "--print_config"])
     assert exit_.value.code != 0 and "--data.fol" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((REPO_ROOT / "configs" / "tune.yaml").read_text().replace("  fold: 0 ", "  fol: 0 "))
+    with pytest.raises(SystemExit) as exit_:  # a key of a config file: named with its file
+        tune.main(["fit", "--config", str(bad)])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and f"{bad}: unknown key data.fol" in err, err
     with pytest.raises(SystemExit):
         tune.main(["--help"], run=False)
     text = capsys.readouterr().out
@@ -73,3 +79,23 @@ def test_torchmotion_cli_rejects_abbreviated_options(capsys):
         main(["export", "--check", "missing.ckpt", "--o", "x.pt"])
     assert exit_.value.code == 2 and "--check" in capsys.readouterr().err
 
+
+@pytest.mark.slow
+def test_last_ckpt_is_the_last_epoch_even_when_the_monitor_does_not_improve(tmp_path):
+    """With lr 0 val/loss never improves after epoch 0; last.ckpt must still be the last epoch's state."""
+    import torch
+
+    tune = _tune_module()
+    cli = tune.main([
+        "fit", "--config", str(REPO_ROOT / "configs" / "tune.yaml"),
+        "--trainer.max_epochs", "3", "--trainer.limit_train_batches", "1", "--trainer.limit_val_batches", "1",
+        "--trainer.enable_progress_bar", "false", f"--trainer.logger.init_args.save_dir={tmp_path}",
+        "--data.align", "linear", "--data.n_samples", "40", "--data.max_demos", "7", "--data.max_pairs", "3",
+        "--data.stride", "4", "--model.figures", "false", "--model.lr", "0.0",
+    ])
+    assert cli.trainer.global_step == 3
+    folder = tmp_path / "fold0" / "version_0" / "checkpoints"
+    last = torch.load(folder / "last.ckpt", map_location="cpu", weights_only=False)
+    assert (last["epoch"], last["global_step"]) == (2, 3)
+    best = [p for p in folder.iterdir() if p.name != "last.ckpt"]
+    assert [p.name for p in best] == ["epoch=0-step=1.ckpt"]  # the monitored best: the first of equal losses
