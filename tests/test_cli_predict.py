@@ -33,7 +33,7 @@ def test_predict_writes_one_row_per_sample_and_a_plot(tmp_path, capsys):
     rec, db_path, rec_path = _files(tmp_path)
     out, png = tmp_path / "pred.csv", tmp_path / "pred.png"
     code = main(["predict", "--checkpoint", str(db_path), "--input", str(rec_path), "--out", str(out),
-                 "--plot", str(png), "--horizon", "0.2"])
+                 "--plot", str(png), "--online.horizon", "0.2"])
     assert code == 0
     assert "onset" in capsys.readouterr().out
     rows = list(csv.DictReader(out.open()))
@@ -77,11 +77,11 @@ def test_predict_applies_the_tuned_online_values_of_an_exported_file(tmp_path, m
 
     monkeypatch.setattr(MotionPredictor, "__init__", spy)
     code = main(["predict", "--checkpoint", str(tuned_path), "--input", str(rec_path), "--out",
-                 str(tmp_path / "t.csv"), "--horizon", "0.3"])
+                 str(tmp_path / "t.csv"), "--online.horizon", "0.3"])
     assert code == 0
     (config,) = seen
     assert config.process_noise == 3e-6 and config.conditioning_noise == 0.02
-    assert config.horizon == 0.3  # the command-line flag wins over the file
+    assert config.horizon == 0.3  # the command-line option wins over the file
 
 
 def test_predict_writes_opensim_storage_that_reads_back(tmp_path, capsys):
@@ -91,7 +91,7 @@ def test_predict_writes_opensim_storage_that_reads_back(tmp_path, capsys):
     csv_path, sto_path, horizon = tmp_path / "pred.csv", tmp_path / "pred.sto", 0.2
     for path in (csv_path, sto_path):
         assert main(["predict", "--checkpoint", str(db_path), "--input", str(rec_path), "--out", str(path),
-                     "--horizon", str(horizon)]) == 0
+                     "--online.horizon", str(horizon)]) == 0
     rows = list(csv.DictReader(csv_path.open()))
     sto = read_sto(sto_path, dtype=torch.float64)
     assert sto.values.shape[0] == rec.values.shape[0] == len(rows)

@@ -30,12 +30,12 @@ def test_readme_main_job_leaves_the_clone_clean():
     """The main job writes into an ignored folder, never over the committed reports."""
     import shlex
 
-    from torchmotion.cli import build_parser
+    from torchmotion.cli import parse_args
 
     main_job = _bash_blocks()[0].strip().split("&&")[-1].strip()
     argv = shlex.split(main_job)
     assert argv[0].endswith("torchmotion")
-    args = build_parser().parse_args(argv[1:])
+    args = parse_args(argv[1:])
     assert args.out is None or not args.out.startswith("reports"), "the README must not overwrite reports/"
     ignored = [line.strip() for line in (REPO_ROOT / ".gitignore").read_text().splitlines()]
     assert "/runs/" in ignored, "the evaluate command's default output folder runs/ must be ignored by git"

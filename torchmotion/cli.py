@@ -4,6 +4,11 @@ Each subcommand lives in its own module under :mod:`torchmotion._cli` and expose
 ``configure(parser)`` adds its arguments, ``run(args) -> int`` does the work. The modules are imported
 lazily, so ``torchmotion --version`` and ``torchmotion --help`` stay fast and a broken optional
 dependency of one subcommand never breaks the others.
+
+A subcommand that reads a config (fit, evaluate, predict) also has ``CONFIG_KEYS`` (the config keys it
+takes; None: all) and ``base_config(args)`` (the config its own options name, before the command line's
+overrides): every key then is a dotted option, ``--online.q_deg 12``, parsed by jsonargparse as in
+``train/tune.py`` (see :mod:`torchmotion._cli._config`). No parser accepts abbreviated options.
 """
 
 from __future__ import annotations
@@ -51,11 +56,88 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _parse_config_command(name: str, module, argv: list[str]) -> argparse.Namespace | None:
+    """Parse a subcommand with config options (``module.CONFIG_KEYS``) in two passes.
+
+    The first pass reads only the subcommand's own options (``--config``, ``--quick``, ``--checkpoint``...) to
+    build the base config (``module.base_config``); the second is a jsonargparse parser of the own options and
+    every config key as a dotted option defaulting to the base config's value, so ``--help`` shows the values
+    that will be used, unknown options and wrong types are errors, and ``--print_config`` prints the result.
+    Returns None after ``--print_config``.
+    """
+    from jsonargparse import ArgumentParser
+
+    from torchmotion._cli import _config
+    from torchmotion.evaluation.config import ConfigError, _check
+
+    keys = module.CONFIG_KEYS
+    first = argparse.ArgumentParser(prog=f"torchmotion {name}", add_help=False, allow_abbrev=False)
+    module.configure(first)
+    for action in first._actions:
+        action.required = False  # checked by the second pass, which also answers --help
+    known, _ = first.parse_known_args(argv)
+    try:
+        base = module.base_config(known)
+        values = _config.effective(base, keys)
+    except (ConfigError, ValueError, FileNotFoundError, OSError) as error:
+        raise CLIError(str(error)) from None
+    help_text = SUBCOMMANDS[name][1]
+    parser = ArgumentParser(
+        prog=f"torchmotion {name}", allow_abbrev=False,
+        description=f"{help_text}. Every config key is an option (the syntax of train/tune.py), e.g. "
+                    f"{module.CONFIG_EXAMPLE}; the defaults shown are the merged config's (--config file "
+                    "included); --print_config prints it as YAML.")
+    module.configure(parser)
+    _config.add_arguments(parser, values, keys)
+    if any(a == "--print_config" or a.startswith("--print_config=") for a in argv):
+        for action in parser._actions:
+            action.required = False  # printing the config needs no --out, --checkpoint...
+    namespace = parser.parse_args(argv)
+    if "print_config" in namespace:
+        print(_config.dump(namespace, keys), end="")
+        return None
+    cfg = _config.apply(base, namespace, keys)
+    try:
+        if keys is None or "labels" in keys:
+            _check(cfg)
+        from torchmotion.online import OnlineConfig
+
+        OnlineConfig(**cfg.get("online", {}))  # its own checks (onset, phase, onset_rows...)
+    except (ConfigError, ValueError) as error:
+        raise CLIError(str(error)) from None
+    args = _config.own_namespace(namespace, keys)
+    args.cfg, args.command, args._module = cfg, name, SUBCOMMANDS[name][0]
+    return args
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace | None:
+    """The parsed command line: ``args.command`` (None: no subcommand), the subcommand's options and, for the
+    subcommands with a config (fit, evaluate, predict), ``args.cfg``, the merged config. None after
+    ``--print_config``.
+
+    Raises:
+        CLIError: a config that cannot be used (file, key, expectation in the message).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    available = _available()
+    if argv and argv[0] in available:
+        module = importlib.import_module(f"torchmotion._cli.{available[argv[0]][0]}")
+        if hasattr(module, "CONFIG_KEYS"):
+            return _parse_config_command(argv[0], module, argv[1:])
+    return build_parser().parse_args(argv)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parse_args(argv)
+    except CLIError as error:
+        command = (list(sys.argv[1:] if argv is None else argv) or [""])[0]
+        print(f"torchmotion {command}: error: {error}", file=sys.stderr)
+        return 2
+    if args is None:
+        return 0
     if args.command is None:
-        parser.print_help()
+        build_parser().print_help()
         return 0
     module = importlib.import_module(f"torchmotion._cli.{args._module}")
     from torchmotion._progress import log_to_stderr, show_progress
@@ -70,4 +152,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # through the module, not this __main__ copy: the subcommands raise torchmotion.cli.CLIError
+    from torchmotion.cli import main as _main
+
+    sys.exit(_main())

@@ -1,8 +1,10 @@
-"""``torchmotion evaluate --config CONFIG [--quick] [--out DIR]``: the study's experiments with baselines.
+"""``torchmotion evaluate --config CONFIG [--quick] [--out DIR] [--online.q_deg 12 ...]``: the study's experiments.
 
 Learns PPCA and ProMP databases per cross-validation fold, plays the held-out recordings through the online
-predictor, and writes ``report.md``, ``results.json`` and figures into DIR (default ``runs/<config name>``, an untracked folder: running the
-README leaves the clone clean; ``bash reports/make_reports.sh`` refreshes the committed reports).
+predictor, and writes ``report.md``, ``results.json`` and figures into DIR (default ``runs/<config name>``, an
+untracked folder: running the README leaves the clone clean; ``bash reports/make_reports.sh`` refreshes the
+committed reports). Every config key is also an option (``--evaluation.folds 2``; see :mod:`torchmotion._cli._config`),
+``--print_config`` prints the merged config.
 """
 
 from __future__ import annotations
@@ -18,12 +20,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=DEFAULT_CONFIG,
                         help=f"YAML experiment config, relative to the current directory (default {DEFAULT_CONFIG}; "
                              "when that file is absent the built-in paper defaults are used)")
-    parser.add_argument("--quick", action="store_true", help="reduced run (the config's quick block): under two minutes")
+    parser.add_argument("--quick", action="store_true",
+                        help="reduced run, the config's quick block (configs/paper.yaml: 2 of the 8 folds, 4 "
+                             "recordings each, no MHE; 1 min 22 s wall, 43 s CPU on a loaded 2-core machine, against "
+                             "14 min 12 s wall, 6 min 31 s CPU for the full run)")
     parser.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # the test suite's smoke run
-    parser.add_argument("--out", default=None, help="output folder (default runs/<config name>; the committed reports are refreshed by "
+    parser.add_argument("--out", default=None,
+                        help="output folder (default runs/<config name>; the committed reports are refreshed by "
                              "bash reports/make_reports.sh)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (it is drawn when stderr is a terminal; "
-                             "the log lines stay)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar on stderr (it is drawn when stderr is a terminal; the log lines stay)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--tuned", default=None, metavar="FILE",
                         help="a file written by `torchmotion export`: its tuned online values (Q, P0, R scale, "
@@ -52,23 +58,33 @@ def _tuned_online_values(path: str) -> dict:
     return values
 
 
-def run(args: argparse.Namespace) -> int:
-    from torchmotion._progress import Stopwatch, log
-    from torchmotion.cli import CLIError
-    from torchmotion.evaluation.config import ConfigError, load_config
+#: every config key is an option of evaluate
+CONFIG_KEYS = None
+CONFIG_EXAMPLE = "--online.q_deg 12 --evaluation.folds 2"
 
-    clock = Stopwatch()
+
+def base_config(args: argparse.Namespace) -> dict:
+    """The config named by --config (with its quick block under --quick) and --tuned's online values."""
+    from torchmotion.evaluation.config import load_config
+
     config = args.config
     if config == DEFAULT_CONFIG and not Path(config).is_file():
         config = None  # outside a checkout: the built-in defaults are configs/paper.yaml's settings
     mode = "tiny" if args.tiny else "quick" if args.quick else None
-    try:
-        cfg = load_config(config, mode=mode)
-        if args.tuned:
-            cfg["online"] = {**(cfg.get("online") or {}), **_tuned_online_values(args.tuned)}
-            cfg["_tuned"] = str(Path(args.tuned).resolve())
-    except (ConfigError, ValueError, FileNotFoundError) as error:
-        raise CLIError(str(error)) from None
+    cfg = load_config(config, mode=mode)
+    if args.tuned:
+        cfg["online"] = {**(cfg.get("online") or {}), **_tuned_online_values(args.tuned)}
+        cfg["_tuned"] = str(Path(args.tuned).resolve())
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    from torchmotion._progress import Stopwatch, log
+    from torchmotion.cli import CLIError
+    from torchmotion.evaluation.config import ConfigError
+
+    clock = Stopwatch()
+    cfg = args.cfg
     out = Path(args.out) if args.out else default_out(cfg["name"])
 
     from torchmotion.evaluation.experiments import run_experiments

@@ -2,7 +2,9 @@
 
 The config is the evaluation's format (``configs/paper.yaml``; see :mod:`torchmotion.evaluation.config`); a
 minimal one needs only ``dataset`` and ``models`` keys. Every subject's demonstrations are used unless
-``--subjects`` names some (the fold protocol learns on the training subjects only).
+``--subjects`` names some (the fold protocol learns on the training subjects only). Every config key fit reads is
+also an option (``--align.method linear``, ``--labels '[squat, stoop]'``); ``--print_config`` prints the merged
+config.
 """
 
 from __future__ import annotations
@@ -17,19 +19,31 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", default=None, choices=["ppca", "promp"],
                         help="model kind (default: ppca if the config has it, else its only model)")
     parser.add_argument("--subjects", default=None, help="comma-separated subjects to learn from (default: all)")
-    parser.add_argument("--align", default=None, help="override align.method (ltw_nlaaf, dba, linear)")
-    parser.add_argument("--max-demos", type=int, default=None, help="at most this many demonstrations per motion")
+    parser.add_argument("--max-demos", type=int, default=None,
+                        help="at most this many demonstrations per motion (default: the config's "
+                             "evaluation.max_train_demos)")
+
+
+#: the config keys fit reads, each an option (``--align.method linear``, ``--models '{promp: {n_basis: 10}}'``)
+CONFIG_KEYS = ("dataset", "joints", "labels", "models", "align")
+CONFIG_EXAMPLE = "--align.method linear --labels '[squat]'"
+
+
+def base_config(args: argparse.Namespace) -> dict:
+    from torchmotion.evaluation.config import load_config
+
+    return load_config(args.config)
 
 
 def run(args: argparse.Namespace) -> int:
     from torchmotion._progress import Stopwatch, log
     from torchmotion.cli import CLIError
-    from torchmotion.evaluation.config import load_config, resolve_root
+    from torchmotion.evaluation.config import resolve_root
     from torchmotion.training.learn import learn_database, load_dataset
 
     clock = Stopwatch()
     try:
-        cfg = load_config(args.config)
+        cfg = args.cfg
         models = cfg["models"]
         kind = args.model or ("ppca" if "ppca" in models else next(iter(models)))
         if kind not in models:
@@ -45,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
                 raise ValueError(f"--subjects: {unknown} not in dataset {data.name!r}; subjects: {data.subjects}")
         log.info("learning %s models of %s from %d subject(s) of %r", kind, ", ".join(cfg["labels"]),
                  len(subjects or data.subjects), data.name)
-        database = learn_database(data, cfg["labels"], subjects, kind, models[kind], args.align or cfg["align"]["method"],
+        database = learn_database(data, cfg["labels"], subjects, kind, models[kind], cfg["align"]["method"],
                                   int(cfg["align"]["n_samples"]),
                                   args.max_demos or cfg["evaluation"].get("max_train_demos"))
         database.save(args.out)

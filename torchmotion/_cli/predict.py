@@ -4,7 +4,9 @@
 
 The CSV has one row per input sample: its index and time, whether it was valid, whether a motion is active
 (and detected/ended there), the onset sample, the selected model, per model the phase, phase speed and
-posterior probability, and per joint the predicted mean and standard deviation ``--horizon`` seconds ahead.
+posterior probability, and per joint the predicted mean and standard deviation ``--online.horizon`` seconds ahead
+(every OnlineConfig field is an option, ``--online.onset soft_dtw``, ``--online.phase mhe``; the tuned values of
+an exported checkpoint are the defaults; ``--print_config`` prints them).
 With ``--out x.sto`` (or ``.mot``) the predicted poses are written as OpenSim storage instead (see
 :func:`_write_sto`), to load beside the recording in OpenSim.
 """
@@ -28,9 +30,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "of the predicted poses, time shifted by the horizon, with std and posterior columns)")
     parser.add_argument("--plot", default=None, help="optional PNG: recording, onsets, predictions with 2-std bands "
                         "coloured by the selected model, and each model's posterior log-odds")
-    parser.add_argument("--horizon", type=float, default=None, help="prediction horizon in seconds (default 0.25)")
-    parser.add_argument("--onset", default=None, choices=["dtw", "soft_dtw"], help="onset method (default dtw)")
-    parser.add_argument("--phase", default=None, choices=["iekf", "mhe"], help="phase method (default iekf)")
+    parser.add_argument("--config", default=None,
+                        help="YAML config (evaluation format, e.g. configs/cmu.yaml): its online block is used")
+
+
+#: the online settings are options: --online.horizon 0.5, --online.onset soft_dtw, --online.phase mhe...
+CONFIG_KEYS = ("online",)
+CONFIG_EXAMPLE = "--online.horizon 0.5 --online.phase mhe"
+
+
+def base_config(args: argparse.Namespace) -> dict:
+    """The online values: --config's online block, then the tuned values of an exported --checkpoint."""
+    import dataclasses
+
+    from torchmotion.evaluation.config import load_config
+    from torchmotion.online import OnlineConfig
+
+    cfg = load_config(args.config) if args.config else {"online": {}, "_path": None}
+    online = dict(cfg.get("online") or {})
+    if args.checkpoint and Path(args.checkpoint).is_file():
+        from torchmotion.training.export import load_tuned  # plain torch: no Lightning is imported
+
+        _, tuned = load_tuned(args.checkpoint)
+        defaults = OnlineConfig()
+        online.update({f.name: getattr(tuned, f.name) for f in dataclasses.fields(OnlineConfig)
+                       if getattr(tuned, f.name) != getattr(defaults, f.name)})
+    return {"online": online, "_path": cfg["_path"]}
 
 
 def _load(args):
@@ -176,19 +201,17 @@ def _plot(path: Path, recording, out, horizon: float, names=()) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
-
     import torch
 
     from torchmotion._progress import Stopwatch
     from torchmotion.cli import CLIError
-    from torchmotion.online import MotionPredictor
+    from torchmotion.online import MotionPredictor, OnlineConfig
 
     clock = Stopwatch()
     try:
-        database, recording, tuned = _load(args)
-        changes = {k: getattr(args, k) for k in ("horizon", "onset", "phase") if getattr(args, k) is not None}
-        config = dataclasses.replace(tuned, **changes)  # command-line flags win over the file's values
+        database, recording, _ = _load(args)
+        # the tuned values of the file are in args.cfg already, under the command line's --online.* values
+        config = OnlineConfig(**args.cfg["online"])
         predictor = MotionPredictor(database, config)
         with torch.no_grad():
             out = predictor.run(recording.values[None].to(predictor.tables.prior_mean.dtype))
