@@ -120,7 +120,7 @@ def _accepts(kind: Any, value: Any) -> bool:
     # any other annotation of an OnlineConfig field (Optional[float], Literal[...]): jsonargparse's own check
     from jsonargparse import ArgumentParser
 
-    parser = ArgumentParser(exit_on_error=False)
+    parser = ArgumentParser(exit_on_error=False, allow_abbrev=False)
     parser.add_argument("--value", type=kind)
     try:
         parser.parse_object({"value": value})
