@@ -140,7 +140,7 @@ def bench_calibration(n_models: int, n_demos: int, n_basis: int, old_fits: int, 
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser()
+    parser = argparse.ArgumentParser(allow_abbrev=False)
     parser.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats (under a minute)")
     parser.add_argument("--smoke", action="store_true", help="every part once, tiny: that the script runs")
     parser.add_argument("--part", default="all", choices=["all", "ppca", "align", "calibration"])

@@ -135,7 +135,7 @@ def draw(data, real, path, subjects=("S1", "S2", "S3", "S4", "S5")) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--figure", default=None, help="also draw the realism figure to this PNG")
     args = parser.parse_args()
