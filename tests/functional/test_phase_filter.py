@@ -353,3 +353,36 @@ def test_table_update_of_a_batch_is_that_of_each_filter(max_iter):
         assert set(passes) == {1, 2, 3}
         wide = iekf_phase_update_table(v, P, t, z, table, offset, T, r, 1e-3, window=8)
         torch.testing.assert_close(batch.speed, wide.speed, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("G", [2, 3, 5, 16, 17, 40, 101, 134, 136])
+def test_table_update_on_coarse_grids_finds_a_root_of_the_stationarity_condition(G):
+    """Grids smaller than the search windows (17 nodes, then 136) are searched whole: no window reads past the scan
+    table (G <= 135 raised IndexError, issue 18), and each filter's speed is a root of
+    F(v) = r (v^- - v) + P c m'(s) . (z - m(s)) on the piecewise-linear table (|F| ~ 0), or a clipped end where
+    F points outside (s = 1: F >= 0; s = 0: F <= 0). Priors far from the fixed point take the wider passes."""
+    dtype = torch.float64
+    v, P, t, z, T, r = random_filters(n=60, seed=7)
+    v[:10], P[:10] = torch.tensor([0.2, 1.9], dtype=dtype), 2.0  # weak priors far from the data
+    # data near the start under a prior at the end: the search runs down towards s = 0 (the window that overran)
+    v[10:20], P[10:20], t[10:20] = 1.2, 2.0, 0.5  # (s = 0.4 under model 0)
+    z[10:20] = toy_mean(torch.full((10, 2), 0.05, dtype=dtype))[0][:, 0]
+    table, offset = mean_table(G)
+    fn = table_mean(G)
+    Q = 1e-3
+    passes = []
+    for window in (1, 8):
+        out = iekf_phase_update_table(v, P, t, z, table, offset, T, r, Q, window=window)
+        passes.append(out.iterations)
+        c = t[:, None] / T
+        s = (out.speed * c).clamp(0, 1)
+        m, dm = fn(s)
+        F = r * (v - out.speed) + (P + Q) * c * (dm * (z[:, None, :] - m)).sum(-1)
+        top, bottom = s >= 1 - 1e-12, out.speed <= 0
+        interior = ~top & ~bottom
+        scale = r * v.abs() + (P + Q) * c * (dm * (z[:, None, :] - m)).abs().sum(-1)
+        assert bool((F[interior].abs() <= 1e-9 * scale[interior]).all()), F[interior].abs().max()
+        assert bool((F[top] >= -1e-9 * scale[top]).all()) and bool((F[bottom] <= 1e-9 * scale[bottom]).all())
+        assert bool(torch.isfinite(out.variance).all()) and bool((out.variance > 0).all())
+    if G > 17:
+        assert max(passes) >= 2  # the wider passes ran

@@ -75,7 +75,9 @@ def iekf_phase_update_table(
         elapsed = elapsed.unsqueeze(-1)
     M, D = grid_offset.shape[0], observation.shape[-1]
     G = table.shape[0] // M
-    width = 2 * window + 1
+    # a window of G nodes from any cell reaches the clipped end, a crossing: nothing past it is ever chosen, so no
+    # window needs more (and the scan table's padding holds windows of at most G + 1 nodes)
+    width = min(2 * window + 1, G)
     one, zero, minus_one, big, far = _search_constants(speed.dtype, speed.device)
     ratio = elapsed / duration
     tiny = torch.finfo(speed.dtype).tiny
@@ -109,7 +111,7 @@ def iekf_phase_update_table(
     iterations = 1
     # Not within the window: scan on from its last node, wider (8 windows, then every node: at most three passes),
     # only the few filters left (gathered; the whole batch when tracing).
-    widths = (8 * width, G)
+    widths = (min(8 * width, G), G)
     if torch.jit.is_tracing():
         end = k0
         for wider in widths:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import dataclass
 
 from torchmotion.functional.phase_filter import DEFAULT_P0, DEFAULT_V0
@@ -54,7 +55,8 @@ class OnlineConfig:
             motion ends in a posture the model's mean does not reach, returns to idle). 1.25 covers phase
             speeds down to 0.8 (the study's speeds have a standard deviation of 0.062); 1.5 kept a pick-up
             whose phase stalled at 0.93 running into the put-down that followed it, which was then missed.
-        grid_size: phase-grid points of the interpolation tables (hot path, linear interpolation).
+        grid_size: phase-grid points of the interpolation tables (hot path, linear interpolation); an integer
+            from 2 up.
     """
 
     window: int = 30
@@ -98,15 +100,18 @@ class OnlineConfig:
         if self.onset_rows == "staggered" and self.window % self.every != 0:
             raise ValueError(f"OnlineConfig: onset_rows='staggered' needs every ({self.every}) to divide window "
                              f"({self.window}); use onset_rows='window'")
-        for name in ("window", "every", "iekf_max_iter", "mhe_horizon", "max_intent_obs", "grid_size"):
+        for name in ("window", "every", "iekf_max_iter", "mhe_horizon", "max_intent_obs"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"OnlineConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
         for name in ("gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise",
                      "conditioning_every", "max_duration_factor"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"OnlineConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if self.grid_size < 2:
-            raise ValueError("OnlineConfig.grid_size must be at least 2")
+        # any grid of at least 2 points runs (the IEKF's table search clamps its windows to the grid)
+        G = self.grid_size
+        if isinstance(G, bool) or not isinstance(G, numbers.Integral) or G < 2:
+            raise ValueError(f"OnlineConfig.grid_size must be an integer >= 2 (any size from 2 up runs; the default "
+                             f"is 1001), got {G!r}")
 
     @property
     def r1(self) -> float:
