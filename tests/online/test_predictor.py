@@ -194,6 +194,55 @@ def test_wrong_joint_count_names_the_joints(db):
     assert not bool(out.active) and int(live.state.clock[0]) == 1
 
 
+def test_bool_and_complex_samples_are_refused(db):
+    """Joint angles are real: bool and complex samples raise TypeError at every entry point (torch would read
+    True as 1 degree and a complex angle as its real part), and the live state is left as it was; integer
+    samples are angles and run."""
+    _, database = db
+    pred = MotionPredictor(database)
+    state = pred.initial_state(1)
+    for bad in (torch.ones(1, 2, dtype=torch.bool), torch.ones(1, 2, dtype=torch.complex128)):
+        with pytest.raises(TypeError, match=f"MotionPredictor.step .*{bad.dtype}"):
+            pred.step(bad, state)
+        with pytest.raises(TypeError, match=f"MotionPredictor.run .*{bad.dtype}"):
+            pred.run(bad[:, None])
+    live = LiveMotionPredictor(pred)
+    live.push(torch.tensor([8.0, 5.0]))
+    for bad in (torch.tensor([True, False]), torch.tensor([8.0 + 1j, 5.0]), [True, False]):
+        with pytest.raises(TypeError, match="LiveMotionPredictor.push .*(bool|complex)"):
+            live.push(bad)
+    assert int(live.state.clock[0]) == 1
+    out = live.push(torch.tensor([8, 5]))  # integer degrees
+    assert bool(out.valid_sample) and int(live.state.clock[0]) == 2
+    with pytest.raises(TypeError, match="torch.Tensor"):
+        pred.step([[8.0, 5.0]], state)
+
+
+@pytest.mark.parametrize("grid_size", [2, 10, 101])
+def test_small_phase_grids_run(db, grid_size):
+    """Grids smaller than the IEKF table search's windows (17 nodes, then 136) run (G <= 135 raised IndexError,
+    issue 18): a squat is found, followed and ended, with finite outputs, also where the data then jump back to the
+    motion's start (the search runs down the whole grid)."""
+    _, database = db
+    model = database["squat"]
+    Y, start, n = played(model, 1.0, rest_before=60, rest_after=60)
+    jump = Y.clone()
+    jump[start + n // 3 :] = Y[:1]  # back at the rest posture a third into the motion
+    with torch.no_grad():
+        out = MotionPredictor(database, OnlineConfig(grid_size=grid_size)).run(torch.stack([Y, jump]))
+    assert bool(out.detected[0].any()) and bool(out.ended[0].any())
+    act = out.active
+    for field in (out.phase, out.speed, out.mean, out.std, out.log_posterior):
+        assert bool(torch.isfinite(field[act]).all())
+    assert bool(((out.phase[act] >= 0) & (out.phase[act] <= 1)).all())
+
+
+@pytest.mark.parametrize("grid_size", [1, 0, -5, 2.5, True, "101"])
+def test_config_refuses_invalid_grid_sizes_with_the_range(grid_size):
+    with pytest.raises(ValueError, match=r"grid_size must be an integer >= 2"):
+        OnlineConfig(grid_size=grid_size)
+
+
 def test_database_with_mixed_joints_or_rates_is_rejected(db):
     import copy
 

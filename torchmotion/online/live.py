@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchmotion.online.predictor import MotionPredictor
+from torchmotion.online.predictor import MotionPredictor, check_sample_dtype
 from torchmotion.online.state import PredictorState, StepOutput
 
 __all__ = ["LiveMotionPredictor"]
@@ -32,9 +32,11 @@ class LiveMotionPredictor:
     def push(self, sample: Tensor) -> StepOutput:
         """Consume one sample ``(D,)``; returns the step's output with the batch axis removed.
 
-        A sample with the wrong number of joints raises ``ValueError`` and leaves the state untouched.
+        A sample with the wrong number of joints raises ``ValueError``, a bool or complex one ``TypeError``; either
+        leaves the state untouched.
         """
         sample = torch.as_tensor(sample)
+        check_sample_dtype(sample, "LiveMotionPredictor.push")
         if sample.dim() != 1:
             raise ValueError(f"LiveMotionPredictor.push expects one sample of shape (D,), got {tuple(sample.shape)}")
         with torch.inference_mode():

@@ -225,17 +225,19 @@ def _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffe
 
 
 def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu, Sigma,
-                nis, phase=None, one_active: bool | None = None) -> StepOutput:
+                nis, phase=None, one_active: bool | None = None, timed_out: Tensor | None = None) -> StepOutput:
     """The step's output; ``phase`` is the per-model phase when the motion stage computed it for all streams;
-    ``one_active``: whether the only stream is in a motion (eager, one stream), else tested here.
+    ``one_active``: whether the only stream is in a motion (eager, one stream), else tested here; ``timed_out``:
+    the streams of ``ended`` whose motion ended by the timeout (None: none of them).
 
     Shape:
-        valid, active, detected, ended, onset_clock, elapsed, selected: (B,); speed, log_post, nis: (B, M);
+        valid, active, detected, ended, timed_out, onset_clock, elapsed, selected: (B,); speed, log_post, nis: (B, M);
         mu: (B, M, m); Sigma: (B, M, m, m) -> :class:`StepOutput` of (B, ...) fields.
     """
     tb = pred.tables
     nan = float("nan")
     B, M, D = active.shape[0], tb.n_models, tb.n_joints
+    timed_out = torch.zeros_like(ended) if timed_out is None else timed_out
     if not (bool(active.any()) if one_active is None else one_active):  # every stream idle: nothing to predict
         f = dict(dtype=speed.dtype, device=speed.device)
         return StepOutput(
@@ -245,7 +247,7 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
             speed=torch.full((B, M), nan, **f), log_posterior=torch.full((B, M), nan, **f),
             selected=torch.full((B,), -1, dtype=torch.long, device=speed.device),
             mean=torch.full((B, D), nan, **f), std=torch.full((B, D), nan, **f), nis=torch.full((B,), nan, **f),
-            valid_sample=valid,
+            valid_sample=valid, timed_out=timed_out,
         )
     phase = model_phase(tb, speed, elapsed) if phase is None else phase
     flat = flat_index(selected, M)
@@ -265,7 +267,7 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
     std = var.clamp_min(0).sqrt()
     if n_active == B:  # every stream inside a motion: the masks would select everything
         return StepOutput(active, detected, ended, onset, onset_clock, phase, speed, log_post, selected,
-                          mean, std, nis, valid)
+                          mean, std, nis, valid, timed_out)
     a1 = active[:, None]
     # where with a cached 0-dim fill: one op per field (a Python scalar costs a scalar_tensor op each)
     nan_t, none_t = fills(speed.dtype, speed.device)
@@ -287,6 +289,7 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
         std=std,
         nis=torch.where(active, nis, nan_t),
         valid_sample=valid,
+        timed_out=timed_out,
     )
 
 

@@ -18,7 +18,9 @@ already conditioned on its observations, which is what re-deriving it from the s
 at that moment would give (with each observation at the phase estimated when it was taken).
 
 ``step`` is pure: it returns a new state and never modifies its input. Samples with NaN/inf are skipped
-(flagged ``valid_sample=False``; only the input clock advances). Noise parameters are log-parametrised
+(flagged ``valid_sample=False``; only the input clock advances); a motion whose data stop ends at its timeout,
+``max_duration_factor T_nom`` after the onset in stream time, flagged ``timed_out`` (the stream then idles until
+data return). Bool and complex samples raise ``TypeError``. Noise parameters are log-parametrised
 ``nn.Parameter`` so the training engineer can backpropagate a prediction loss through ``run``.
 """
 
@@ -37,6 +39,15 @@ from torchmotion.online.steps import read_buffer, spread_table
 from torchmotion.online.tables import ModelTables
 
 __all__ = ["MotionPredictor"]
+
+
+def check_sample_dtype(y, where: str) -> None:
+    """Joint angles are real numbers: a tensor of bool or complex samples raises ``TypeError`` (torch would turn
+    them into floats, True as 1 degree, a complex number as its real part with only a warning)."""
+    if not isinstance(y, Tensor):
+        raise TypeError(f"{where} expects samples as a torch.Tensor of joint angles, got {type(y).__name__}")
+    if y.dtype == torch.bool or y.is_complex():
+        raise TypeError(f"{where} expects real joint angles (a floating-point or integer tensor), got dtype {y.dtype}")
 
 
 def _log_param(value: float, dtype: torch.dtype) -> nn.Parameter:
@@ -132,6 +143,7 @@ class MotionPredictor(nn.Module):
         )
 
     def _check_input(self, y: Tensor) -> Tensor:
+        check_sample_dtype(y, "MotionPredictor.step")
         if y.dim() != 2 or y.shape[-1] != self.tables.n_joints:
             raise ValueError(
                 f"MotionPredictor.step expects samples of shape (B, {self.tables.n_joints}) with joints "
@@ -164,9 +176,12 @@ class MotionPredictor(nn.Module):
         y, new = self._record(y, state, valid, every_valid)
         new, detected, now_active, rows_owned = self._onset_stage(y, state, new, valid, every_valid, one)
         new, ended, elapsed, phase = self._motion_stage(y, state, new, valid, every_valid, one, now_active)
+        any_ended = bool(ended) if one else bool(ended.any())
+        # (nothing ended: the all-False tensor says that no motion timed out either)
+        timed_out = ended & (elapsed > self._max_duration.take(new.selected)) if any_ended else ended
         out = step_output(self, valid, new.active, detected, ended, new.onset_clock, new.speed, elapsed,
-                          new.log_posterior, new.selected, new.mu, new.Sigma, new.nis, phase, now_active)
-        if bool(ended) if one else bool(ended.any()):  # later matches must start after this motion
+                          new.log_posterior, new.selected, new.mu, new.Sigma, new.nis, phase, now_active, timed_out)
+        if any_ended:  # later matches must start after this motion
             rows, row_start = reset_rows(self.config, new.rows, new.row_start, ended, rows_owned)
             new = new._replace(min_start=torch.where(ended, new.count, new.min_start), rows=rows,
                                row_start=row_start, active=new.active & ~ended)
@@ -267,8 +282,12 @@ class MotionPredictor(nn.Module):
         else:
             run = new.active & valid
             any_run = bool(run.any())
+        # a motion whose data stopped (NaN/inf samples) ends at the same timeout as one whose phase stalls, in
+        # stream time: the skipped samples count (elapsed is taken on the input clock)
+        gap_ended = None if every_valid or (one and not now_active) else \
+            new.active & ~valid & (elapsed > self._max_duration.take(new.selected))
         if not any_run:
-            return new, torch.zeros_like(valid), elapsed, None
+            return new, torch.zeros_like(valid) if gap_ended is None else gap_ended, elapsed, None
         carried = (new.speed, new.variance, new.log_posterior, new.selected, new.mu, new.Sigma, new.n_cond, new.nis)
         inputs = (y, elapsed, new.buffer, new.buffer_clock, new.count, new.onset, new.onset_clock)
         # no stream to leave untouched: no masks (exactly what the masks would select); else a large batch with
@@ -277,7 +296,7 @@ class MotionPredictor(nn.Module):
         speed, variance, log_post, selected, mu, Sigma, n_cond, nis = carried
         new = new._replace(speed=speed, variance=variance, log_posterior=log_post, selected=selected, mu=mu,
                            Sigma=Sigma, n_cond=n_cond, nis=nis)
-        return new, ended, elapsed, phase
+        return new, ended if gap_ended is None else ended | gap_ended, elapsed, phase
 
     @staticmethod
     def _compact(mask: Tensor) -> Tensor | None:
@@ -296,6 +315,7 @@ class MotionPredictor(nn.Module):
         Shape:
             Y: (B, T, D) -> StepOutput with fields (B, T, ...).
         """
+        check_sample_dtype(Y, "MotionPredictor.run")
         if Y.dim() != 3:
             raise ValueError(f"MotionPredictor.run expects (B, T, D) recordings, got shape {tuple(Y.shape)}")
         state = self.initial_state(Y.shape[0]) if state is None else state

@@ -82,7 +82,7 @@ class StepOutput(NamedTuple):
     Attributes:
         active: the sample belongs to a motion (B,) bool.
         detected: an onset was detected at this sample (B,) bool.
-        ended: the motion ended at this sample (phase 1 or timeout) (B,) bool.
+        ended: the motion ended at this sample (phase 1 or timeout: see ``timed_out``) (B,) bool.
         onset: input index of the current motion's onset, -1 when idle (B,) long.
         onset_time: the same as a float (fractional and differentiable for soft-DTW), NaN when idle (B,).
         phase, speed: per-model phase ``s`` and phase speed ``v`` (B, M), NaN when idle.
@@ -92,6 +92,9 @@ class StepOutput(NamedTuple):
             (B, D), NaN when idle.
         nis: NIS of the selected model's last conditioning update (B,), NaN when none.
         valid_sample: False where the input sample had NaN/inf and was skipped (B,) bool.
+        timed_out: the motion ended at this sample by the timeout, ``max_duration_factor`` times the selected
+            model's ``T_nom`` after its onset in stream time (skipped samples count), not by reaching the end phase:
+            its data stopped (a gap of NaN/inf samples: ``valid_sample`` False) or its phase stalled (B,) bool.
     """
 
     active: Tensor
@@ -107,6 +110,7 @@ class StepOutput(NamedTuple):
     std: Tensor
     nis: Tensor
     valid_sample: Tensor
+    timed_out: Tensor
 
 
 def stack_outputs(outputs: list[StepOutput], dim: int = 1) -> StepOutput:
