@@ -17,7 +17,8 @@ the same number of ops as one over B): when the intent switches models, the newl
 already conditioned on its observations, which is what re-deriving it from the stored observations
 at that moment would give (with each observation at the phase estimated when it was taken).
 
-``step`` is pure: it returns a new state and never modifies its input. Samples with NaN/inf are skipped
+``step`` is pure: it returns a new state and never modifies its input. Samples with NaN/inf, or with an angle
+beyond :func:`sample_limit` (4.3e9 in float32: squares of such numbers overflow the sums of the step), are skipped
 (flagged ``valid_sample=False``; only the input clock advances); a motion whose data stop ends at its timeout,
 ``max_duration_factor T_nom`` after the onset in stream time, flagged ``timed_out`` (the stream then idles until
 data return). Bool and complex samples raise ``TypeError``. Noise parameters are log-parametrised
@@ -26,6 +27,7 @@ data return). Bool and complex samples raise ``TypeError``. Noise parameters are
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -38,7 +40,16 @@ from torchmotion.online.state import PredictorState, StepOutput, stack_outputs
 from torchmotion.online.steps import read_buffer, spread_table
 from torchmotion.online.tables import ModelTables
 
-__all__ = ["MotionPredictor"]
+__all__ = ["MotionPredictor", "sample_limit"]
+
+
+@functools.lru_cache(maxsize=None)
+def sample_limit(dtype: torch.dtype) -> float:
+    """The largest angle magnitude a step computes with in ``dtype``: ``finfo.max ** 0.25`` (4.3e9 in float32,
+    1.2e77 in float64). The step sums squares of whitened samples (intent's Gram matrix, the onset costs); above
+    ``sqrt(finfo.max)`` those overflow to inf and the posterior turns NaN, so a larger sample is skipped like inf,
+    with room to spare for the sums and the noise scaling."""
+    return float(torch.finfo(dtype).max) ** 0.25
 
 
 def check_sample_dtype(y, where: str) -> None:
@@ -156,7 +167,8 @@ class MotionPredictor(nn.Module):
         """Consume one sample of every stream.
 
         Args:
-            y: the new sample of each stream (NaN/inf rows are skipped and flagged).
+            y: the new sample of each stream (rows with NaN/inf or beyond :func:`sample_limit` are skipped and
+                flagged).
             state: from :meth:`initial_state` or the previous step (not modified).
 
         Returns:
@@ -169,7 +181,8 @@ class MotionPredictor(nn.Module):
         if y.shape[0] != state.clock.shape[0]:
             raise ValueError(f"batch of {y.shape[0]} samples for a state of {state.clock.shape[0]} streams")
         B = y.shape[0]
-        valid = ((y - y) == 0).all(-1)  # finite: y - y is NaN for NaN and inf (2 ops where isfinite takes 4)
+        # finite and not too large (NaN compares False; 2 ops where isfinite alone takes 4)
+        valid = (y.abs() <= sample_limit(y.dtype)).all(-1)
         every_valid = bool(valid) if B == 1 else bool(valid.all())  # one element: bool() alone (one op less)
         # one stream (eager): its Python flags decide every test below (the traced step keeps the masked tests)
         one = B == 1 and not torch.jit.is_tracing()

@@ -91,7 +91,8 @@ class StepOutput(NamedTuple):
         mean, std: predicted mean and std of the selected conditioned model ``horizon`` seconds ahead
             (B, D), NaN when idle.
         nis: NIS of the selected model's last conditioning update (B,), NaN when none.
-        valid_sample: False where the input sample had NaN/inf and was skipped (B,) bool.
+        valid_sample: False where the input sample had NaN/inf or an angle beyond ``sample_limit(dtype)`` (4.3e9 in
+            float32) and was skipped (B,) bool.
         timed_out: the motion ended at this sample by the timeout, ``max_duration_factor`` times the selected
             model's ``T_nom`` after its onset in stream time (skipped samples count), not by reaching the end phase:
             its data stopped (a gap of NaN/inf samples: ``valid_sample`` False) or its phase stalled (B,) bool.
