@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import numbers
 from dataclasses import dataclass
 
@@ -97,16 +98,34 @@ class OnlineConfig:
                 self.onset_rows = "window"
             else:
                 raise ValueError("OnlineConfig: onset='soft_dtw' needs onset_rows='window' (SPRING is hard DTW only)")
+        for name in ("window", "every", "iekf_max_iter", "mhe_horizon", "max_intent_obs"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+                raise ValueError(f"OnlineConfig.{name} must be a positive integer, got {value!r}")
         if self.onset_rows == "staggered" and self.window % self.every != 0:
             raise ValueError(f"OnlineConfig: onset_rows='staggered' needs every ({self.every}) to divide window "
                              f"({self.window}); use onset_rows='window'")
-        for name in ("window", "every", "iekf_max_iter", "mhe_horizon", "max_intent_obs"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"OnlineConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
-        for name in ("gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise",
-                     "conditioning_every", "max_duration_factor"):
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"OnlineConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        # every number finite (an inf timeout never fires, a NaN q never matches an onset: nothing would say so),
+        # in the range where the rule it enters can still act
+        ranges = {name: (0.0, False, None) for name in (
+            "gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise", "conditioning_every",
+            "max_duration_factor", "q_deg", "initial_speed")}  # > 0
+        ranges.update(iekf_tol=(0.0, True, None), horizon=(0.0, True, None), r2_fraction=(0.0, True, None),
+                      r1_fraction=(0.0, True, 1.0),  # an onset needs i2 - i1 > r1 inside a window of X samples
+                      end_phase=(0.0, False, 1.0))  # phases run in [0, 1]
+        for name, (lo, lo_ok, hi) in ranges.items():
+            value = getattr(self, name)
+            try:
+                x = float(value)
+            except (TypeError, ValueError):
+                x = float("nan")
+            hi_ok = name == "end_phase"
+            fine = (not isinstance(value, (bool, str, bytes)) and math.isfinite(x)
+                    and (x >= lo if lo_ok else x > lo) and (hi is None or (x <= hi if hi_ok else x < hi)))
+            if not fine:
+                allowed = f"{'>=' if lo_ok else '>'} {lo:g}" if hi is None else \
+                    f"in {'[' if lo_ok else '('}{lo:g}, {hi:g}{']' if hi_ok else ')'}"
+                raise ValueError(f"OnlineConfig.{name} must be a finite number {allowed}, got {value!r}")
         # any grid of at least 2 points runs (the IEKF's table search clamps its windows to the grid)
         G = self.grid_size
         if isinstance(G, bool) or not isinstance(G, numbers.Integral) or G < 2:
