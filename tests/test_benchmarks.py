@@ -46,3 +46,21 @@ def test_output_dump_compares_equal_to_itself_and_finds_a_moved_value(tmp_path, 
     assert script.compare(moved, dump, rtol=1e-3) == 0
     out = capsys.readouterr().out
     assert "fold0/ppca/batched.phase: max |diff|" in out and "25 of 26 fields bit-identical" in out
+
+
+def test_endurance_script_reports_memory_and_step_times_and_fails_on_growth(capsys):
+    script = _script("endurance")
+    threads = torch.get_num_threads()
+    try:
+        assert script.main(["--minutes", "0.05", "--every", "0.01"]) == 0  # 3 s of stream, a report each 0.6 s
+        out = capsys.readouterr().out
+        # a bound no process can meet: the exit status says so
+        assert script.main(["--minutes", "0.02", "--every", "0.01", "--max-growth=-1e9"]) == 1
+        failed = capsys.readouterr().out
+    finally:
+        torch.set_num_threads(threads)  # (the script runs on one thread, as a controller would)
+    assert "stream: 300 samples (0.05 min at 100 Hz), float32" in out and "RSS before the first sample:" in out
+    rows = [line for line in out.splitlines() if line.strip().endswith(tuple("0123456789")) and " min " in line]
+    assert len(rows) == 5, out
+    assert "RSS flat:" in out and "bound 8 MiB" in out
+    assert "RSS GROWING:" in failed
