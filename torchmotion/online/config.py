@@ -110,8 +110,9 @@ class OnlineConfig:
         ranges = {name: (0.0, False, None) for name in (
             "gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise", "conditioning_every",
             "max_duration_factor", "q_deg", "initial_speed")}  # > 0
-        ranges.update(iekf_tol=(0.0, True, None), horizon=(0.0, True, None), r2_fraction=(0.0, True, None),
-                      r1_fraction=(0.0, True, 1.0),  # an onset needs i2 - i1 > r1 inside a window of X samples
+        # (r1 and r2 below 0 admit every start and end: the generic rule, see onset._staggered)
+        ranges.update(iekf_tol=(0.0, True, None), horizon=(0.0, True, None), r2_fraction=(None, True, None),
+                      r1_fraction=(None, True, 1.0),  # an onset needs i2 - i1 > r1 inside a window of X samples
                       end_phase=(0.0, False, 1.0))  # phases run in [0, 1]
         for name, (lo, lo_ok, hi) in ranges.items():
             value = getattr(self, name)
@@ -121,11 +122,16 @@ class OnlineConfig:
                 x = float("nan")
             hi_ok = name == "end_phase"
             fine = (not isinstance(value, (bool, str, bytes)) and math.isfinite(x)
-                    and (x >= lo if lo_ok else x > lo) and (hi is None or (x <= hi if hi_ok else x < hi)))
+                    and (lo is None or (x >= lo if lo_ok else x > lo))
+                    and (hi is None or (x <= hi if hi_ok else x < hi)))
             if not fine:
-                allowed = f"{'>=' if lo_ok else '>'} {lo:g}" if hi is None else \
-                    f"in {'[' if lo_ok else '('}{lo:g}, {hi:g}{']' if hi_ok else ')'}"
-                raise ValueError(f"OnlineConfig.{name} must be a finite number {allowed}, got {value!r}")
+                if lo is None:
+                    allowed = "" if hi is None else f" < {hi:g}"
+                elif hi is None:
+                    allowed = f" {'>=' if lo_ok else '>'} {lo:g}"
+                else:
+                    allowed = f" in {'[' if lo_ok else '('}{lo:g}, {hi:g}{']' if hi_ok else ')'}"
+                raise ValueError(f"OnlineConfig.{name} must be a finite number{allowed}, got {value!r}")
         # any grid of at least 2 points runs (the IEKF's table search clamps its windows to the grid)
         G = self.grid_size
         if isinstance(G, bool) or not isinstance(G, numbers.Integral) or G < 2:
