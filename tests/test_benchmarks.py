@@ -45,7 +45,8 @@ def test_output_dump_compares_equal_to_itself_and_finds_a_moved_value(tmp_path, 
     assert script.compare(moved, dump, rtol=0.0) == 1
     assert script.compare(moved, dump, rtol=1e-3) == 0
     out = capsys.readouterr().out
-    assert "fold0/ppca/batched.phase: max |diff|" in out and "25 of 26 fields bit-identical" in out
+    fields = sum(len(value) for key, value in dump.items() if key != "settings")  # (grows with StepOutput)
+    assert "fold0/ppca/batched.phase: max |diff|" in out and f"{fields - 1} of {fields} fields bit-identical" in out
 
 
 def test_endurance_script_reports_memory_and_step_times_and_fails_on_growth(capsys):
