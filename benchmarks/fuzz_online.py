@@ -116,6 +116,15 @@ def make_stream(kind: str, recordings, T: int, seed: int) -> torch.Tensor:
     raise ValueError(f"unknown fuzz stream kind {kind!r}")
 
 
+CHECKS = (
+    "valid_sample = finite and |angle| <= finfo.max ** 0.25", "timed_out implies ended", "ended and detected imply active",
+    "inside a motion: phase, speed, log_posterior, mean, std finite", "idle: all of them NaN", "std >= 0",
+    "phases in [0, 1]", "posterior sums to 1 (1e-9 float64, 1e-3 float32)", "onset and selected defined in a motion, -1 idle",
+    "no motion past its timeout", "the small batches' streams equal to round-off in the large batch (other streams' "
+    "bad samples change nothing)",
+)
+
+
 def check(pred: MotionPredictor, Y: torch.Tensor, out, offset: int = 0) -> list[str]:
     """Every property of the module docstring on the outputs ``out`` (B, T, ...) of recordings ``Y``; returns one
     line per stream and property violated (stream numbers from ``offset``)."""
@@ -241,13 +250,19 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     n = args.streams or (10_000 if args.full else 1_000)
+    print(f"fuzz: {n} streams x {args.length} samples, {args.dtype}, seed {args.seed}, kinds {', '.join(KINDS)}")
+    print("checked at every sample of every stream: " + "; ".join(CHECKS))
     summary = {"problems": []}
+    totals: dict[str, int] = {}
     # the full run in chunks of 1,000 (memory of the stacked outputs; every chunk has its own small batches)
     for chunk, first in enumerate(range(0, n, 1000)):
         part = run_fuzz(min(1000, n - first), seed=args.seed * 10_007 + chunk, length=args.length,
                         dtype=getattr(torch, args.dtype))
         summary["problems"] += part["problems"]
-    print("fuzz:", "no problems" if not summary["problems"] else f"{len(summary['problems'])} problems")
+        for key in ("stream-samples", "skipped", "active", "detected", "ended", "timed_out"):
+            totals[key] = totals.get(key, 0) + part[key]
+    print("fuzz total: " + ", ".join(f"{v} {k}" for k, v in totals.items()) + "; "
+          + ("no problems" if not summary["problems"] else f"{len(summary['problems'])} problems"))
     return 1 if summary["problems"] else 0
 
 
