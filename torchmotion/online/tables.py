@@ -20,6 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from torchmotion.functional.gaussian import psd_safe_cholesky
+from torchmotion.functional.phase_belief import marginal_table
 from torchmotion.functional.phase_filter_table import scan_table
 
 __all__ = ["ModelTables", "database_models"]
@@ -125,6 +126,15 @@ class ModelTables(nn.Module):
         # for the intent: H L, the prior's Woodbury factor (Sigma_x = L L^T)
         scale_tril = psd_safe_cholesky(cov)
         HL = H @ scale_tril[:, None]  # (M, G, D, m)
+        # the phase belief's per-joint marginal of eq. 4, m_d(s) and (H Sigma_x H^T)_dd + noise_d, on the same grid
+        marginal_var = (HL * HL).sum(-1) + noise[:, None, :]  # (M, G, D)
+        self.register_buffer("belief_table", marginal_table(mean[..., :D], marginal_var), persistent=False)
+        # the spread between demonstrations per joint, in the data's units: the thresholds' scale (OnlineConfig.q_spread)
+        self.register_buffer("joint_spread", marginal_var.sqrt().mean((0, 1)), persistent=False)
+        # the database's range per joint: its means' extremes widened by three spreads (the stream units check)
+        self.register_buffer("joint_range", torch.stack([mean[..., :D].amin((0, 1)) - 3 * self.joint_spread,
+                                                         mean[..., :D].amax((0, 1)) + 3 * self.joint_spread]),
+                             persistent=False)
         # the intent's hot path: per joint d, R_d^-1/2 [(H L)_d | -m_d], the rows of the factor R^-1/2 [W | y - m]
         # but for y (one interpolation gives it whole: no concatenation). Each model's last grid point twice (G + 1
         # rows: the cell of x = G - 1 needs no clamp).
@@ -147,6 +157,7 @@ class ModelTables(nn.Module):
         self.register_buffer("sigma_avg_sq", sigma_avg**2, persistent=False)
         # per-call constants of the intent, made once
         self.register_buffer("grid_per_sample", (G - 1) / (duration * self.rate), persistent=False)  # dx/(v dt)
+        self.register_buffer("duration_samples", duration * self.rate, persistent=False)  # T_nom in samples
         self.register_buffer("model_index", torch.arange(M), persistent=False)
         self.register_buffer("log_prior", log_prior.to(dtype))
         # DTW references: each model's prior mean sampled at the stream rate over its nominal duration.
