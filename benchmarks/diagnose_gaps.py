@@ -132,7 +132,7 @@ def onset_windows(db, fold, outputs, meta, ocfg, tol=30):
     tables = MotionPredictor(db, ocfg).tables
     ref, ref_mask = tables.reference.double(), tables.reference_mask
     X, every = ocfg.window, ocfg.every
-    r1, r2, r3 = ocfg.r1, ocfg.r2, ocfg.r3(tables.n_joints)
+    r1, r2, r3 = ocfg.r1, ocfg.r2, ocfg.r3(tables.n_joints, tables.joint_spread)
     rows = []
     for stream, out in zip(fold.streams, outputs):
         Y = stream.values.to(torch.float64)

@@ -115,7 +115,8 @@ def test_advance_motion_of_a_large_batch_runs_only_its_running_streams(pred, mon
         speed = x["speed"].clone().requires_grad_(True)
         log_post = torch.randn(B, pred.tables.n_models, generator=g.manual_seed(7), dtype=x["speed"].dtype)
         out = module.advance_motion(pred, run, speed, st.variance, log_post, log_post.argmax(-1), x["mu"],
-                                    x["Sigma"], x["n_cond"], x["nis"], y, x["elapsed"], x["buffer"],
+                                    x["Sigma"], x["n_cond"], x["nis"], st.origin, st.log_belief, y, x["elapsed"],
+                                    x["buffer"],
                                     x["buffer_clock"], x["count"], x["onset"], x["onset_clock"])
         (out[0].sum() + out[2].sum() + out[4].sum()).backward()
         return [o.detach() for o in out], speed.grad

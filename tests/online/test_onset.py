@@ -30,7 +30,7 @@ from torchmotion.online.onset import detect_onset, init_rows, update_rows
 
 def recompute(tables, window_values, cfg):
     """The paper's rule on freshly computed windowed DTWs: (found (B,), start offset (B,), cost (B,))."""
-    r3 = cfg.r3(tables.n_joints)
+    r3 = cfg.r3(tables.n_joints, tables.joint_spread)
     best = torch.full((window_values.shape[0],), BIG, dtype=torch.float64)
     start = torch.zeros(window_values.shape[0], dtype=torch.long)
     for m in range(tables.n_models):
@@ -237,7 +237,7 @@ def test_large_batch_rows_decide_alike_whatever_their_undefined_cells_hold(dtype
     tables = MotionPredictor(copy.deepcopy(database).to(dtype)).tables  # (Module.to: in place, the cached one kept)
     B = Y.shape[0]
     cfg = OnlineConfig()
-    r3 = cfg.r3(tables.n_joints)
+    r3 = cfg.r3(tables.n_joints, tables.joint_spread)
     if poison == "deterministic":
         value = float("nan")
         monkeypatch.setattr(torch.utils.deterministic, "fill_uninitialized_memory", True)

@@ -251,9 +251,11 @@ def test_predicted_distribution_of_the_remaining_motion(db):
     assert bool((dist.variance > 0).all())
 
 
-def test_gradients_reach_q_rho_and_gamma(db):
+@pytest.mark.parametrize("phase", ["iekf_paper", "belief"])
+def test_gradients_reach_q_rho_and_gamma(db, phase):
+    """Q is the IEKF's (the belief has none): rho and gamma get gradients either way."""
     _, database = db
-    cfg = OnlineConfig(onset="soft_dtw", gamma=50.0, iekf_max_iter=20)
+    cfg = OnlineConfig(onset="soft_dtw", gamma=50.0, iekf_max_iter=20, phase=phase)
     pred = MotionPredictor(database, cfg)
     Y, start, n = played(database["squat"], 1.0, rest_before=40, rest_after=0, noise=0.5)
     Y = Y[: start + n // 2]
@@ -266,7 +268,8 @@ def test_gradients_reach_q_rho_and_gamma(db):
     target = Y[idx + h]
     loss = ((out.mean[0, idx] - target) ** 2 / out.std[0, idx] ** 2 + 2 * out.std[0, idx].log()).mean()
     loss.backward()
-    for p in (pred.log_process_noise, pred.log_conditioning_noise, pred.log_gamma):
+    params = (pred.log_conditioning_noise, pred.log_gamma)
+    for p in params + ((pred.log_process_noise,) if phase == "iekf_paper" else ()):
         assert p.grad is not None and bool(torch.isfinite(p.grad)) and float(p.grad) != 0.0
 
 

@@ -5,12 +5,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import torch
+
 from torchmotion.functional.phase_filter import DEFAULT_P0, DEFAULT_V0
 
 __all__ = ["OnlineConfig", "ONSET_METHODS", "PHASE_METHODS", "ONSET_ROWS"]
 
 ONSET_METHODS = ("dtw", "soft_dtw")
-PHASE_METHODS = ("iekf", "mhe")
+PHASE_METHODS = ("belief", "iekf_paper", "iekf", "mhe")
 ONSET_ROWS = ("staggered", "window", "spring")
 
 
@@ -21,7 +23,12 @@ class OnlineConfig:
     Attributes:
         window: ``X``, observations in the onset query (30).
         every: run the onset test every this many valid samples while idle (10).
-        q_deg: ``q``, tolerated mean deviation per joint in degrees; ``r3 = 2 X ||q||^2`` (8; see :meth:`r3`).
+        q_deg: ``q``, tolerated mean deviation per joint in the data's units (the study's 8 degrees); used when
+            ``q_spread`` is None (the ``paper_study`` config).
+        q_spread: ``q`` per joint as this multiple of the database's spread between demonstrations in that joint
+            (:attr:`ModelTables.joint_spread`: the models' marginal std averaged over phase and models), so that
+            one config works in degrees, radians or standardised units (1.1: 8.5 / 7.6 degrees on the paper-like
+            arm / hip, the study's 8). ``r3 = 2 X ||q||^2`` (see :meth:`r3`).
         r1_fraction, r2_fraction: ``r1 = r1_fraction X`` (2/3), ``r2 = r2_fraction X`` (24/30).
         onset: ``"dtw"`` (the paper's hard rule) or ``"soft_dtw"`` (differentiable expected onset).
         gamma: soft-DTW temperature (squared degrees), trainable.
@@ -31,7 +38,10 @@ class OnlineConfig:
             ``"window"``: one DP row per start of the window, exact at every sample (needed by soft-DTW);
             ``"spring"``: SPRING's single row with a window check on the start (cheapest; misses matches
             whose best path starts before the window, see tests/online/test_onset.py).
-        phase: ``"iekf"`` or ``"mhe"`` (moving horizon of ``mhe_horizon`` observations).
+        phase: ``"belief"`` (a grid posterior per model over the motion's time origin and phase speed, updated every
+            sample: :mod:`torchmotion.functional.phase_belief`; intent marginalises it), ``"iekf_paper"`` (the
+            study's IEKF on the speed with the clock started at the detected onset; ``"iekf"`` is the same) or
+            ``"mhe"`` (moving horizon of ``mhe_horizon`` observations, clock from the onset).
         process_noise: IEKF ``Q`` per step, trainable.
         initial_speed, initial_variance: ``v0`` (1) and ``P0`` (0.0038691).
         noise_scale: multiplier of ``R = sigma_avg^2 I``, trainable.
@@ -55,17 +65,30 @@ class OnlineConfig:
             speeds down to 0.8 (the study's speeds have a standard deviation of 0.062); 1.5 kept a pick-up
             whose phase stalled at 0.93 running into the put-down that followed it, which was then missed.
         grid_size: phase-grid points of the interpolation tables (hot path, linear interpolation).
+        belief_origin_min, belief_origin_max, belief_origin_step: the belief's time origins, in samples after the
+            detected onset (-40 .. 10 by 2: the detection is 10-13 samples late on average, reports/paper/DIAGNOSIS.md).
+        belief_speed_min, belief_speed_max, belief_n_speed: its phase speeds (0.7 .. 1.4, 29 of them), under the
+            prior ``N(initial_speed, initial_variance)``.
+        belief_obs_weight: the weight of each sample's log-likelihood in the belief (0.1: a temperature, since
+            consecutive samples are far from independent given the phase; at 1 the belief is overconfident and its
+            mean is its mode: MAE at 50 % 5.6 / 5.2 against 3.7 / 3.8 degrees, PPCA / ProMP, quick paper run).
+        belief_intent_points: the intent marginalises each model's evidence (eq. 4's joint density of at most
+            ``max_intent_obs`` samples) over this many of its belief's most probable grid points (32), and the
+            forecast is the mixture over them; 0: the belief's own per-sample evidence (one joint and one sample
+            at a time, which counts a consistent deviation at every sample). Intent at 20 % on the quick paper run
+            (PPCA / ProMP): 56 / 62 % with 0 points, 69 / 69 % with 8, 88 / 94 % with 32 or 64.
     """
 
     window: int = 30
     every: int = 10
     q_deg: float = 8.0
+    q_spread: float | None = 1.1
     r1_fraction: float = 2.0 / 3.0
     r2_fraction: float = 24.0 / 30.0
     onset: str = "dtw"
     gamma: float = 10.0
     onset_rows: str = "staggered"
-    phase: str = "iekf"
+    phase: str = "belief"
     # Q per 10 ms step. The phase speed of one motion is a constant drawn once (its spread is P0), so the
     # random walk over a whole motion (~250 steps) should add no more than about P0: Q ~ P0 / 250.
     # 1e-4 let v drift to 0 on amplitude mismatch (IEKF success 37-50 % on paper_like; 100 % at 1.5e-5,
@@ -85,6 +108,14 @@ class OnlineConfig:
     end_phase: float = 1.0
     max_duration_factor: float = 1.25
     grid_size: int = 1001
+    belief_origin_min: float = -40.0
+    belief_origin_max: float = 10.0
+    belief_origin_step: float = 2.0
+    belief_speed_min: float = 0.7
+    belief_speed_max: float = 1.4
+    belief_n_speed: int = 29
+    belief_obs_weight: float = 0.1
+    belief_intent_points: int = 32
 
     def __post_init__(self) -> None:
         for name, allowed in (("onset", ONSET_METHODS), ("phase", PHASE_METHODS), ("onset_rows", ONSET_ROWS)):
@@ -116,8 +147,9 @@ class OnlineConfig:
     def r2(self) -> float:
         return self.r2_fraction * self.window
 
-    def r3(self, n_joints: int) -> float:
-        """``r3 = 2 X ||q||^2`` with ``q`` = ``q_deg`` for each of ``n_joints`` joints.
+    def r3(self, n_joints: int, joint_spread=None) -> float:
+        """``r3 = 2 X ||q||^2`` with ``q_d = q_spread joint_spread_d`` (``q_deg`` for each of ``n_joints`` joints
+        when ``q_spread`` is None or no spread is given).
 
         The study writes ``r3 = X ||q||^2`` and says it "models an average difference of 8 deg ... at every time
         step". Its DTW (symmetric2) weights every diagonal step twice, so a constant deviation ``q`` over ``X``
@@ -125,6 +157,9 @@ class OnlineConfig:
         missed 13 % of the paper-like onsets, all put-down motions (benchmarks/diagnose_gaps.py,
         reports/paper/DIAGNOSIS.md). The factor 2 keeps the stated meaning of ``q``.
         """
+        if self.q_spread is not None and joint_spread is not None:
+            return 2.0 * self.window * float((torch.as_tensor(joint_spread, dtype=torch.float64) ** 2).sum()) \
+                * float(self.q_spread) ** 2
         return 2.0 * self.window * n_joints * self.q_deg**2
 
     @property

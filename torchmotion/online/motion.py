@@ -12,6 +12,13 @@ import torch
 from torch import Tensor
 
 from torchmotion.functional._constants import row_starts
+from torchmotion.functional.intent import intent_log_posterior
+from torchmotion.functional.phase_belief import (
+    belief_evidence,
+    belief_marginal_log_likelihood,
+    belief_moments,
+    belief_update,
+)
 from torchmotion.online.state import StepOutput
 from torchmotion.online.steps import (
     condition_on,
@@ -27,23 +34,33 @@ from torchmotion.online.steps import (
 __all__ = ["advance_motion", "model_phase", "condition_progress", "step_output", "flat_index", "selected_posterior"]
 
 
-def advance_motion(pred, run, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, y, elapsed, buffer,
-                   buffer_clock, count, onset, onset_clock, streams=None):
+def advance_motion(pred, run, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, origin, log_belief, y,
+                   elapsed, buffer, buffer_clock, count, onset, onset_clock, streams=None, min_start=None):
     """Phase speed, intent, conditioning and the end test of the streams in ``run`` (all when None).
 
+    ``min_start``: the earliest sample of the motion (count units, the end of the last one) (B,) long: the phase
+    belief's intent reads no sample before it (None: 0).
+
     Returns:
-        The new ``(speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended)`` and the phase.
+        The new ``(speed, variance, log_post, selected, mu, Sigma, n_cond, nis, origin, log_belief, ended)`` and the
+        phase.
 
     Shape:
-        speed, variance, log_post, n_cond, nis: (B, M); selected, elapsed, count, onset, onset_clock: (B,);
-        mu: (B, M, m); Sigma: (B, M, m, m); y: (B, D); buffer: (B or all, C, D) -> the same, ended (B,), phase (B, M).
+        speed, variance, log_post, n_cond, nis, origin: (B, M); log_belief: (B, M, G); selected, elapsed, count,
+        onset, onset_clock: (B,); mu: (B, M, m); Sigma: (B, M, m, m); y: (B, D); buffer: (B or all, C, D) -> the
+        same, ended (B,), phase (B, M).
     """
     if run is not None and streams is None and run.shape[0] > _COMPACT_IDLE and not torch.jit.is_tracing():
         n_run = int(run.sum())
         if 0 < n_run <= run.shape[0] - _COMPACT_IDLE:  # enough streams idle to be worth leaving out
-            return _advance_running(pred, run, (speed, variance, log_post, selected, mu, Sigma, n_cond, nis),
-                                    y, elapsed, buffer, buffer_clock, count, onset, onset_clock)
+            return _advance_running(pred, run, (speed, variance, log_post, selected, mu, Sigma, n_cond, nis, origin,
+                                                log_belief), y, elapsed, buffer, buffer_clock, count, onset,
+                                    onset_clock, min_start)
     tb, cfg = pred.tables, pred.config
+    if cfg.phase == "belief":
+        return _advance_belief(pred, run, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, origin,
+                               log_belief, y, elapsed, buffer, buffer_clock, count, onset, onset_clock, streams,
+                               min_start)
     noise_var = tb.sigma_avg_sq * pred.noise_scale
     fn = mean_function(tb, selected, selected_posterior(mu, Sigma, selected)[0]) \
         if cfg.phase_uses_conditioned_mean else None  # None: the prior means, from the tables
@@ -64,12 +81,72 @@ def advance_motion(pred, run, speed, variance, log_post, selected, mu, Sigma, n_
     phase = model_phase(tb, speed, elapsed, e1)
     mu, Sigma, n_cond, nis = condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
                                                 buffer_clock, count, onset, onset_clock, streams)
+    ended = _end_test(pred, run, phase, selected, elapsed)
+    return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, origin, log_belief, ended, phase
+
+
+def _belief_intent(pred, log_belief, buffer, buffer_clock, count, onset, onset_clock, streams=None, min_start=None):
+    """``log p(a | y)``: each model's evidence marginalised over the belief's ``belief_intent_points`` most probable
+    grid points (their prior weight times eq. 4's joint density of at most ``max_intent_obs`` samples spread evenly
+    from the earliest origin on); with ``belief_intent_points = 0``, the belief's own per-sample evidence."""
+    tb, cfg, grid = pred.tables, pred.config, pred.belief_grid
+    K = min(int(cfg.belief_intent_points), log_belief.shape[-1])
+    if K == 0:
+        return intent_log_posterior(belief_evidence(log_belief), tb.log_prior)
+    C = buffer.shape[1]
+    last = count - 1
+    start = torch.ceil(onset + cfg.belief_origin_min).long()
+    if min_start is not None:  # not the last motion's samples (the belief's own first sample, as it started it)
+        start = torch.maximum(start, min_start)
+    first = torch.maximum(start, count - C).clamp(min=0).clamp_max(last)
+    L = pred._spread.shape[-1] // 2
+    rows = torch.nn.functional.embedding(last - first, pred._spread)
+    index, keep = first.unsqueeze(-1) + rows[..., :L], rows[..., L:]
+    obs, clk = read_buffer(buffer, buffer_clock, index, streams)
+    t = (clk - onset_clock.unsqueeze(-1)).to(log_belief.dtype)
+    lw = log_belief.detach() if log_belief.requires_grad else log_belief
+    top = lw.topk(K, -1).indices  # (B, M, K)
+    M, G, D, m = tb.n_models, tb.grid_size, tb.n_joints, tb.n_latent
+    factor = tb.intent_factor.view(M, G + 1, D, m + 1)[:, :G]
+    ll = belief_marginal_log_likelihood(obs, t, keep.to(log_belief.dtype), grid.origin[top], grid.speed[top],
+                                        tb.duration_samples, factor, tb.noise_rsqrt_column[:, 0], tb.noise_log_norm)
+    return intent_log_posterior(torch.logsumexp(grid.log_prior[top] + ll, -1), tb.log_prior)
+
+
+def _end_test(pred, run, phase, selected, elapsed):
+    """The motion ends when the selected model's phase reaches ``end_phase`` or after its timeout."""
     phase_sel = phase.take(flat_index(selected, phase.shape[-1]))
     timeout = elapsed > pred._max_duration.take(selected)
-    ended = (phase_sel >= cfg.end_phase - 1e-6) | timeout
-    if run is not None:
-        ended = run & ended
-    return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, ended, phase
+    ended = (phase_sel >= pred.config.end_phase - 1e-6) | timeout
+    return ended if run is None else run & ended
+
+
+def _advance_belief(pred, run, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, origin, log_belief, y,
+                    elapsed, buffer, buffer_clock, count, onset, onset_clock, streams=None, min_start=None):
+    """:func:`advance_motion` with the phase belief: the sample's evidence added to every model's grid, the intent
+    from each model's evidence (marginalised over its grid), each model's phase from the belief's mean origin and
+    speed, conditioning at that phase."""
+    tb, cfg = pred.tables, pred.config
+    grid = pred.belief_grid
+    t = elapsed * tb.rate  # input samples since the detected onset
+    lb = belief_update(log_belief, y, t, grid, tb.duration_samples, tb.belief_table, cfg.belief_obs_weight)
+    o_new, v_new, p_new = belief_moments(lb, grid)
+    lp = _belief_intent(pred, lb, buffer, buffer_clock, count, onset, onset_clock, streams, min_start)
+    if run is None:
+        log_belief, origin, speed, variance, log_post, selected = lb, o_new, v_new, p_new, lp, lp.argmax(-1)
+    else:
+        r1 = run[:, None]
+        log_belief = torch.where(r1[..., None], lb, log_belief)
+        origin, speed, variance = (torch.where(r1, a, b) for a, b in ((o_new, origin), (v_new, speed),
+                                                                        (p_new, variance)))
+        log_post = torch.where(r1, lp, log_post)
+        selected = torch.where(run, log_post.argmax(-1), selected)
+    e_model = (elapsed[:, None] - origin / tb.rate).clamp_min(0.0)  # each model's time since its origin (B, M)
+    phase = model_phase(tb, speed, elapsed, e_model)
+    mu, Sigma, n_cond, nis = condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer,
+                                                buffer_clock, count, onset, onset_clock, streams, origin)
+    ended = _end_test(pred, run, phase, selected, elapsed)
+    return speed, variance, log_post, selected, mu, Sigma, n_cond, nis, origin, log_belief, ended, phase
 
 
 #: a masked batch with at least this many streams idle runs only the others, gathered (the gathers cost ~25 ops,
@@ -80,7 +157,8 @@ _COMPACT_IDLE = 48
 _PREDICT_IDLE = 256
 
 
-def _advance_running(pred, run, carried, y, elapsed, buffer, buffer_clock, count, onset, onset_clock):
+def _advance_running(pred, run, carried, y, elapsed, buffer, buffer_clock, count, onset, onset_clock,
+                     min_start=None):
     """:func:`advance_motion` of the streams in ``run`` only: their rows gathered, advanced without masks (the ring
     buffers read in place), written back; the others keep theirs. The same values as the masked pass, in
     the running streams' share of its time plus the gathers' (see ``_COMPACT_IDLE``).
@@ -89,10 +167,11 @@ def _advance_running(pred, run, carried, y, elapsed, buffer, buffer_clock, count
     y_, elapsed_, count_, onset_, onset_clock_ = (x.index_select(0, sub) for x in (y, elapsed, count, onset,
                                                                                     onset_clock))
     *part, ended_run, _ = advance_motion(pred, None, *(x.index_select(0, sub) for x in carried), y_, elapsed_,
-                                         buffer, buffer_clock, count_, onset_, onset_clock_, sub)
+                                         buffer, buffer_clock, count_, onset_, onset_clock_, sub,
+                                         None if min_start is None else min_start.index_select(0, sub))
     new = [x.index_copy(0, sub, p) for x, p in zip(carried, part)]
     ended = torch.zeros_like(run).index_copy(0, sub, ended_run)
-    return (*new, ended, model_phase(pred.tables, new[0], elapsed))
+    return (*new, ended, origin_phase(pred.tables, new[0], elapsed, new[8]))
 
 
 def model_phase(tables, speed: Tensor, elapsed: Tensor, column: Tensor | None = None) -> Tensor:
@@ -105,9 +184,21 @@ def model_phase(tables, speed: Tensor, elapsed: Tensor, column: Tensor | None = 
     return (speed * (elapsed[:, None] if column is None else column) / tables.duration).clamp(0.0, 1.0)
 
 
+def origin_phase(tables, speed: Tensor, elapsed: Tensor, origin: Tensor) -> Tensor:
+    """Phase of every model whose motion started ``origin`` samples after the detected onset (``elapsed``
+    seconds ago).
+
+    Shape:
+        speed, origin: (B, M); elapsed: (B,) -> (B, M).
+    """
+    return model_phase(tables, speed, elapsed, (elapsed[:, None] - origin / tables.rate).clamp_min(0.0))
+
+
 def condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed, buffer, buffer_clock, count,
-                       onset, onset_clock, streams=None):
+                       onset, onset_clock, streams=None, origin=None):
     """Condition every model on each multiple of 5 % of its own progress crossed since the last step.
+
+    ``origin``: each model's time origin in samples after the onset (B, M) (the phase belief's), None: 0.
 
     Returns:
         The new ``(mu, Sigma, n_cond, nis)``.
@@ -121,12 +212,12 @@ def condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed,
     need = n_cond < k_target if run is None else run[:, None] & (n_cond < k_target)
     if need.numel() >= 64 and not torch.jit.is_tracing():  # a large batch: the pairs that need it, listed
         return _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffer, buffer_clock,
-                                 count, onset, onset_clock, streams)
+                                 count, onset, onset_clock, streams, origin)
     bounds = None
     while bool(need.any()):  # about one step in ten: the bounds below are only computed then
         if bounds is None:  # the same in every pass of the loop (a new motion crosses several 5 % marks at once)
             rho_sq = pred.conditioning_noise
-            bounds = _mark_bounds(pred, speed, count, onset, onset_clock)
+            bounds = _mark_bounds(pred, speed, count, onset, onset_clock, origin)
         y_k, s_k = _mark_samples(pred, n_cond + 1, speed, bounds, buffer, buffer_clock, streams)
         mu, Sigma, nis_k = condition_on(tb, mu, Sigma, s_k, y_k, rho_sq, need)
         nis = torch.where(need, nis_k, nis)
@@ -135,18 +226,23 @@ def condition_progress(pred, run, speed, phase, mu, Sigma, n_cond, nis, elapsed,
     return mu, Sigma, n_cond, nis
 
 
-def _mark_bounds(pred, speed, count, onset, onset_clock) -> tuple[Tensor, ...]:
+def _mark_bounds(pred, speed, count, onset, onset_clock, origin=None) -> tuple[Tensor, ...]:
     """What locating any 5 % mark reads, per stream: ``(onset, first, last, speed, onset_clock)`` as columns
-    (onset, first and last buffered sample in count units; the speed detached and kept from 0).
+    (onset, first and last buffered sample in count units; the speed detached and kept from 0). With ``origin``
+    (B, M), the onsets are each model's origin (``onset + origin``, (B, M)): the marks then lie after it.
 
     Shape:
         speed: (B, M); count, onset, onset_clock: (B,) -> (B, 1) each, speed (B, M).
     """
     last = (count - 1).to(onset.dtype)[:, None]  # (absolute indices: float64 in the state)
-    first = torch.maximum(torch.ceil(onset)[:, None], last - pred.capacity + 1)
+    onset_v = (onset.detach() if onset.requires_grad else onset)[:, None]
+    onset_clock = onset_clock[:, None]
+    if origin is not None:
+        shift = (origin.detach() if origin.requires_grad else origin).to(onset_v.dtype)
+        onset_v, onset_clock = onset_v + shift, onset_clock + shift
+    first = torch.maximum(torch.ceil(onset_v), last - pred.capacity + 1)
     speed_v = speed.detach() if speed.requires_grad else speed
-    onset_v = onset.detach() if onset.requires_grad else onset
-    return onset_v[:, None], first, last, speed_v.clamp_min(1e-6), onset_clock[:, None]
+    return onset_v, first, last, speed_v.clamp_min(1e-6), onset_clock
 
 
 def _mark_samples(pred, mark, speed, bounds, buffer, buffer_clock, streams) -> tuple[Tensor, Tensor]:
@@ -172,7 +268,7 @@ def _mark_samples(pred, mark, speed, bounds, buffer, buffer_clock, streams) -> t
 
 
 def _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffer, buffer_clock, count,
-                      onset, onset_clock, streams):
+                      onset, onset_clock, streams, origin=None):
     """:func:`condition_progress` of a large batch: the (stream, model) pairs that need it, gathered once.
 
     Every pending 5 % mark of every such pair is located and read from the buffer in one pass (the marks depend
@@ -195,7 +291,7 @@ def _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffe
     sizes = [sum(1 for c in counts if c > j) for j in range(J)]  # pairs in the j-th update (a prefix)
     # the pending marks of every pair: n_cond + 1 ... n_cond + J, as (B, J, M) (the buffer reads per stream row)
     mark = n_cond[:, None, :] + torch.arange(1, J + 1, device=n_cond.device)[:, None] if J > 1 else n_cond + 1
-    bounds = _mark_bounds(pred, speed, count, onset, onset_clock)
+    bounds = _mark_bounds(pred, speed, count, onset, onset_clock, origin)
     if J > 1:  # one more axis for the marks
         bounds = tuple(x.unsqueeze(1) for x in bounds)
     y_k, s_k = _mark_samples(pred, mark, speed[:, None] if J > 1 else speed, bounds, buffer, buffer_clock, streams)
@@ -225,9 +321,10 @@ def _condition_listed(pred, speed, mu, Sigma, n_cond, nis, need, k_target, buffe
 
 
 def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapsed, log_post, selected, mu, Sigma,
-                nis, phase=None, one_active: bool | None = None) -> StepOutput:
+                nis, phase=None, one_active: bool | None = None, origin: Tensor | None = None) -> StepOutput:
     """The step's output; ``phase`` is the per-model phase when the motion stage computed it for all streams;
-    ``one_active``: whether the only stream is in a motion (eager, one stream), else tested here.
+    ``one_active``: whether the only stream is in a motion (eager, one stream), else tested here; ``origin``: each
+    model's time origin after the onset in samples (B, M), None: 0.
 
     Shape:
         valid, active, detected, ended, onset_clock, elapsed, selected: (B,); speed, log_post, nis: (B, M);
@@ -245,10 +342,17 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
             speed=torch.full((B, M), nan, **f), log_posterior=torch.full((B, M), nan, **f),
             selected=torch.full((B,), -1, dtype=torch.long, device=speed.device),
             mean=torch.full((B, D), nan, **f), std=torch.full((B, D), nan, **f), nis=torch.full((B,), nan, **f),
-            valid_sample=valid,
+            valid_sample=valid, motion_start=torch.full((B,), nan, dtype=onset_clock.dtype, device=speed.device),
         )
-    phase = model_phase(tb, speed, elapsed) if phase is None else phase
     flat = flat_index(selected, M)
+    if origin is not None and origin.shape[-1] and pred.config.phase == "belief":
+        phase = origin_phase(tb, speed, elapsed, origin) if phase is None else phase
+        origin_sel = origin.take(flat)
+        start = onset_clock + origin_sel.to(onset_clock.dtype)
+        elapsed = (elapsed - origin_sel / tb.rate).clamp_min(0.0)  # the selected model's time since its origin
+    else:
+        phase = model_phase(tb, speed, elapsed) if phase is None else phase
+        start = onset_clock
     n_active = B if one_active else int(active.sum())
     few = n_active <= B - _PREDICT_IDLE and not torch.jit.is_tracing()
     if few:  # a large batch, many streams idle: the prediction of the streams in a motion only (scattered back)
@@ -265,7 +369,7 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
     std = var.clamp_min(0).sqrt()
     if n_active == B:  # every stream inside a motion: the masks would select everything
         return StepOutput(active, detected, ended, onset, onset_clock, phase, speed, log_post, selected,
-                          mean, std, nis, valid)
+                          mean, std, nis, valid, start)
     a1 = active[:, None]
     # where with a cached 0-dim fill: one op per field (a Python scalar costs a scalar_tensor op each)
     nan_t, none_t = fills(speed.dtype, speed.device)
@@ -287,6 +391,7 @@ def step_output(pred, valid, active, detected, ended, onset_clock, speed, elapse
         std=std,
         nis=torch.where(active, nis, nan_t),
         valid_sample=valid,
+        motion_start=torch.where(active, start, nan_t),
     )
 
 

@@ -63,6 +63,7 @@ def _staggered(tables: ModelTables, config: OnlineConfig) -> tuple[StaggeredTabl
     ref = tables._buffers["reference"]  # without nn.Module.__getattr__ (0.7 us; this runs twice a sample)
     # the fields r1, r2, r3 derive from (cheaper than the properties: this runs twice a sample)
     key = (id(tables), config.window, config.every, config.r1_fraction, config.r2_fraction, config.q_deg,
+           config.q_spread,
            tables.n_joints, torch.get_default_dtype())
     hit = _STAGGERED.get(key)
     # (the version counter is data to torch.compile: checked in eager only)
@@ -70,7 +71,7 @@ def _staggered(tables: ModelTables, config: OnlineConfig) -> tuple[StaggeredTabl
         return hit[2], hit[3]
     if len(_STAGGERED) > 64:
         _STAGGERED.clear()
-    r3 = config.r3(tables.n_joints)
+    r3 = config.r3(tables.n_joints, tables.joint_spread)
     with torch.no_grad():
         fused = staggered_tables(ref.detach(), tables.reference_mask, config.window, config.every, config.r1,
                                  config.r2, r3)
@@ -225,7 +226,7 @@ def detect_onset(
     ``BIG`` when no candidate passes the rule (with many staggered streams, also for the streams outside
     ``check``: only those in ``check`` are evaluated).
     """
-    r3 = config.r3(tables.n_joints)
+    r3 = config.r3(tables.n_joints, tables.joint_spread)
     if config.onset == "soft_dtw":
         match = soft_streaming_dtw_onset(rows, count, gamma, config.r1, config.r2, min_start)
     elif config.onset_rows == "window":

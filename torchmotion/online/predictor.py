@@ -29,12 +29,14 @@ import math
 import torch
 from torch import Tensor, nn
 
+from torchmotion.functional.phase_belief import BeliefGrid, belief_grid, belief_log_weights, belief_moments
 from torchmotion.online.config import OnlineConfig
 from torchmotion.online.onset import advance_idle_rows, detect_onset, init_rows, reset_rows
 from torchmotion.online.motion import advance_motion, selected_posterior, step_output
 from torchmotion.online.state import PredictorState, StepOutput, stack_outputs
 from torchmotion.online.steps import read_buffer, spread_table
 from torchmotion.online.tables import ModelTables
+from torchmotion.online.units import check_stream_units
 
 __all__ = ["MotionPredictor"]
 
@@ -75,6 +77,16 @@ class MotionPredictor(nn.Module):
         self.register_buffer("_max_duration", cfg.max_duration_factor * T, persistent=False)  # motion timeout (s)
         # the intent's evenly spread samples for every span of the buffer (one gather per step)
         self.register_buffer("_spread", spread_table(self.capacity, cfg.max_intent_obs), persistent=False)
+        # the phase belief's (origin, speed) grid, and the most samples before a detection that initialise it
+        grid = belief_grid(cfg.belief_origin_min, cfg.belief_origin_max, cfg.belief_origin_step, cfg.belief_speed_min,
+                           cfg.belief_speed_max, cfg.belief_n_speed, cfg.initial_speed, cfg.initial_variance,
+                           dtype=dtype)
+        if cfg.phase != "belief":  # no belief: an empty grid (the state's log_belief is (B, M, 0))
+            grid = BeliefGrid(*(x[:0] for x in grid))
+        self.register_buffer("_belief_origin", grid.origin, persistent=False)
+        self.register_buffer("_belief_speed", grid.speed, persistent=False)
+        self.register_buffer("_belief_log_prior", grid.log_prior, persistent=False)
+        self.belief_prefix = int(math.ceil(max(0.0, -cfg.belief_origin_min))) + 2 * cfg.window + cfg.every + 2
 
     # ----- parameters (positive through exp) -------------------------------------------------------------
     @property
@@ -97,6 +109,11 @@ class MotionPredictor(nn.Module):
     @property
     def initial_variance(self) -> Tensor:
         return self.log_initial_variance.exp()
+
+    @property
+    def belief_grid(self) -> BeliefGrid:
+        """The phase belief's grid (empty unless ``config.phase == "belief"``)."""
+        return BeliefGrid(self._belief_origin, self._belief_speed, self._belief_log_prior)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -129,6 +146,7 @@ class MotionPredictor(nn.Module):
             log_posterior=tb.log_prior.expand(B, M).clone(), selected=torch.zeros(B, **i),
             mu=tb.prior_mean.expand(B, M, m).clone(), Sigma=tb.prior_covariance.expand(B, M, m, m).clone(),
             n_cond=torch.zeros(B, M, **i), nis=torch.full((B, M), float("nan"), **f),
+            origin=torch.zeros(B, M, **f), log_belief=self._belief_log_prior.expand(B, M, -1).clone(),
         )
 
     def _check_input(self, y: Tensor) -> Tensor:
@@ -165,7 +183,7 @@ class MotionPredictor(nn.Module):
         new, detected, now_active, rows_owned = self._onset_stage(y, state, new, valid, every_valid, one)
         new, ended, elapsed, phase = self._motion_stage(y, state, new, valid, every_valid, one, now_active)
         out = step_output(self, valid, new.active, detected, ended, new.onset_clock, new.speed, elapsed,
-                          new.log_posterior, new.selected, new.mu, new.Sigma, new.nis, phase, now_active)
+                          new.log_posterior, new.selected, new.mu, new.Sigma, new.nis, phase, now_active, new.origin)
         if bool(ended) if one else bool(ended.any()):  # later matches must start after this motion
             rows, row_start = reset_rows(self.config, new.rows, new.row_start, ended, rows_owned)
             new = new._replace(min_start=torch.where(ended, new.count, new.min_start), rows=rows,
@@ -233,17 +251,25 @@ class MotionPredictor(nn.Module):
         tb, cfg = self.tables, self.config
         detected = dec.detected
         d1 = detected[:, None]
+        speed0 = torch.full_like(new.speed, cfg.initial_speed)
+        variance0 = self.initial_variance.expand_as(new.variance)
         if cfg.onset == "soft_dtw":  # fractional: the input clock less the samples since the start (float64)
             new_onset_clock = state.clock - (state.count - dec.start)
         else:  # exact input index of the start sample (gaps of NaN samples)
             _, clk = read_buffer(new.buffer, new.buffer_clock, dec.start.long()[:, None])
             new_onset_clock = clk[:, 0].to(torch.float64)
+        origin0, log_belief0 = torch.zeros_like(new.origin), new.log_belief
+        if cfg.phase == "belief":
+            origin0, log_belief0, speed0, variance0 = self._initial_belief(state, new, dec, new_onset_clock,
+                                                                           (speed0, variance0))
         return new._replace(
             active=new.active | detected,
             onset=torch.where(detected, dec.start, new.onset),
             onset_clock=torch.where(detected, new_onset_clock, new.onset_clock),
-            speed=torch.where(d1, torch.full_like(new.speed, cfg.initial_speed), new.speed),
-            variance=torch.where(d1, self.initial_variance.expand_as(new.variance), new.variance),
+            speed=torch.where(d1, speed0, new.speed),
+            variance=torch.where(d1, variance0, new.variance),
+            origin=torch.where(d1, origin0, new.origin),
+            log_belief=torch.where(d1[..., None], log_belief0, new.log_belief),
             log_posterior=torch.where(d1, tb.log_prior.expand_as(new.log_posterior), new.log_posterior),
             selected=torch.where(detected, dec.model, new.selected),
             mu=torch.where(d1[..., None], tb.prior_mean, new.mu),
@@ -251,6 +277,39 @@ class MotionPredictor(nn.Module):
             n_cond=torch.where(d1, torch.zeros_like(new.n_cond), new.n_cond),
             nis=torch.where(d1, torch.full_like(new.nis, float("nan")), new.nis),
         )
+
+    def _initial_belief(self, state: PredictorState, new: PredictorState, dec, onset_clock: Tensor, prior):
+        """The phase belief of the streams of ``dec.detected`` as their detection starts it: the grid's prior and
+        the evidence of the buffered samples from the earliest origin on (after the last motion), up to the sample
+        before this one (the motion stage then adds this one, as every later one). The other streams' rows hold
+        the state's (they are not used).
+
+        Returns:
+            ``(origin, log_belief, speed, variance)`` (B, M), (B, M, G), (B, M), (B, M).
+        """
+        tb, cfg, grid = self.tables, self.config, self.belief_grid
+        B = new.count.shape[0]
+        rows = None if B == 1 else torch.nonzero(dec.detected).flatten()  # only those (each costs L M G D)
+
+        def part(x):
+            return x if rows is None else x.index_select(0, rows)
+
+        L = self.belief_prefix
+        count, start = part(new.count), part(dec.start)
+        last = count - 2  # the sample before this one (count units)
+        index = last[:, None] - torch.arange(L - 1, -1, -1, device=last.device)  # (b, L)
+        first = torch.maximum(torch.ceil(start + cfg.belief_origin_min).long(), part(state.min_start))
+        keep = (index >= first[:, None]) & (index >= count[:, None] - self.capacity) & (index >= 0)
+        obs, clk = read_buffer(new.buffer, new.buffer_clock, index.clamp_min(0), rows)
+        t = (clk - part(onset_clock)[:, None]).to(obs.dtype)  # input samples after the detected onset
+        log_belief = belief_log_weights(obs, t, keep, grid, tb.duration_samples, tb.belief_table,
+                                        cfg.belief_obs_weight)
+        origin, speed, variance = belief_moments(log_belief, grid)
+        out = (origin, log_belief, speed, variance)
+        if rows is None:
+            return out
+        base = (new.origin, new.log_belief, *prior)
+        return tuple(b.index_copy(0, rows, o) for b, o in zip(base, out))
 
     def _motion_stage(self, y: Tensor, state: PredictorState, new: PredictorState, valid: Tensor,
                       every_valid: bool, one: bool, now_active: bool | None):
@@ -269,14 +328,16 @@ class MotionPredictor(nn.Module):
             any_run = bool(run.any())
         if not any_run:
             return new, torch.zeros_like(valid), elapsed, None
-        carried = (new.speed, new.variance, new.log_posterior, new.selected, new.mu, new.Sigma, new.n_cond, new.nis)
+        carried = (new.speed, new.variance, new.log_posterior, new.selected, new.mu, new.Sigma, new.n_cond, new.nis,
+                   new.origin, new.log_belief)
         inputs = (y, elapsed, new.buffer, new.buffer_clock, new.count, new.onset, new.onset_clock)
         # no stream to leave untouched: no masks (exactly what the masks would select); else a large batch with
         # many streams idle runs only the others (advance_motion gathers them)
-        *carried, ended, phase = advance_motion(self, None if one or bool(run.all()) else run, *carried, *inputs)
-        speed, variance, log_post, selected, mu, Sigma, n_cond, nis = carried
+        *carried, ended, phase = advance_motion(self, None if one or bool(run.all()) else run, *carried, *inputs,
+                                                min_start=new.min_start)
+        speed, variance, log_post, selected, mu, Sigma, n_cond, nis, origin, log_belief = carried
         new = new._replace(speed=speed, variance=variance, log_posterior=log_post, selected=selected, mu=mu,
-                           Sigma=Sigma, n_cond=n_cond, nis=nis)
+                           Sigma=Sigma, n_cond=n_cond, nis=nis, origin=origin, log_belief=log_belief)
         return new, ended, elapsed, phase
 
     @staticmethod
@@ -298,6 +359,8 @@ class MotionPredictor(nn.Module):
         """
         if Y.dim() != 3:
             raise ValueError(f"MotionPredictor.run expects (B, T, D) recordings, got shape {tuple(Y.shape)}")
+        if Y.shape[-1] == self.tables.n_joints and state is None:  # a whole recording: are its units the database's?
+            self.check_units(Y)
         state = self.initial_state(Y.shape[0]) if state is None else state
         outputs = []
         for t in range(Y.shape[1]):
@@ -305,6 +368,12 @@ class MotionPredictor(nn.Module):
             outputs.append(out)
         stacked = stack_outputs(outputs, 1)
         return (stacked, state) if return_state else stacked
+
+    def check_units(self, Y: Tensor) -> str | None:
+        """Warn (``UnitsWarning``) when recordings ``Y`` (*B, T, D) do not look like they are in the database's units
+        (:func:`~torchmotion.online.units.check_stream_units`; :meth:`run` does it for whole recordings, a live
+        stream can call it on its first seconds); returns the message or None."""
+        return check_stream_units(Y, self.tables, f"{type(self).__name__}.run")
 
     def forward(self, Y: Tensor) -> StepOutput:
         return self.run(Y)
@@ -314,7 +383,8 @@ class MotionPredictor(nn.Module):
 
         Returns:
             A ``torch.distributions`` object over the flattened (time-major) ``(T*D,)`` trajectory
-            (low rank: ``H L`` factor plus the diagonal noise), batch ``(B,)``.
+            (low rank: ``H L`` factor plus the diagonal noise), batch ``(B,)``; with ``phase="belief"`` the mixture
+            (``MixtureSameFamily``) of those over the belief's most probable points.
 
         Shape:
             ahead: (T,) or (B, T) seconds -> event (T*D,).
@@ -326,18 +396,41 @@ class MotionPredictor(nn.Module):
         ahead = torch.as_tensor(ahead, dtype=state.speed.dtype).expand(B, -1) if torch.as_tensor(ahead).dim() <= 1 \
             else torch.as_tensor(ahead, dtype=state.speed.dtype)
         sel = state.selected
-        now = ((state.clock - 1) - state.onset_clock).to(ahead.dtype) / tb.rate
+        now = (((state.clock - 1) - state.onset_clock).to(ahead.dtype) - state.origin.gather(-1, sel[:, None])[:, 0]) \
+            / tb.rate
         v_sel = state.speed.gather(-1, sel[:, None])
         s = (v_sel * (now[:, None] + ahead) / tb.duration[sel][:, None]).clamp(0.0, 1.0)
-        H, b = tb.interp_basis(s, sel[:, None])
         mu_sel, Sigma_sel = selected_posterior(state.mu, state.Sigma, sel)
+        if self.config.phase == "belief" and state.log_belief.shape[-1]:
+            return self._predict_belief(state, ahead, mu_sel, Sigma_sel)
+        H, b = tb.interp_basis(s, sel[:, None])
         return marginal(H, b, mu_sel, Sigma_sel, tb.noise[sel])
+
+    def _predict_belief(self, state: PredictorState, ahead: Tensor, mu_sel: Tensor, Sigma_sel: Tensor):
+        """The selected model's forecast as the mixture over its belief's ``belief_intent_points`` most probable
+        (origin, speed) points (weights renormalised over them), each the conditioned eq. 4 at its own phases:
+        early, when the points disagree on the phase, the mixture is wide; late, when they agree, it is not."""
+        from torch.distributions import Categorical, MixtureSameFamily
+
+        from torchmotion.functional.gaussian import marginal
+
+        tb, grid, sel = self.tables, self.belief_grid, state.selected
+        K = max(1, min(int(self.config.belief_intent_points) or 8, grid.origin.shape[0]))
+        log_w = state.log_belief.gather(1, sel.view(-1, 1, 1).expand(-1, 1, state.log_belief.shape[-1]))[:, 0]
+        top_w, top = log_w.topk(K, -1)  # (B, K)
+        now = ((state.clock - 1) - state.onset_clock).to(ahead.dtype)  # samples since the detected onset
+        t = now[:, None, None] + ahead[:, None, :] * tb.rate - grid.origin[top][..., None]  # (B, K, T)
+        s = (grid.speed[top][..., None] * t / tb.duration_samples[sel][:, None, None]).clamp(0.0, 1.0)
+        H, b = tb.interp_basis(s, sel[:, None, None])
+        components = marginal(H, b, mu_sel[:, None], Sigma_sel[:, None], tb.noise[sel][:, None])
+        return MixtureSameFamily(Categorical(logits=top_w), components, validate_args=False)
 
     def predict_remaining(self, state: PredictorState, n_points: int = 50):
         """``(ahead (B, n_points) seconds, distribution)`` of the rest of the motion (up to phase 1)."""
         tb = self.tables
         sel = state.selected
-        now = ((state.clock - 1) - state.onset_clock).to(state.speed.dtype) / tb.rate
+        now = (((state.clock - 1) - state.onset_clock).to(state.speed.dtype)
+               - state.origin.gather(-1, sel[:, None])[:, 0]) / tb.rate
         v_sel = state.speed.gather(-1, sel[:, None])[:, 0].clamp_min(1e-6)
         remaining = (tb.duration[sel] / v_sel - now).clamp_min(0.0)
         ahead = remaining[:, None] * torch.linspace(0, 1, n_points, dtype=now.dtype, device=now.device)

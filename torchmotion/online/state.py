@@ -37,6 +37,9 @@ class PredictorState(NamedTuple):
         mu, Sigma: latent posterior of every model, each conditioned at its own progress (B, M, m), (B, M, m, m).
         n_cond: conditioning observations used so far per model (B, M) long.
         nis: NIS of each model's last conditioning update (B, M).
+        origin: each model's time origin in input samples after ``onset_clock`` (B, M): the phase belief's posterior
+            mean (0 with ``phase="iekf_paper"``: the clock starts at the detected onset).
+        log_belief: the phase belief's log-weights over its (origin, speed) grid (B, M, G); G = 0 without it.
     """
 
     clock: Tensor
@@ -57,6 +60,8 @@ class PredictorState(NamedTuple):
     Sigma: Tensor
     n_cond: Tensor
     nis: Tensor
+    origin: Tensor
+    log_belief: Tensor
 
     def select(self, index: Tensor | slice | int) -> "PredictorState":
         """The state of a subset of the streams.
@@ -92,6 +97,9 @@ class StepOutput(NamedTuple):
             (B, D), NaN when idle.
         nis: NIS of the selected model's last conditioning update (B,), NaN when none.
         valid_sample: False where the input sample had NaN/inf and was skipped (B,) bool.
+        motion_start: when the selected model's motion started, input index (fractional), NaN when idle (B,): the
+            phase belief's origin (``onset_time`` with ``phase="iekf_paper"``); the selected model's phase is
+            ``speed (t - motion_start) / (rate T_nom)``.
     """
 
     active: Tensor
@@ -107,6 +115,7 @@ class StepOutput(NamedTuple):
     std: Tensor
     nis: Tensor
     valid_sample: Tensor
+    motion_start: Tensor
 
 
 def stack_outputs(outputs: list[StepOutput], dim: int = 1) -> StepOutput:

@@ -85,7 +85,7 @@ def estimate_phase(
     ``mean_fn`` None: the models' prior means from the tables (the IEKF then finds its fixed point directly in
     the piecewise-linear table, :func:`iekf_phase_update_table`).
     """
-    if config.phase == "iekf":
+    if config.phase in ("iekf", "iekf_paper"):
         if mean_fn is None:
             out = iekf_phase_update_table(speed, variance, elapsed, y, tables.mean, tables.grid_offset,
                                           tables.duration, noise_var, process_noise, max_iter=config.iekf_max_iter,
