@@ -27,8 +27,8 @@ models:
   ppca: {n_latent: 1}        # one training subject gives only 3-6 repetitions per exercise (PPCA needs
                              # n_latent + 2); "auto" labels keep the exercises with enough in every fold
   promp: {n_basis: 20}
-align: {method: ltw_nlaaf, n_samples: 100}
-online: {q_deg: 15.0}        # onset tolerance per joint: the study's 8 deg finds no onset in these continuous
+align: {method: linear, n_samples: 100}    # the phase the online filter reads (issue 16)
+online: {q_deg: 15.0, q_spread: null}   # onset tolerance per joint: the study's 8 deg finds no onset in these continuous
                              # 11-channel routines, 25 deg adds false positives (measured on one routine)
 evaluation:
   onset_tolerance: 30

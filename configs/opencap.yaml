@@ -27,7 +27,7 @@ models:
   ppca: {n_latent: 3}        # 3, not the study's 5: a held-out squat trial leaves only 5 squat repetitions
                             # (PPCA needs n_latent + 2 demonstrations)
   promp: {n_basis: 20}
-align: {method: ltw_nlaaf, n_samples: 100}
+align: {method: linear, n_samples: 100}    # the phase the online filter reads (issue 16)
 online: {}
 evaluation:
   onset_tolerance: 30

@@ -1,4 +1,6 @@
-# The study's experiments (section IV of the paper) on the embedded paper-like dataset.
+# The study's experiments (section IV of the paper) on the embedded paper-like dataset, with the library's defaults
+# (linear alignment, the phase belief, thresholds in units of the data's spread). The study's own settings:
+# configs/paper_study.yaml.
 # Run:  torchmotion evaluate --config configs/paper.yaml [--quick] [--out reports/paper]
 # Every key not given here takes its default from torchmotion/evaluation/config.py (DEFAULTS).
 name: paper
@@ -15,10 +17,11 @@ models:                     # the two databases compared side by side
   ppca: {n_latent: 5}       # 5 latent variables (following Aertbelien & De Schutter)
   promp: {n_basis: 20}      # 20 basis functions per joint
 align:
-  method: ltw_nlaaf         # local time warping + NLAAF averaging (section III-A-1)
+  method: linear            # linear time normalisation: the phase the online filter reads, s = v (t - t0) / T_nom
+                            # (issue 16); configs/paper_study.yaml keeps the study's LTW + NLAAF
   n_samples: 100            # phase grid of the learned models
-online:                     # torchmotion.online.OnlineConfig fields; empty = the study's settings
-  {}                        # (X = 30, every 10 samples, q = 8 deg, v0 = 1, P0 = 0.0038691, rho_cond^2 = 0.001)
+online:                     # torchmotion.online.OnlineConfig fields; empty = the library's defaults
+  {}                        # (X = 30, every 10 samples, q = 1.1 spreads per joint, v0 = 1, P0 = 0.0038691, ...)
 evaluation:
   levels: [0.2, 0.5, 0.8]   # progress at which intent and prediction are scored (IV-C, IV-D)
   onset_tolerance: 30       # a detection up to 30 samples (0.3 s) before a labelled onset, or inside the

@@ -39,7 +39,7 @@ data:
   n_tune: 1                 # tuning subjects (after the held-out one, cyclically); the rest train the models
   model: ppca
   model_options: {n_latent: 5}
-  align: ltw_nlaaf
+  align: linear            # the phase the online filter reads: linear in time (issue 16)
   n_samples: 100
   batch_size: 8
   progress_low: 0.15

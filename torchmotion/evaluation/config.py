@@ -32,7 +32,7 @@ DEFAULTS: dict[str, Any] = {
     "lift_labels": ["lift_knee", "lift_shoulder"],
     "cv": "subject",
     "models": {"ppca": {"n_latent": 5}, "promp": {"n_basis": 20}},
-    "align": {"method": "ltw_nlaaf", "n_samples": 100},
+    "align": {"method": "linear", "n_samples": 100},
     "segmentation": None,
     "online": {},
     "evaluation": {

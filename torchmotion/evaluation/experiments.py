@@ -123,8 +123,9 @@ def run_streams(db, streams, ocfg, levels) -> tuple[list[dict], float]:
                     mu, Sigma = mu[sel[b]], Sigma[sel[b]]
                 snapshots[b][(int(out.onset[b]), float(lv[j]))] = {
                     "t": t, "selected": int(sel[b]), "mu": mu.clone(), "Sigma": Sigma.clone(),
-                    "speed": float(out.speed[b, sel[b]]), "onset_time": float(out.onset_time[b]),
-                    "nis": float(out.nis[b]), "log_posterior": out.log_posterior[b].clone()}
+                    "speed": float(out.speed[b, sel[b]]), "onset_time": float(out.motion_start[b]),
+                    "nis": float(out.nis[b]), "log_posterior": out.log_posterior[b].clone(),
+                    "belief_points": _belief_points(predictor, state, b, int(sel[b]))}
             done = done | hit
     stacked = {name: torch.stack(trace[name], 0) for name in keep}  # (T, B, ...)
     results = []
@@ -133,6 +134,19 @@ def run_streams(db, streams, ocfg, levels) -> tuple[list[dict], float]:
         r["snapshots"] = {k: v for k, v in snapshots[b].items() if v["t"] < n}
         results.append(r)
     return results, step_time / (T * B)
+
+
+def _belief_points(predictor, state, b: int, sel: int) -> dict | None:
+    """The phase belief's most probable points of stream ``b``'s selected model, as the forecast's mixture takes
+    them (:meth:`MotionPredictor.predict`): absolute origins (input samples), speeds and normalised weights."""
+    log_w = state.log_belief[b, sel]
+    if not log_w.shape[-1]:
+        return None
+    K = max(1, min(int(predictor.config.belief_intent_points) or 8, log_w.shape[-1]))
+    top_w, top = log_w.topk(K)
+    grid = predictor.belief_grid
+    return {"origin": (float(state.onset_clock[b]) + grid.origin[top].double()).tolist(),
+            "speed": grid.speed[top].double().tolist(), "weight": torch.softmax(top_w.double(), 0).tolist()}
 
 
 @dataclass

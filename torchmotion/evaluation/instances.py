@@ -72,7 +72,7 @@ def evaluate_streams(state, kind: str, fold, db, outputs: list[dict], ocfg) -> N
                 else:
                     rec["status"] = M.REGISTERED
                     sel = snap["selected"]
-                    rec.update(t=t, selected=names[sel], correct=names[sel] == label,
+                    rec.update(t=t, selected=names[sel], correct=names[sel] == label, motion_start=snap["onset_time"],
                                posterior=torch.softmax(snap["log_posterior"].double(), -1).tolist())
                     _predict(state, kind, rec, db.models[sel], snap, Y, end, rate)
                     if "nn_dtw" in ev["baselines"]:
@@ -97,7 +97,11 @@ def _predict(state, kind, rec, model, snap, Y, end, rate) -> None:
     truth = Y[t + 1 : end]
     phases = B.future_phases(snap["onset_time"], t, snap["speed"], float(model.duration), rate)
     t0 = time.perf_counter()
-    mean, std = B.predictive_mean_std(conditioned_model(model, snap), phases)
+    if snap.get("belief_points"):  # the phase belief's forecast: the mixture over its points, moment-matched
+        mean, std = _mixture_mean_std(conditioned_model(model, snap), snap["belief_points"], t, phases.shape[0],
+                                      float(model.duration), rate)
+    else:
+        mean, std = B.predictive_mean_std(conditioned_model(model, snap), phases)
     state.time(kind, "prediction_of_remainder", time.perf_counter() - t0)
     rec["framework"] = M.prediction_score(mean, truth, std)
     # the unconditioned model at the same phases (eq. 4 with the prior)
@@ -105,6 +109,18 @@ def _predict(state, kind, rec, model, snap, Y, end, rate) -> None:
     # same elements as the framework: the shorter of its predicted remainder and the truth
     rec["hold_last"] = M.prediction_score(B.hold_last(Y[t], min(truth.shape[0], phases.shape[0])), truth)
     rec["nis"] = snap["nis"]
+
+
+def _mixture_mean_std(model, points: dict, t: int, length: int, duration: float, rate: float):
+    """Mean and std per sample of the mixture over the belief's points (each at its own phases) for the ``length``
+    samples after ``t`` (those of the point estimate's remainder)."""
+    k = torch.arange(t + 1, t + 1 + length, dtype=torch.float64)
+    mean = second = torch.zeros(length, model.n_joints, dtype=torch.float64)
+    for origin, speed, weight in zip(points["origin"], points["speed"], points["weight"]):
+        m, sd = B.predictive_mean_std(model, (speed * (k - origin) / rate / duration).clamp(0.0, 1.0))
+        mean = mean + weight * m
+        second = second + weight * (sd * sd + m * m)
+    return mean, (second - mean * mean).clamp_min(0.0).sqrt()
 
 
 def _swap(mean_std, truth):

@@ -56,7 +56,7 @@ class FoldDataModule(L.LightningDataModule):
         n_tune: int = 1,
         model: str = "ppca",
         model_options: dict | None = None,
-        align: str = "ltw_nlaaf",
+        align: str = "linear",
         n_samples: int = 100,
         max_demos: int | None = None,
         max_pairs: int | None = None,

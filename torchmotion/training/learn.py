@@ -30,7 +30,7 @@ def load_dataset(name: str = "paper_like", root: str | None = None, options: dic
 
 
 def learn_database(data, labels: Sequence[str] | None = None, subjects: Sequence[str] | None = None,
-                   model: str = "ppca", model_options: dict | None = None, align: str = "ltw_nlaaf",
+                   model: str = "ppca", model_options: dict | None = None, align: str = "linear",
                    n_samples: int = 100, max_demos: int | None = None):
     """One model per label, learned on the demonstrations of ``subjects`` (None = all).
 

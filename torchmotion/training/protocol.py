@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--epochs", type=int, default=12)
     parser.add_argument("--out", default="reports/tune")
     parser.add_argument("--model", default="ppca", choices=["ppca", "promp"])
-    parser.add_argument("--align", default="ltw_nlaaf")
+    parser.add_argument("--align", default="linear")
     parser.add_argument("--stride", type=int, default=3)
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--lr", type=float, default=0.15)
