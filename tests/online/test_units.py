@@ -59,3 +59,15 @@ def test_study_thresholds_in_degrees_miss_a_radians_stream_with_a_warning(both):
     assert int(out.detected.sum()) == 0
     with pytest.warns(UnitsWarning, match="larger units"):
         MotionPredictor(db_rad, OnlineConfig(), torch.float64).run(Y)
+
+
+def test_a_long_rest_around_one_motion_is_not_flagged(both):
+    """Most samples at rest, one motion: the 5-95 % range is the rest's noise, but the motion spans the database's
+    range, so the units are the database's (the small-units test reads the whole range)."""
+    from tests.online.test_predictor import played
+
+    data, Y, db_deg, _ = both
+    motion, _, _ = played(db_deg["squat"], 1.0, rest_before=600, rest_after=600)
+    pred = MotionPredictor(db_deg, OnlineConfig(), torch.float64)
+    assert pred.check_units(motion[None]) is None
+    assert pred.check_units(motion[None] * (math.pi / 180)) is not None

@@ -28,10 +28,10 @@ class UnitsWarning(UserWarning):
 def units_mismatch(Y: Tensor, joint_range: Tensor, joint_names, check_small: bool = True) -> str | None:
     """What looks wrong with the units of the streams ``Y``, or None.
 
-    Per joint: the stream's 5-95 % range of its finite samples against the database's range ``hi - lo``. A stream
-    moving more than ten times the database's range, or with its median more than ten ranges outside it, is in
-    larger units; with ``check_small`` (a recording long enough to hold a motion), one moving less than a tenth of
-    the database's range is at rest throughout or in smaller units (radians against degrees: a 57th).
+    Per joint: the stream's finite samples against the database's range ``hi - lo``. A stream whose 5-95 % range
+    is more than ten times the database's range, or with its median more than ten ranges outside it, is in larger
+    units; with ``check_small`` (a recording long enough to hold a motion), one whose whole range (min to max) is
+    less than a tenth of the database's is at rest throughout or in smaller units (radians against degrees: a 57th).
 
     Shape:
         Y: (*B, T, D); joint_range: (2, D) (lo, hi).
@@ -48,13 +48,16 @@ def units_mismatch(Y: Tensor, joint_range: Tensor, joint_names, check_small: boo
             continue
         q05, q50, q95 = torch.quantile(x, torch.tensor([0.05, 0.5, 0.95], dtype=torch.float64)).tolist()
         moves = q95 - q05
+        # the smaller-units test on the whole range: a recording mostly at rest with one motion in it moves little
+        # between its 5 and 95 % quantiles, but its motion spans the database's range
+        extent = float(x.max() - x.min())
         w, a, b = float(width[d]), float(lo[d]), float(hi[d])
         outside = max(a - q50, q50 - b, 0.0) / w
         if moves > _FACTOR * w or outside > _FACTOR:
             problems.append(f"{joint_names[d]}: the stream moves {moves:.3g} around {q50:.3g}, the database's "
                             f"range is {a:.3g} .. {b:.3g} (in larger units than the database?)")
-        elif check_small and _FACTOR * moves < w:
-            problems.append(f"{joint_names[d]}: the stream moves only {moves:.3g} around {q50:.3g}, the database's "
+        elif check_small and _FACTOR * extent < w:
+            problems.append(f"{joint_names[d]}: the stream moves only {extent:.3g} around {q50:.3g}, the database's "
                             f"range is {a:.3g} .. {b:.3g} (at rest throughout, or in smaller units than the "
                             f"database?)")
     if not problems:
