@@ -219,6 +219,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     parser.add_argument("--part", default="all", choices=["all", "single", "many"],
                         help="one stream's stages and step, the 1,000-stream step, or both")
+    parser.add_argument("--phase", default="belief", choices=["belief", "iekf_paper"],
+                        help="the predictor's phase estimate (OnlineConfig.phase): the default belief or the study's IEKF")
     args = parser.parse_args(argv)
     args.quick = args.quick or args.smoke
     torch.set_num_threads(1)
@@ -226,12 +228,12 @@ def main(argv: list[str] | None = None) -> None:
     dtype = getattr(torch, args.dtype)
     n = 3 if args.smoke else 100 if args.quick else 400
     db = database(dtype)
-    cfg = OnlineConfig()
+    cfg = OnlineConfig(phase=args.phase)
     pred = MotionPredictor(db, cfg)
     tb = pred.tables
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread, {args.dtype}; models {db.names}, "
           f"D={tb.n_joints}, m={tb.n_latent}, reference lengths {tb.reference_mask.sum(-1).tolist()}, "
-          f"onset rows '{cfg.onset_rows}', phase grid {cfg.grid_size}")
+          f"onset rows '{cfg.onset_rows}', phase grid {cfg.grid_size}, phase '{cfg.phase}'")
 
     if args.part in ("all", "single"):
         single_stream(pred, db, dtype, n, args.quick, compile=not args.smoke)

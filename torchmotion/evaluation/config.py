@@ -49,6 +49,9 @@ DEFAULTS: dict[str, Any] = {
         "baselines": ["nn_dtw", "hold_last", "model_mean", "oracle"],
         "figures": True,
         "dtw_downsample": 2,
+        # other phase estimates (OnlineConfig.phase) run on the same streams and scored on the same levels, beside
+        # the config's own (the report's "phase estimate" table); the config's own phase is skipped here
+        "compare_phase": ["iekf_paper"],
     },
     # the same reduced runs as configs/paper.yaml (used when that file is not at hand)
     "quick": {"evaluation": {"folds": 2, "max_recordings": 4, "mhe": False}},
@@ -128,6 +131,12 @@ def _check(cfg: dict) -> None:
     levels = cfg["evaluation"]["levels"]
     if not levels or not all(0.0 < float(x) < 1.0 for x in levels):
         raise ConfigError(f"{where}: evaluation.levels must lie in (0, 1), got {levels!r}")
+    from torchmotion.online.config import PHASE_METHODS
+
+    compare = cfg["evaluation"]["compare_phase"] or []
+    if not isinstance(compare, list) or set(compare) - set(PHASE_METHODS):
+        raise ConfigError(f"{where}: evaluation.compare_phase must be a list among {list(PHASE_METHODS)}, got "
+                          f"{compare!r}")
     known = {"nn_dtw", "hold_last", "model_mean", "oracle"}
     bad = set(cfg["evaluation"]["baselines"]) - known
     if bad:

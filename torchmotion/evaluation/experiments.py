@@ -18,6 +18,7 @@ The per-instance records are pooled into the tables of :mod:`.report`.
 
 from __future__ import annotations
 
+import dataclasses
 import platform
 import time
 from dataclasses import dataclass, field
@@ -163,6 +164,7 @@ class RunState:
     examples: dict = field(default_factory=dict)  # kind -> Fig. 4 data of one demonstration
     seconds: float = 0.0
     cpu_seconds: float = 0.0
+    compare: dict = field(default_factory=dict)  # phase method -> RunState of the same streams (compare_phase)
 
     def time(self, kind: str, name: str, seconds: float, count: int = 1) -> None:
         entry = self.timing.setdefault(kind, {}).setdefault(name, [0.0, 0])
@@ -202,6 +204,10 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
     ev = cfg["evaluation"]
     cache: dict = {}  # learned databases per (fold, model type, labels)
     aligned: dict = {}  # aligned demonstrations per (fold, label, method), shared by the model types
+    # the compared phase estimates: scored on the same streams without the NN-DTW baseline (it depends on the
+    # prefix only, the config's own run has it)
+    alt_cfg = dict(cfg, evaluation=dict(ev, baselines=[b for b in ev["baselines"] if b != "nn_dtw"]))
+    state.compare = {p: RunState(alt_cfg, info) for p in ev.get("compare_phase") or [] if p != ocfg.phase}
     bar = Progress(len(folds) * len(kinds), f"evaluate {cfg['name']}", enabled=progress)
     for fold in folds:
         for kind in kinds:
@@ -218,6 +224,12 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
                 outputs, per_sample = run_streams(db, fold.streams, ocfg, ev["levels"])
                 state.time(kind, "predictor_step", per_sample)
                 evaluate_streams(state, kind, fold, db, outputs, ocfg)
+                for phase, alt in state.compare.items():
+                    bar.draw(f"fold {fold.name} {kind}: streams, phase {phase}")
+                    alt_ocfg = dataclasses.replace(ocfg, phase=phase)
+                    alt_outputs, alt_step = run_streams(db, fold.streams, alt_ocfg, ev["levels"])
+                    alt.time(kind, "predictor_step", alt_step)
+                    evaluate_streams(alt, kind, fold, db, alt_outputs, alt_ocfg)
                 if ev.get("iekf_runs", True):
                     bar.draw(f"fold {fold.name} {kind}: phase runs")
                     evaluate_phase_runs(state, kind, fold, db, ocfg)

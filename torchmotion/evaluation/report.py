@@ -199,6 +199,35 @@ def render_markdown(s: dict) -> str:
         md.append(_table(["model", "predicting the remainder (ms)", "oracle: up to 16 conditionings + prediction (ms)",
                           "study: one conditioning (ms)"], rows))
 
+    compare = s.get("phase_compare") or {}
+    kinds = [k for k in all_kinds if "prediction" in K[k]]
+    if kinds:
+        own = (cfg.get("online") or {}).get("phase", "belief")
+        md.append(f"## Phase estimate: `{own}` (this config's){''.join(f' against `{p}`' for p in compare)}, "
+                  "same streams\n")
+        rows = []
+        for l in levels:
+            for k in kinds:
+                for phase, src in [(own, K[k])] + [(p, compare[p].get(k, {})) for p in compare]:
+                    if "prediction" not in src:
+                        continue
+                    p_, i_ = src["prediction"][l], src["intent"][l]
+                    o_ = src.get("origin_error", {}).get(l, {})
+                    on = src.get("onset", {})
+                    rows.append([lv(l), title[k], phase, _f(i_["accuracy"], 1), _f(i_["overall"], 1),
+                                 _f(K[k]["nn_dtw_intent"][l]["accuracy"], 1) if phase == own else "–",
+                                 _f(p_["framework"]["mae_deg"]), _f(p_["framework"]["coverage95_pct"], 1),
+                                 _f(p_["model_mean"]["mae_deg"]), _f(p_["hold_last"]["mae_deg"]),
+                                 _f(p_["oracle"]["mae_deg"]), _f(o_.get("mean"), 1), _f(o_.get("mean_abs"), 1),
+                                 _f(on.get("p_plus"), 1), _f(on.get("p_minus"), 1)])
+        md.append(_table(["level", "model", "phase", "intent accuracy (%)", "overall (%)", "NN-DTW (%)",
+                          "MAE", "95 % coverage", "unconditioned mean", "hold last", "oracle",
+                          "origin error mean", "origin error mean abs", "onset P+ (%)", "onset P− (%)"], rows))
+        md.append("Each phase estimate runs on the same held-out streams (the onset rule is the same; a motion's end, "
+                  "and so the next onset, may differ) and is scored on its own registered instances; NN-DTW on the "
+                  "config's own. Origin error: when the predictor says the motion started (the belief's origin; the "
+                  "detected onset with the IEKF) less the labelled onset, samples.\n")
+
     kinds = [k for k in all_kinds if "lifting" in K[k]]
     if kinds:
         md.append("## IV-E Lifting (onset and phase estimation off, database: squat, stoop, lift)\n")

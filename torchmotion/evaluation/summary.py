@@ -76,6 +76,14 @@ def summarise(state) -> dict:
                 pred[str(level)] = {m: _score(_pool(reg, m)) for m in ("framework", "model_mean", "hold_last")}
                 pred[str(level)]["oracle"] = _score(_pool(rs, "oracle"))
             k["intent"], k["prediction"], k["nn_dtw_intent"] = intent, pred, nn
+            # when the motion started by the predictor (the belief's origin; the detected onset with the IEKF)
+            # against the labelled onset, in samples, on the registered instances
+            k["origin_error"] = {}
+            for level in levels:
+                e = [r["motion_start"] - r["onset_true"] for r in recs
+                     if r["level"] == level and r["status"] == M.REGISTERED and r.get("motion_start") is not None]
+                k["origin_error"][str(level)] = {"n": len(e), "mean": sum(e) / len(e) if e else math.nan,
+                                                 "mean_abs": sum(abs(x) for x in e) / len(e) if e else math.nan}
             k["demonstrations"] = len({(r["fold"], r["trial"], r["segment"]) for r in recs})
         lift = state.lifting.get(kind, [])
         if lift:
@@ -87,6 +95,13 @@ def summarise(state) -> dict:
                     **{m: _score(_pool(rs, m)) for m in ("framework", "model_mean", "hold_last")}}
         out["models"][kind] = k
     out["losses_to_baselines"] = losses_to_baselines(out, levels)
+    # the other phase estimates on the same streams: intent, prediction and onsets per model type and level
+    out["phase_compare"] = {}
+    for phase, alt in (getattr(state, "compare", None) or {}).items():
+        s_alt = summarise(alt)
+        out["phase_compare"][phase] = {
+            kind: {key: k[key] for key in ("onset", "intent", "prediction", "origin_error", "timing_ms") if key in k}
+            for kind, k in s_alt["models"].items()}
     return out
 
 
