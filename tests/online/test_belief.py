@@ -80,13 +80,15 @@ def test_forecast_is_a_mixture_over_the_belief(run_played):
     assert ahead_r.shape == (1, 10) and dist_r.event_shape == (10 * pred.tables.n_joints,)
 
 
-def test_batched_streams_equal_one_at_a_time(db):
+@pytest.mark.parametrize("points", [0, 32])
+def test_batched_streams_equal_one_at_a_time(db, points):
+    """(points: the intent from the belief's own evidence, or marginalised over its 32 best points.)"""
     _, database = db
     Ys = [played(database[name], v, rest_before=r, seed=k)[0] for k, (name, v, r) in
           enumerate([("squat", 1.0, 60), ("stoop", 0.9, 75), ("squat", 1.2, 50)])]
     T = min(y.shape[0] for y in Ys)
     Y = torch.stack([y[:T] for y in Ys])
-    pred = MotionPredictor(database, OnlineConfig(phase="belief"), torch.float64)
+    pred = MotionPredictor(database, OnlineConfig(phase="belief", belief_intent_points=points), torch.float64)
     with torch.no_grad():
         batched = pred.run(Y)
         for b in range(3):

@@ -143,7 +143,7 @@ def _belief_points(predictor, state, b: int, sel: int) -> dict | None:
     log_w = state.log_belief[b, sel]
     if not log_w.shape[-1]:
         return None
-    K = max(1, min(int(predictor.config.belief_intent_points) or 8, log_w.shape[-1]))
+    K = max(1, min(int(predictor.config.belief_forecast_points), log_w.shape[-1]))
     top_w, top = log_w.topk(K)
     grid = predictor.belief_grid
     return {"origin": (float(state.onset_clock[b]) + grid.origin[top].double()).tolist(),

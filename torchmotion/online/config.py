@@ -74,11 +74,14 @@ class OnlineConfig:
         belief_obs_weight: the weight of each sample's log-likelihood in the belief (0.1: a temperature, since
             consecutive samples are far from independent given the phase; at 1 the belief is overconfident and its
             mean is its mode: MAE at 50 % 5.6 / 5.2 against 3.7 / 3.8 degrees, PPCA / ProMP, quick paper run).
-        belief_intent_points: the intent marginalises each model's evidence (eq. 4's joint density of at most
-            ``max_intent_obs`` samples) over this many of its belief's most probable grid points (32), and the
-            forecast is the mixture over them; 0: the belief's own per-sample evidence (one joint and one sample
-            at a time, which counts a consistent deviation at every sample). Intent at 20 % on the quick paper run
-            (PPCA / ProMP): 56 / 62 % with 0 points, 69 / 69 % with 8, 88 / 94 % with 32 or 64.
+        belief_intent_points: 0 (default): the intent is the belief's own evidence, each model's per-sample
+            likelihood summed over its grid (log-sum-exp of the log-weights); K > 0: each model's eq. 4 joint density
+            of at most ``max_intent_obs`` samples from the earliest origin on, marginalised over its belief's K most
+            probable grid points. Quick paper run on the recalibrated paper_like, all 8 folds (max 4 recordings),
+            intent at 20 / 50 / 80 %: 0 points 50.8 / 83.1 / 86.4 % (PPCA), 57.6 / 83.1 / 83.1 % (ProMP); 32 points
+            61.0 / 71.2 / 79.7, 40.7 / 57.6 / 66.1; iekf_paper 55.9 / 76.3 / 79.7, 50.8 / 78.0 / 64.4.
+        belief_forecast_points: the forecast (:meth:`MotionPredictor.predict`) is the mixture over this many of the
+            selected model's most probable grid points (8), each conditioned eq. 4 at its own phases.
     """
 
     window: int = 30
@@ -117,7 +120,8 @@ class OnlineConfig:
     belief_speed_max: float = 1.4
     belief_n_speed: int = 29
     belief_obs_weight: float = 0.1
-    belief_intent_points: int = 32
+    belief_intent_points: int = 0
+    belief_forecast_points: int = 8
 
     def __post_init__(self) -> None:
         for name, allowed in (("onset", ONSET_METHODS), ("phase", PHASE_METHODS), ("onset_rows", ONSET_ROWS)):
@@ -131,13 +135,16 @@ class OnlineConfig:
         if self.onset_rows == "staggered" and self.window % self.every != 0:
             raise ValueError(f"OnlineConfig: onset_rows='staggered' needs every ({self.every}) to divide window "
                              f"({self.window}); use onset_rows='window'")
-        for name in ("window", "every", "iekf_max_iter", "mhe_horizon", "max_intent_obs"):
+        for name in ("window", "every", "iekf_max_iter", "mhe_horizon", "max_intent_obs", "belief_n_speed",
+                     "belief_forecast_points"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"OnlineConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
         for name in ("gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise",
                      "conditioning_every", "max_duration_factor"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"OnlineConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if int(self.belief_intent_points) < 0:
+            raise ValueError(f"OnlineConfig.belief_intent_points must be >= 0, got {self.belief_intent_points!r}")
         # any grid of at least 2 points runs (the IEKF's table search clamps its windows to the grid)
         G = self.grid_size
         if isinstance(G, bool) or not isinstance(G, numbers.Integral) or G < 2:

@@ -428,7 +428,7 @@ class MotionPredictor(nn.Module):
         return marginal(H, b, mu_sel, Sigma_sel, tb.noise[sel])
 
     def _predict_belief(self, state: PredictorState, ahead: Tensor, mu_sel: Tensor, Sigma_sel: Tensor):
-        """The selected model's forecast as the mixture over its belief's ``belief_intent_points`` most probable
+        """The selected model's forecast as the mixture over its belief's ``belief_forecast_points`` most probable
         (origin, speed) points (weights renormalised over them), each the conditioned eq. 4 at its own phases:
         early, when the points disagree on the phase, the mixture is wide; late, when they agree, it is not."""
         from torch.distributions import Categorical, MixtureSameFamily
@@ -436,7 +436,7 @@ class MotionPredictor(nn.Module):
         from torchmotion.functional.gaussian import marginal
 
         tb, grid, sel = self.tables, self.belief_grid, state.selected
-        K = max(1, min(int(self.config.belief_intent_points) or 8, grid.origin.shape[0]))
+        K = max(1, min(int(self.config.belief_forecast_points), grid.origin.shape[0]))
         log_w = state.log_belief.gather(1, sel.view(-1, 1, 1).expand(-1, 1, state.log_belief.shape[-1]))[:, 0]
         top_w, top = log_w.topk(K, -1)  # (B, K)
         now = ((state.clock - 1) - state.onset_clock).to(ahead.dtype)  # samples since the detected onset
