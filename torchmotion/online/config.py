@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import numbers
 from dataclasses import dataclass
 
@@ -132,19 +133,50 @@ class OnlineConfig:
                 self.onset_rows = "window"
             else:
                 raise ValueError("OnlineConfig: onset='soft_dtw' needs onset_rows='window' (SPRING is hard DTW only)")
+        for name in ("window", "every", "iekf_max_iter", "mhe_horizon", "max_intent_obs"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+                raise ValueError(f"OnlineConfig.{name} must be a positive integer, got {value!r}")
         if self.onset_rows == "staggered" and self.window % self.every != 0:
             raise ValueError(f"OnlineConfig: onset_rows='staggered' needs every ({self.every}) to divide window "
                              f"({self.window}); use onset_rows='window'")
-        for name in ("window", "every", "iekf_max_iter", "mhe_horizon", "max_intent_obs", "belief_n_speed",
-                     "belief_forecast_points"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"OnlineConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
-        for name in ("gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise",
-                     "conditioning_every", "max_duration_factor"):
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"OnlineConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if int(self.belief_intent_points) < 0:
-            raise ValueError(f"OnlineConfig.belief_intent_points must be >= 0, got {self.belief_intent_points!r}")
+        # every number finite (an inf timeout never fires, a NaN q never matches an onset: nothing would say so),
+        # in the range where the rule it enters can still act
+        ranges = {name: (0.0, False, None) for name in (
+            "gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise", "conditioning_every",
+            "max_duration_factor", "q_deg", "initial_speed")}  # > 0
+        # (r1 and r2 below 0 admit every start and end: the generic rule, see onset._staggered)
+        ranges.update(iekf_tol=(0.0, True, None), horizon=(0.0, True, None), r2_fraction=(None, True, None),
+                      r1_fraction=(None, True, 1.0),  # an onset needs i2 - i1 > r1 inside a window of X samples
+                      end_phase=(0.0, False, 1.0))  # phases run in [0, 1]
+        for name, (lo, lo_ok, hi) in ranges.items():
+            value = getattr(self, name)
+            try:
+                x = float(value)
+            except (TypeError, ValueError):
+                x = float("nan")
+            hi_ok = name == "end_phase"
+            fine = (not isinstance(value, (bool, str, bytes)) and math.isfinite(x)
+                    and (lo is None or (x >= lo if lo_ok else x > lo))
+                    and (hi is None or (x <= hi if hi_ok else x < hi)))
+            if not fine:
+                if lo is None:
+                    allowed = "" if hi is None else f" < {hi:g}"
+                elif hi is None:
+                    allowed = f" {'>=' if lo_ok else '>'} {lo:g}"
+                else:
+                    allowed = f" in {'[' if lo_ok else '('}{lo:g}, {hi:g}{']' if hi_ok else ')'}"
+                raise ValueError(f"OnlineConfig.{name} must be a finite number{allowed}, got {value!r}")
+        for name in ("belief_n_speed", "belief_forecast_points"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+                raise ValueError(f"OnlineConfig.{name} must be a positive integer, got {value!r}")
+        value = self.belief_intent_points
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+            raise ValueError(f"OnlineConfig.belief_intent_points must be an integer >= 0, got {value!r}")
+        if self.q_spread is not None and not (isinstance(self.q_spread, (int, float)) and not isinstance(self.q_spread, bool)
+                                              and math.isfinite(float(self.q_spread)) and float(self.q_spread) > 0):
+            raise ValueError(f"OnlineConfig.q_spread must be None or a finite number > 0, got {self.q_spread!r}")
         # any grid of at least 2 points runs (the IEKF's table search clamps its windows to the grid)
         G = self.grid_size
         if isinstance(G, bool) or not isinstance(G, numbers.Integral) or G < 2:
