@@ -29,8 +29,12 @@ class OnlineConfig:
             ``q_spread`` is None (the ``paper_study`` config).
         q_spread: ``q`` per joint as this multiple of the database's spread between demonstrations in that joint
             (:attr:`ModelTables.joint_spread`: the models' marginal std averaged over phase and models), so that
-            one config works in degrees, radians or standardised units (1.1: 8.5 / 7.6 degrees on the paper-like
-            arm / hip, the study's 8). ``r3 = 2 X ||q||^2`` (see :meth:`r3`).
+            one config works in degrees, radians or standardised units (1.1: 32 / 9.4 degrees on the recalibrated
+            paper-like arm / hip, whose spreads are 28.7 / 8.6). All 8 folds of the quick paper run, 64 onsets: 1.1
+            finds 92.2 %, 1.6 and 2.2 find 96.9 %, no false positives either way, intent and MAE alike or slightly
+            better; 1.6 is not the default yet: with it, tests/reliability/test_fuzz.py's float32 run flags stream
+            0's NIS in the large batch 1.4e-5 relative from its small batch (over the float32 tolerance 1.3e-6).
+            ``r3 = 2 X ||q||^2`` (see :meth:`r3`).
         r1_fraction, r2_fraction: ``r1 = r1_fraction X`` (2/3), ``r2 = r2_fraction X`` (24/30).
         onset: ``"dtw"`` (the paper's hard rule) or ``"soft_dtw"`` (differentiable expected onset).
         gamma: soft-DTW temperature (squared degrees), trainable.
