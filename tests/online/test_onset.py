@@ -33,12 +33,12 @@ from torchmotion.online.onset import detect_onset, init_rows, update_rows
 #: On paper_like (seed 0, database of every subject) the best window at a labelled onset deviates from the model
 #: mean by a median 8.5 deg per joint (quantiles 10/90 %: 2.8 / 17.7; the arm's posture alone spreads 17 deg over
 #: the trials of one subject, as the real subject's 17.7): 46 % of the onsets lie under 8 deg, 86 % under 16.
-RULE = {"q_deg": 16.0}
+RULE = {"q_deg": 16.0, "q_spread": None}  # (q in degrees: q_spread None)
 
 
 def recompute(tables, window_values, cfg):
     """The paper's rule on freshly computed windowed DTWs: (found (B,), start offset (B,), cost (B,))."""
-    r3 = cfg.r3(tables.n_joints)
+    r3 = cfg.r3(tables.n_joints, tables.joint_spread)
     best = torch.full((window_values.shape[0],), BIG, dtype=torch.float64)
     start = torch.zeros(window_values.shape[0], dtype=torch.long)
     for m in range(tables.n_models):
@@ -245,7 +245,7 @@ def test_large_batch_rows_decide_alike_whatever_their_undefined_cells_hold(dtype
     tables = MotionPredictor(copy.deepcopy(database).to(dtype)).tables  # (Module.to: in place, the cached one kept)
     B = Y.shape[0]
     cfg = OnlineConfig(**RULE)
-    r3 = cfg.r3(tables.n_joints)
+    r3 = cfg.r3(tables.n_joints, tables.joint_spread)
     if poison == "deterministic":
         value = float("nan")
         monkeypatch.setattr(torch.utils.deterministic, "fill_uninitialized_memory", True)

@@ -1,15 +1,18 @@
 """What README's "Failure behaviour" says the predictor does on inputs it cannot know are wrong: angles in radians
-(no error: nothing matches an onset, the stream stays idle) and a motion outside the database (the posterior is
+(a UnitsWarning, no error: nothing matches an onset, the stream stays idle) and a motion outside the database (the posterior is
 over the known models only: it sums to 1 and picks one of them; the motion still ends)."""
 
 from __future__ import annotations
 
 import math
+import warnings
 
+import pytest
 import torch
 
 from tests.online.helpers import paper_like_database
 from torchmotion.online import MotionPredictor
+from torchmotion.online.units import UnitsWarning
 
 KNOWN = ("squat", "stoop", "lift_knee")
 
@@ -22,14 +25,18 @@ def recorded(demos, rest: int = 100, after: int = 300) -> torch.Tensor:
     return Y + 0.3 * torch.randn(Y.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
 
 
-def test_radians_find_no_onset_and_raise_nothing():
+def test_radians_find_no_onset_and_warn():
     data, db = paper_like_database("ppca", KNOWN)
     Y = recorded([d for d in data.demonstrations(label="squat")][:20])
     pred = MotionPredictor(db)
     with torch.no_grad():
-        degrees, radians = pred.run(Y), pred.run(Y * (math.pi / 180))
-    # in degrees the rule finds some of them (not all: at q = 8 deg a subject's arm posture can be too far from
-    # the model mean, see tests/online/test_onset.py); in radians it finds none and raises nothing
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", UnitsWarning)  # the degrees recordings: no warning
+            degrees = pred.run(Y)
+        with pytest.warns(UnitsWarning, match="smaller units"):
+            radians = pred.run(Y * (math.pi / 180))
+    # in degrees the rule finds them (most: a subject's arm posture can be far from the model mean, see
+    # tests/online/test_onset.py); in radians it finds none
     assert int(degrees.detected.any(-1).sum()) >= 2
     assert bool(radians.valid_sample.all()) and not bool(radians.active.any())
     assert bool(torch.isnan(radians.phase).all())

@@ -18,6 +18,7 @@ The per-instance records are pooled into the tables of :mod:`.report`.
 
 from __future__ import annotations
 
+import dataclasses
 import platform
 import time
 from dataclasses import dataclass, field
@@ -126,8 +127,9 @@ def run_streams(db, streams, ocfg, levels) -> tuple[list[dict], float]:
                     mu, Sigma = mu[sel[b]], Sigma[sel[b]]
                 snapshots[b][(int(out.onset[b]), float(lv[j]))] = {
                     "t": t, "selected": int(sel[b]), "mu": mu.clone(), "Sigma": Sigma.clone(),
-                    "speed": float(out.speed[b, sel[b]]), "onset_time": float(out.onset_time[b]),
-                    "nis": float(out.nis[b]), "log_posterior": out.log_posterior[b].clone()}
+                    "speed": float(out.speed[b, sel[b]]), "onset_time": float(out.motion_start[b]),
+                    "nis": float(out.nis[b]), "log_posterior": out.log_posterior[b].clone(),
+                    "belief_points": _belief_points(predictor, state, b, int(sel[b]))}
             done = done | hit
     stacked = {name: torch.stack(trace[name], 0) for name in keep}  # (T, B, ...)
     results = []
@@ -136,6 +138,19 @@ def run_streams(db, streams, ocfg, levels) -> tuple[list[dict], float]:
         r["snapshots"] = {k: v for k, v in snapshots[b].items() if v["t"] < n}
         results.append(r)
     return results, step_time / (T * B)
+
+
+def _belief_points(predictor, state, b: int, sel: int) -> dict | None:
+    """The phase belief's most probable points of stream ``b``'s selected model, as the forecast's mixture takes
+    them (:meth:`MotionPredictor.predict`): absolute origins (input samples), speeds and normalised weights."""
+    log_w = state.log_belief[b, sel]
+    if not log_w.shape[-1]:
+        return None
+    K = max(1, min(int(predictor.config.belief_forecast_points), log_w.shape[-1]))
+    top_w, top = log_w.topk(K)
+    grid = predictor.belief_grid
+    return {"origin": (float(state.onset_clock[b]) + grid.origin[top].double()).tolist(),
+            "speed": grid.speed[top].double().tolist(), "weight": torch.softmax(top_w.double(), 0).tolist()}
 
 
 @dataclass
@@ -153,6 +168,7 @@ class RunState:
     figure_captions: dict = field(default_factory=dict)  # figure file -> caption (written by report.write_figures)
     seconds: float = 0.0
     cpu_seconds: float = 0.0
+    compare: dict = field(default_factory=dict)  # phase method -> RunState of the same streams (compare_phase)
 
     def time(self, kind: str, name: str, seconds: float, count: int = 1) -> None:
         entry = self.timing.setdefault(kind, {}).setdefault(name, [0.0, 0])
@@ -193,6 +209,10 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
     ev = cfg["evaluation"]
     cache: dict = {}  # learned databases per (fold, model type, labels)
     aligned: dict = {}  # aligned demonstrations per (fold, label, method), shared by the model types
+    # the compared phase estimates: scored on the same streams without the NN-DTW baseline (it depends on the
+    # prefix only, the config's own run has it)
+    alt_cfg = dict(cfg, evaluation=dict(ev, baselines=[b for b in ev["baselines"] if b != "nn_dtw"]))
+    state.compare = {p: RunState(alt_cfg, info) for p in ev.get("compare_phase") or [] if p != ocfg.phase}
     n_streams = sum(len(f.streams) for f in folds)
     log.info("evaluating %s: %d fold%s x %s, %d held-out stream%s", cfg["name"], len(folds),
              "" if len(folds) == 1 else "s", " and ".join(kinds), n_streams, "" if n_streams == 1 else "s")
@@ -218,6 +238,12 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
                 outputs, per_sample = run_streams(db, fold.streams, ocfg, ev["levels"])
                 state.time(kind, "predictor_step", per_sample)
                 evaluate_streams(state, kind, fold, db, outputs, ocfg)
+                for phase, alt in state.compare.items():
+                    stage(fold, kind, f"streams, phase {phase}")
+                    alt_ocfg = dataclasses.replace(ocfg, phase=phase)
+                    alt_outputs, alt_step = run_streams(db, fold.streams, alt_ocfg, ev["levels"])
+                    alt.time(kind, "predictor_step", alt_step)
+                    evaluate_streams(alt, kind, fold, db, alt_outputs, alt_ocfg)
                 if ev.get("iekf_runs", True):
                     stage(fold, kind, "IEKF/MHE phase runs")
                     evaluate_phase_runs(state, kind, fold, db, ocfg)
