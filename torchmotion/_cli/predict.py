@@ -252,9 +252,10 @@ def run(args: argparse.Namespace) -> int:
         # the tuned values of the file are in args.cfg already, under the command line's --online.* values
         config = OnlineConfig(**args.cfg["online"])
         predictor = MotionPredictor(database, config)
-        with torch.no_grad():
-            out = predictor.run(recording.values[None].to(predictor.tables.prior_mean.dtype))
-        out = type(out)(*(x[0] for x in out))
+        like = predictor.tables.prior_mean  # the recording goes to the predictor's device and dtype, the outputs
+        with torch.no_grad():                # come back to the host once, for the writers
+            out = predictor.run(recording.values[None].to(device=like.device, dtype=like.dtype))
+        out = type(out)(*(x[0].cpu() for x in out))
         if Path(args.out).suffix.lower() in (".sto", ".mot"):
             _write_sto(Path(args.out), predictor.names, recording.joint_names, recording.times, recording, out,
                        config.horizon)
