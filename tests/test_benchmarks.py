@@ -92,3 +92,45 @@ def test_endurance_script_reports_memory_and_step_times_and_fails_on_growth(caps
     assert len(rows) == 5, out
     assert "RSS flat:" in out and "bound 8 MiB" in out
     assert "RSS GROWING:" in failed
+
+
+def test_gpu_benchmark_smoke_prints_every_row_with_integer_sync_counts(capsys):
+    threads = torch.get_num_threads()
+    try:
+        _script("bench_gpu").main(["--device", "cpu", "--smoke"])
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr().out
+    _check_machine_header(out, "float32")
+    for B in (1, 100):
+        line = next((x for x in out.splitlines() if x.startswith(f"streams {B:>7}: ")), None)
+        assert line is not None, f"bench_gpu.py --smoke printed no row for {B} streams:\n{out}"
+        assert "inside motions median" in line and "idle median" in line, line
+        syncs = re.search(r"syncs per step (\S+) \(min (\S+), max (\S+), (\d+) steps\)", line)
+        assert syncs, f"no sync count in {line!r}"
+        assert all(re.fullmatch(r"[0-9]+", v) for v in syncs.groups()), f"sync counts are not integers: {line!r}"
+        assert int(syncs.group(1)) > 0  # the step as it is syncs (issue 20): a counter that saw nothing is broken
+
+
+def test_sync_counter_counts_item_and_nonzero_exactly():
+    syncs = _script("_syncs")
+    x = torch.arange(6.0)
+    for mode in (torch.no_grad, torch.inference_mode):  # (inference_mode dispatches aten.item / is_nonzero)
+        with mode():
+            with syncs.SyncCounter() as counter:
+                y = x * 2 + 1  # no sync: three ops on the device
+                assert counter.count == 0
+                y[2].item()
+                assert counter.count == 1
+                torch.nonzero(y > 4)
+                assert counter.count == 2
+                bool((y > 4).any())
+                int(y.sum())
+                y[y > 4]  # boolean mask: a data-dependent shape
+                y.tolist()  # no aten op: seen through __torch_function__
+            assert counter.count == 6, counter.ops
+            assert set(counter.ops) >= {"nonzero", "index (bool mask)", "tolist"}
+            assert sum(n for (op, _), n in counter.sites.items()) == 6
+            with counter:
+                y[torch.tensor([0, 2])]  # integer indices: no sync
+            assert counter.count == 6
