@@ -147,3 +147,34 @@ def test_predict_names_a_checkpoint_that_is_not_a_database(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2
     assert f"{junk}: not a torchmotion database (expected a file written by MotionDatabase.save)" in err, err
+
+
+@pytest.mark.parametrize("device, dtype", [
+    ("cpu", torch.float32),
+    pytest.param("cuda", torch.float64, marks=pytest.mark.skipif(not torch.cuda.is_available(),
+                                                                 reason="needs a CUDA device")),
+])
+def test_predict_feeds_the_predictor_on_its_device_and_dtype(tmp_path, monkeypatch, device, dtype):
+    """The recording goes to the predictor's device and dtype (issue 20), the writers get host tensors back."""
+    from torchmotion.online import MotionPredictor
+
+    rec, db_path, rec_path = _files(tmp_path)
+    original_init, original_run = MotionPredictor.__init__, MotionPredictor.run
+    fed = []
+
+    def moved(self, *args, **kwargs):
+        original_init(self, *args, **kwargs)
+        self.to(device=device, dtype=dtype)
+
+    def run(self, Y, *args, **kwargs):
+        fed.append((Y.device, Y.dtype, self.tables.prior_mean.device, self.tables.prior_mean.dtype))
+        return original_run(self, Y, *args, **kwargs)
+
+    monkeypatch.setattr(MotionPredictor, "__init__", moved)
+    monkeypatch.setattr(MotionPredictor, "run", run)
+    out = tmp_path / "pred.csv"
+    assert main(["predict", "--checkpoint", str(db_path), "--input", str(rec_path), "--out", str(out)]) == 0
+    ((y_device, y_dtype, p_device, p_dtype),) = fed
+    assert (y_device, y_dtype) == (p_device, p_dtype) and p_device.type == device and p_dtype == dtype
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == rec.values.shape[0] and any(r["active"] == "1" for r in rows)
