@@ -93,7 +93,9 @@ def test_times_ahead_as_a_list_equal_the_float64_tensor(pred, squat):
     for value in (ahead, np.array(ahead)):
         dist = live.predict(value)
         torch.testing.assert_close(dist.mean, ref.mean, rtol=0.0, atol=0.0)
-        torch.testing.assert_close(dist.covariance_matrix, ref.covariance_matrix, rtol=0.0, atol=0.0)
+        torch.testing.assert_close(dist.variance, ref.variance, rtol=0.0, atol=0.0)  # (a mixture under the belief)
+        probe = ref.mean + 0.5
+        torch.testing.assert_close(dist.log_prob(probe), ref.log_prob(probe), rtol=0.0, atol=0.0)
 
 
 def test_bad_input_of_any_kind_leaves_the_state_untouched(pred):

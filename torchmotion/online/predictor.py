@@ -427,8 +427,8 @@ class MotionPredictor(nn.Module):
 
         tb = self.tables
         B = state.clock.shape[0]
-        ahead = torch.as_tensor(ahead, dtype=state.speed.dtype).expand(B, -1) if torch.as_tensor(ahead).dim() <= 1 \
-            else torch.as_tensor(ahead, dtype=state.speed.dtype)
+        ahead = torch.as_tensor(ahead, dtype=state.speed.dtype, device=state.speed.device)
+        ahead = ahead.expand(B, -1) if ahead.dim() <= 1 else ahead
         sel = state.selected
         now = (((state.clock - 1) - state.onset_clock).to(ahead.dtype) - state.origin.gather(-1, sel[:, None])[:, 0]) \
             / tb.rate
