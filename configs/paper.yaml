@@ -37,7 +37,7 @@ evaluation:
   baselines: [nn_dtw, hold_last, model_mean, oracle]
   figures: true
   dtw_downsample: 2         # nearest-neighbour DTW baseline works on every 2nd sample (speed)
-quick:                      # --quick: 1 min 22 s wall, 43 s CPU on a loaded 2-core machine (full run: 14 min, 6.5 min CPU)
+quick:                      # --quick: 31 s wall, 29 s CPU on a 2-core machine (full run: 6 min, 6 min CPU)
   evaluation: {folds: 2, max_recordings: 4, mhe: false}
 tiny:                       # the test suite's smoke run (applied after quick)
   evaluation: {folds: 1, max_recordings: 1, max_train_demos: 8, figures: false, lifting: false,
