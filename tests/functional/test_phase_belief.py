@@ -76,6 +76,28 @@ def test_batched_over_streams_equals_one_at_a_time(setup):
         torch.testing.assert_close(batched[b], one)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_chunked_log_likelihood_equals_the_whole_batch(setup, monkeypatch, dtype):
+    """Many rows are computed in cache-sized chunks: per-row operations, so the same values and gradients (the
+    chunks are cut and joined by slicing and torch.cat). Asserted to round-off, not bit for bit: a row's place in a
+    vectorised kernel (SIMD lanes or the scalar tail) may round differently on other CPUs."""
+    import torchmotion.functional.phase_belief as module
+
+    _, db, tables, Y = setup
+    grid = belief_grid(-40, 10, 2, 0.7, 1.4, 29, dtype=dtype)
+    ys = Y[:100].to(dtype).view(4, 25, -1).clone().requires_grad_()  # 100 rows: 3 full chunks and a part
+    t = (torch.arange(100, dtype=dtype) - 20.0).view(4, 25)
+    table = tables.belief_table.to(dtype)
+    chunked = belief_log_likelihood(ys, t, grid.origin, grid.speed, tables.duration_samples.to(dtype), table)
+    (g_chunked,) = torch.autograd.grad(chunked.sum(), ys)
+    monkeypatch.setattr(module, "_CHUNK_ROWS", 10**9)
+    whole = belief_log_likelihood(ys, t, grid.origin, grid.speed, tables.duration_samples.to(dtype), table)
+    (g_whole,) = torch.autograd.grad(whole.sum(), ys)
+    assert chunked.shape == whole.shape == (4, 25, len(db.models), grid.origin.shape[0])
+    torch.testing.assert_close(chunked, whole)
+    torch.testing.assert_close(g_chunked, g_whole)
+
+
 def test_belief_finds_a_shifted_origin_and_a_speed(setup):
     """A model's own mean played 12 samples after the reference at speed 1.1: the belief puts its mass there."""
     _, db, tables, _ = setup

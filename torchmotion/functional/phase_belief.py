@@ -106,6 +106,25 @@ def belief_log_likelihood(y: Tensor, t: Tensor, origin: Tensor, speed: Tensor, d
     Shape:
         y: (*B, D); t: (*B,) -> (*B, M, G).
     """
+    rows = t.numel()
+    if rows > _CHUNK_ROWS:
+        # Its temporaries are (rows, M, G, 6 D): 108 MB at 1,000 streams, far beyond the caches. Chunks of rows keep
+        # them cache-sized (1.7x faster at 1,000 streams, one thread) and, every operation being per row, give
+        # the same values (on this machine bit for bit).
+        lead = t.shape
+        y, t = y.reshape(rows, y.shape[-1]), t.reshape(rows)
+        out = torch.cat([_log_likelihood(y[i:i + _CHUNK_ROWS], t[i:i + _CHUNK_ROWS], origin, speed, duration_samples,
+                                         table) for i in range(0, rows, _CHUNK_ROWS)])
+        return out.reshape(*lead, *out.shape[-2:])
+    return _log_likelihood(y, t, origin, speed, duration_samples, table)
+
+
+#: rows (samples of streams) of :func:`belief_log_likelihood` computed at a time
+_CHUNK_ROWS = 32
+
+
+def _log_likelihood(y: Tensor, t: Tensor, origin: Tensor, speed: Tensor, duration_samples: Tensor,
+                    table: Tensor) -> Tensor:
     M, N, F = table.shape
     D = F // 6
     s = belief_phase(t, origin, speed, duration_samples)  # (*B, M, G)
