@@ -13,14 +13,6 @@ from torchmotion.data import write_mot
 from torchmotion.models.database import write_database_file
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)  # many tiny ops: spinning threads only cost time on a shared machine
-    yield
-    torch.set_num_threads(before)
-
-
 def _files(tmp_path):
     data, database = paper_like_database("ppca")
     db_path = database.save(tmp_path / "db.pt")

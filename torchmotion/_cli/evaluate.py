@@ -93,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
 
     clock = Stopwatch()
     cfg = args.cfg
-    out = check_output_folder(args.out if args.out else str(default_out(cfg["name"])))
+    # a given --out was checked by cli.py before the config was read (check_outputs); the default is checked here
+    out = Path(args.out) if args.out else check_output_folder(str(default_out(cfg["name"])))
 
     from torchmotion.evaluation.experiments import run_experiments
     from torchmotion.evaluation.report import write_report

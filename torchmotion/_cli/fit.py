@@ -48,8 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from torchmotion.evaluation.config import resolve_root
     from torchmotion.training.learn import learn_database, load_dataset
 
-    check_outputs(args)
-    clock = Stopwatch()
+    clock = Stopwatch()  # (--out was checked by cli.py before the config was read: check_outputs)
     try:
         cfg = args.cfg
         models = cfg["models"]

@@ -246,8 +246,7 @@ def run(args: argparse.Namespace) -> int:
     from torchmotion.online import MotionPredictor, OnlineConfig
 
     clock = Stopwatch()
-    check_outputs(args)
-    try:
+    try:  # (--out and --plot were checked by cli.py before anything was read: check_outputs)
         database, recording, _, input_times = _load(args)
         # the tuned values of the file are in args.cfg already, under the command line's --online.* values
         config = OnlineConfig(**args.cfg["online"])

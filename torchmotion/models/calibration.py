@@ -91,11 +91,16 @@ def leave_one_out_scores(
     n_past: int = 10,
     n_future: int = 20,
     groups: list | None = None,
+    *,
+    predictive=None,
 ) -> torch.Tensor:
     """Summed leave-one-out predictive log-density of the futures for each candidate scale.
 
     ``groups`` (one label per demonstration, e.g. the subject) leaves a whole group out at a time, which
     also accounts for the spread between groups; by default each demonstration is its own group.
+    ``predictive(sub, H_past, b_past, H_future, b_future, y_past, scales) -> (mean, var)`` predicts the held-out
+    futures from the left-out fit ``sub`` (default: :func:`future_given_past`, every scale from one
+    eigendecomposition; the tests pass the former per-scale Kalman conditioning as the reference).
 
     Shape:
         ``demos`` ``(n, N, D)``, ``scales`` ``(A,)``; returns ``(A,)``.
@@ -136,8 +141,11 @@ def leave_one_out_scores(
         Hp, bp = sub.basis(grid[past])
         Hf, bf = sub.basis(grid[future])
         held = demos[out]  # (h, N, D), predicted for all scales at once: (h, A, ...)
-        mean, var = future_given_past(sub.prior_mean, sub.prior_covariance, Hp, bp, Hf, bf, sub.noise_covariance,
-                                      held[:, past], scales)
+        if predictive is None:
+            mean, var = future_given_past(sub.prior_mean, sub.prior_covariance, Hp, bp, Hf, bf,
+                                          sub.noise_covariance, held[:, past], scales)
+        else:
+            mean, var = predictive(sub, Hp, bp, Hf, bf, held[:, past], scales)
         y = held[:, None, future].to(mean.dtype)
         score = -0.5 * (((y - mean) ** 2) / var + var.log() + math.log(2 * math.pi)).sum((0, -2, -1))
         total = total + score.to(total.dtype)
