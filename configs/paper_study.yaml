@@ -20,7 +20,7 @@ align:
   method: ltw_nlaaf         # local time warping + NLAAF averaging (section III-A-1)
   n_samples: 100            # phase grid of the learned models
 online:                     # torchmotion.online.OnlineConfig fields: the study's settings
-  {phase: iekf_paper, q_spread: null, q_deg: 8.0}   # (X = 30, every 10 samples, v0 = 1, P0 = 0.0038691, rho_cond^2 = 0.001)
+  {phase: iekf_paper, q_spread: null, q_deg: 8.0, onset_posture: absolute}   # (X = 30, every 10 samples, v0 = 1, P0 = 0.0038691, rho_cond^2 = 0.001)
 evaluation:
   levels: [0.2, 0.5, 0.8]   # progress at which intent and prediction are scored (IV-C, IV-D)
   onset_tolerance: 30       # a detection up to 30 samples (0.3 s) before a labelled onset, or inside the

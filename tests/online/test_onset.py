@@ -68,7 +68,7 @@ def test_streaming_onsets_equal_recomputed_window(variant, monkeypatch):
     Y = torch.stack([r.values[:T] for r in recs]).double()
     B = Y.shape[0]
     modes = {name: OnlineConfig(onset_rows=name, **RULE, **rule) for name in ("staggered", "window", "spring")}
-    tables = MotionPredictor(database).tables
+    tables = MotionPredictor(database, OnlineConfig(onset_posture="absolute")).tables  # the rows read raw samples
     rows = {name: init_rows(tables, cfg, B) for name, cfg in modes.items()}
     never = torch.zeros(B, dtype=torch.long)
     every = modes["window"].every
@@ -109,7 +109,7 @@ def _six_recordings(max_length: int):
     data, database = paper_like_database("ppca")
     recs = motion_recordings(data)[:6]
     T = min(min(r.values.shape[0] for r in recs), max_length)
-    return torch.stack([r.values[:T] for r in recs]).double(), MotionPredictor(database).tables
+    return torch.stack([r.values[:T] for r in recs]).double(), MotionPredictor(database, OnlineConfig(onset_posture="absolute")).tables
 
 
 def _motion_schedule(B: int, T: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -152,7 +152,7 @@ def test_reset_rows_forgets_exactly_the_ended_streams(monkeypatch):
     from torchmotion.online.onset import reset_rows
 
     _, database = paper_like_database("ppca")
-    tables = MotionPredictor(database).tables
+    tables = MotionPredictor(database, OnlineConfig(onset_posture="absolute")).tables  # the rows read raw samples
     cfg = OnlineConfig(**RULE)
     g = torch.Generator().manual_seed(0)
     rows, start = init_rows(tables, cfg, 5)
@@ -242,7 +242,7 @@ def test_large_batch_rows_decide_alike_whatever_their_undefined_cells_hold(dtype
     T = min(min(r.values.shape[0] for r in recs), 300)
     Y = torch.stack([r.values[:T] for r in recs]).to(dtype)
     Y[4, 100:130] += 1e3  # far from every model: no live column, rows left alone (stay), then live again
-    tables = MotionPredictor(copy.deepcopy(database).to(dtype)).tables  # (Module.to: in place, the cached one kept)
+    tables = MotionPredictor(copy.deepcopy(database).to(dtype), OnlineConfig(onset_posture="absolute")).tables  # (Module.to: in place, the cached one kept)
     B = Y.shape[0]
     cfg = OnlineConfig(**RULE)
     r3 = cfg.r3(tables.n_joints, tables.joint_spread)

@@ -70,8 +70,8 @@ def test_mhe_phase_method_tracks_speed(db):
 
 
 def test_onsets_on_paper_like_recordings(db):
-    """Most true onsets found within 25 samples (0.25 s); as in the paper (Table I), misses concentrate on
-    demonstrations that start while holding the box."""
+    """Most true onsets found within 25 samples (0.25 s), and no detection outside a motion (a detection inside a
+    labelled motion is late, not false: the evaluation's P+; a slow start is found up to 60 samples late)."""
     data, database = db
     recs = motion_recordings(data)[::8][:6]
     T = max(r.values.shape[0] for r in recs)
@@ -85,9 +85,9 @@ def test_onsets_on_paper_like_recordings(db):
         truth = [s.start for s in r.segments]
         total += len(truth)
         hits += sum(any(abs(o - t) <= 25 for o in onsets) for t in truth)
-        false += sum(all(abs(o - t) > 40 for t in truth) for o in onsets)
+        false += sum(not any(s.start - 40 <= o < s.end for s in r.segments) for o in onsets)
     assert hits >= 0.6 * total, (hits, total)
-    assert false <= 1
+    assert false == 0
 
 
 def test_never_moving_stream_has_no_onset(db):

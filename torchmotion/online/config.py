@@ -11,11 +11,12 @@ import torch
 
 from torchmotion.functional.phase_filter import DEFAULT_P0, DEFAULT_V0
 
-__all__ = ["OnlineConfig", "ONSET_METHODS", "PHASE_METHODS", "ONSET_ROWS"]
+__all__ = ["OnlineConfig", "ONSET_METHODS", "PHASE_METHODS", "ONSET_ROWS", "ONSET_POSTURES"]
 
 ONSET_METHODS = ("dtw", "soft_dtw")
 PHASE_METHODS = ("belief", "iekf_paper", "iekf", "mhe")
 ONSET_ROWS = ("staggered", "window", "spring")
+ONSET_POSTURES = ("relative", "absolute")
 
 
 @dataclass
@@ -36,6 +37,20 @@ class OnlineConfig:
             0's NIS in the large batch 1.4e-5 relative from its small batch (over the float32 tolerance 1.3e-6).
             ``r3 = 2 X ||q||^2`` (see :meth:`r3`).
         r1_fraction, r2_fraction: ``r1 = r1_fraction X`` (2/3), ``r2 = r2_fraction X`` (24/30).
+        onset_posture: what the onset DTW compares: ``"relative"`` (default): each sample less the stream's sample
+            ``window`` samples before, against each model's mean less its mean as many samples before (its first
+            posture early on), an offset-free signal that a subsequence match may align anywhere, so that a person
+            who stands or holds the arm differently from the training subjects (a rest posture 35-45 degrees off
+            the models' on two of the 8 paper-like subjects) is still detected; ``"absolute"``: the samples
+            against the models' means, as in the study (the ``paper_study`` config).
+        onset_min_displacement: with ``onset_posture="relative"``, the rule is tested only when some joint has moved
+            at least this many of its spreads (``ModelTables.joint_spread``) from its sample ``window`` samples
+            before (0.25: 3.5 times the paper-like data's noise, a tenth of what a real onset's window moves). A
+            model whose mean barely moves in its first samples (a knee lift, seen at the arm and the hip, moves
+            0.05 / 0.5 spreads in its first 30) matches any stream that barely moves as soon as displacements are
+            compared: a squat in radians against a degrees database moves 0.03-0.2 spreads and was taken for a
+            knee lift in 17 of 20 streams at 0.1, in none at 0.25 (tests/reliability/test_documented_behaviour.py).
+            All 8 paper-like folds: 188 of 188 onsets found at 0 and 0.25, 185 at 0.5.
         onset: ``"dtw"`` (the paper's hard rule) or ``"soft_dtw"`` (differentiable expected onset).
         gamma: soft-DTW temperature (squared degrees), trainable.
         onset_rows: how the windowed DTW is kept up to date, one update per sample:
@@ -95,6 +110,8 @@ class OnlineConfig:
     q_spread: float | None = 1.1
     r1_fraction: float = 2.0 / 3.0
     r2_fraction: float = 24.0 / 30.0
+    onset_posture: str = "relative"
+    onset_min_displacement: float = 0.25
     onset: str = "dtw"
     gamma: float = 10.0
     onset_rows: str = "staggered"
@@ -129,7 +146,8 @@ class OnlineConfig:
     belief_forecast_points: int = 8
 
     def __post_init__(self) -> None:
-        for name, allowed in (("onset", ONSET_METHODS), ("phase", PHASE_METHODS), ("onset_rows", ONSET_ROWS)):
+        for name, allowed in (("onset", ONSET_METHODS), ("phase", PHASE_METHODS), ("onset_rows", ONSET_ROWS),
+                              ("onset_posture", ONSET_POSTURES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"OnlineConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         if self.onset == "soft_dtw" and self.onset_rows != "window":
@@ -150,7 +168,8 @@ class OnlineConfig:
             "gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise", "conditioning_every",
             "max_duration_factor", "q_deg", "initial_speed")}  # > 0
         # (r1 and r2 below 0 admit every start and end: the generic rule, see onset._staggered)
-        ranges.update(iekf_tol=(0.0, True, None), horizon=(0.0, True, None), r2_fraction=(None, True, None),
+        ranges.update(iekf_tol=(0.0, True, None), horizon=(0.0, True, None), onset_min_displacement=(0.0, True, None),
+                      r2_fraction=(None, True, None),
                       r1_fraction=(None, True, 1.0),  # an onset needs i2 - i1 > r1 inside a window of X samples
                       end_phase=(0.0, False, 1.0))  # phases run in [0, 1]
         for name, (lo, lo_ok, hi) in ranges.items():

@@ -85,7 +85,8 @@ class MotionPredictor(nn.Module):
     def __init__(self, database, config: OnlineConfig | None = None, dtype: torch.dtype | None = None) -> None:
         super().__init__()
         self.config = config or OnlineConfig()
-        self.tables = ModelTables(database, self.config.grid_size, dtype)
+        self.tables = ModelTables(database, self.config.grid_size, dtype,
+                                  reference_lag=self.config.window if self.config.onset_posture == "relative" else 0)
         dtype = self.tables.prior_mean.dtype
         cfg = self.config
         self.log_process_noise = _log_param(cfg.process_noise, dtype)
@@ -96,6 +97,7 @@ class MotionPredictor(nn.Module):
         T = self.tables.duration
         self.capacity = int(math.ceil(cfg.max_duration_factor * float(T.max()) * self.rate)) + cfg.window + 2
         self.register_buffer("_slots", torch.arange(self.capacity), persistent=False)  # ring-buffer slot numbers
+        self.register_buffer("_inverse_spread", self.tables.joint_spread.reciprocal(), persistent=False)
         self.register_buffer("_max_duration", cfg.max_duration_factor * T, persistent=False)  # motion timeout (s)
         # the intent's evenly spread samples for every span of the buffer (one gather per step)
         self.register_buffer("_spread", spread_table(self.capacity, cfg.max_intent_obs), persistent=False)
@@ -260,13 +262,16 @@ class MotionPredictor(nn.Module):
             idle = valid & ~state.active
             any_idle = bool(idle.any())
         if any_idle:
+            sample = y if cfg.onset_posture == "absolute" else y - self._posture_before(new, index)
             # (the rows of streams inside a motion are read by nothing until reset_rows empties them: many
             # staggered streams get them back empty, written once instead of copied)
-            rows, row_start, rows_owned = advance_idle_rows(tb, cfg, new.rows, new.row_start, y, index, idle,
+            rows, row_start, rows_owned = advance_idle_rows(tb, cfg, new.rows, new.row_start, sample, index, idle,
                                                             self._compact(idle), gamma,
                                                             None if one else state.active)
             new = new._replace(rows=rows, row_start=row_start)
             check = idle & (torch.remainder(count, cfg.every) == 0)
+            if cfg.onset_posture == "relative":  # no onset without motion (see OnlineConfig.onset_min_displacement)
+                check = check & ((sample.abs() * self._inverse_spread).amax(-1) >= cfg.onset_min_displacement)
             if bool(check.any()):
                 dec = detect_onset(tb, cfg, rows, row_start, count, state.min_start, check, gamma)
                 detected = dec.detected
@@ -274,6 +279,19 @@ class MotionPredictor(nn.Module):
                 if any_detected:
                     new = self._start_motions(y, state, new, dec)
         return new, detected, (was_active or any_detected) if one else None, rows_owned
+
+    def _posture_before(self, new: PredictorState, index: Tensor) -> Tensor:
+        """Each stream's sample ``window`` valid samples before count index ``index``, or its first sample since the
+        stream started or its last motion ended (``min_start``) where that is later: the posture the onset rows
+        measure displacement from (``onset_posture="relative"``). For a window that covers a motion's first
+        samples it is the posture just before the motion.
+
+        Shape:
+            index: (B,) -> (B, D).
+        """
+        before = torch.maximum(index - self.config.window, new.min_start)
+        samples, _ = read_buffer(new.buffer, new.buffer_clock, before[:, None])
+        return samples[:, 0]
 
     def _start_motions(self, y: Tensor, state: PredictorState, new: PredictorState, dec) -> PredictorState:
         """The streams of ``dec.detected`` inside a new motion: onset, ``v0``, ``P0``, the priors."""

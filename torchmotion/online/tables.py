@@ -79,11 +79,13 @@ class ModelTables(nn.Module):
             ``intent_pairs``, ``intent_pair_base``, ``grid_per_sample`` constants of its interpolation).
         prior_mean ``(M, m)``, prior_covariance ``(M, m, m)``, prior_scale_tril ``(M, m, m)``,
         noise ``(M, D)`` (``Sigma_y``), duration ``(M,)``, sigma_avg ``(M,)``, log_prior ``(M,)``,
-        reference ``(M, N, D)`` (means at the stream rate over ``T_nom``), reference_mask ``(M, N)``;
+        reference ``(M, N, D)`` (means at the stream rate over ``T_nom``; with ``reference_lag`` L,
+        each less the mean L samples before, or the first before L), reference_mask ``(M, N)``;
         per-call constants of the hot path (not saved): ``sigma_avg_sq``, ``noise_log_norm``, ``model_index``.
     """
 
-    def __init__(self, database, grid_size: int = 1001, dtype: torch.dtype | None = None) -> None:
+    def __init__(self, database, grid_size: int = 1001, dtype: torch.dtype | None = None,
+                 reference_lag: int = 0) -> None:
         super().__init__()
         models, names, log_prior = database_models(database)
         self.names = names
@@ -169,6 +171,8 @@ class ModelTables(nn.Module):
             for i, n in enumerate(lengths):
                 s = torch.linspace(0.0, 1.0, n, dtype=dtype)
                 ref[i, :n] = self.interp_mean(s[:, None].expand(n, M))[:, i, :D]
+                if reference_lag:  # displacement over the last reference_lag samples (OnlineConfig.onset_posture)
+                    ref[i, :n] -= ref[i, (torch.arange(n) - reference_lag).clamp_min(0)].clone()
                 ref_mask[i, :n] = True
         self.register_buffer("reference", ref)
         self.register_buffer("reference_mask", ref_mask)
