@@ -317,8 +317,8 @@ def test_gradients_reach_q_rho_and_gamma(db, phase):
     target = Y[idx + h]
     loss = ((out.mean[0, idx] - target) ** 2 / out.std[0, idx] ** 2 + 2 * out.std[0, idx].log()).mean()
     loss.backward()
-    params = (pred.log_conditioning_noise, pred.log_gamma)
-    for p in params + ((pred.log_process_noise,) if phase == "iekf_paper" else ()):
+    params = (pred.params.raw_conditioning_noise, pred.params.raw_gamma)
+    for p in params + ((pred.params.raw_process_noise,) if phase == "iekf_paper" else ()):
         assert p.grad is not None and bool(torch.isfinite(p.grad)) and float(p.grad) != 0.0
 
 

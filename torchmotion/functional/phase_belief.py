@@ -159,8 +159,9 @@ def belief_update(log_weights: Tensor, y: Tensor, t: Tensor, grid: BeliefGrid, d
         log_weights: (*B, M, G); y: (*B, D); t: (*B,) -> (*B, M, G).
     """
     ll = belief_log_likelihood(y, t, grid.origin, grid.speed, duration_samples, table)
+    # (a tensor weight, being tuned: addcmul, the same one fused multiply-add as add's alpha)
     return torch.add(log_weights, ll, alpha=obs_weight) if isinstance(obs_weight, (int, float)) \
-        else log_weights + obs_weight * ll
+        else torch.addcmul(log_weights, obs_weight, ll)
 
 
 def belief_evidence(log_weights: Tensor) -> Tensor:

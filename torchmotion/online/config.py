@@ -61,6 +61,13 @@ class OnlineConfig:
             instead of reaching 1 (with the prior mean it ends within 1 % at 0.8x, 1x and 1.25x).
         mhe_horizon: observations in the MHE horizon (10).
         conditioning_noise: ``rho_cond^2`` (0.001), trainable.
+        observation_noise_scale: multiplier of every model's observation noise ``Sigma_y`` in the belief, intent,
+            conditioning and prediction (1.0), trainable.
+
+    The noise parameters (``process_noise``, ``noise_scale``, ``conditioning_noise``, ``initial_variance``, ``gamma``,
+    ``observation_noise_scale``, ``belief_obs_weight``) are the *initial values* of the predictor's
+    :class:`~torchmotion.online.params.OnlineParameters` (``predictor.params``), which the step reads and tuning
+    learns; ``process_noise`` here is per sample at the stream rate (the parameter's value is per second).
         conditioning_every: condition whenever the phase crosses a multiple of this (0.05).
         max_intent_obs: at most this many observations, spread evenly, for the intent (30).
         horizon: seconds ahead of the predicted mean and std in every step's output (0.25).
@@ -113,6 +120,7 @@ class OnlineConfig:
     mhe_horizon: int = 10
     conditioning_noise: float = 0.001
     conditioning_every: float = 0.05
+    observation_noise_scale: float = 1.0
     max_intent_obs: int = 30
     horizon: float = 0.25
     end_phase: float = 1.0
@@ -148,7 +156,7 @@ class OnlineConfig:
         # in the range where the rule it enters can still act
         ranges = {name: (0.0, False, None) for name in (
             "gamma", "process_noise", "initial_variance", "noise_scale", "conditioning_noise", "conditioning_every",
-            "max_duration_factor", "q_deg", "initial_speed")}  # > 0
+            "max_duration_factor", "q_deg", "initial_speed", "observation_noise_scale", "belief_obs_weight")}  # > 0
         # (r1 and r2 below 0 admit every start and end: the generic rule, see onset._staggered)
         ranges.update(iekf_tol=(0.0, True, None), horizon=(0.0, True, None), r2_fraction=(None, True, None),
                       r1_fraction=(None, True, 1.0),  # an onset needs i2 - i1 > r1 inside a window of X samples

@@ -129,7 +129,8 @@ def _advance_belief(pred, run, speed, variance, log_post, selected, mu, Sigma, n
     tb, cfg = pred.tables, pred.config
     grid = pred.belief_grid
     t = elapsed * tb.rate  # input samples since the detected onset
-    lb = belief_update(log_belief, y, t, grid, tb.duration_samples, tb.belief_table, cfg.belief_obs_weight)
+    w = pred.belief_obs_weight  # a Python number unless it is being tuned (belief_update's one fused op)
+    lb = belief_update(log_belief, y, t, grid, tb.duration_samples, tb.belief_table, w if w.requires_grad else float(w))
     o_new, v_new, p_new = belief_moments(lb, grid)
     lp = _belief_intent(pred, lb, buffer, buffer_clock, count, onset, onset_clock, streams, min_start)
     if run is None:

@@ -21,8 +21,8 @@ at that moment would give (with each observation at the phase estimated when it 
 beyond :func:`sample_limit` (4.3e9 in float32: squares of such numbers overflow the sums of the step), are skipped
 (flagged ``valid_sample=False``; only the input clock advances); a motion whose data stop ends at its timeout,
 ``max_duration_factor T_nom`` after the onset in stream time, flagged ``timed_out`` (the stream then idles until
-data return). Bool and complex samples raise ``TypeError``. Noise parameters are log-parametrised
-``nn.Parameter`` so the training engineer can backpropagate a prediction loss through ``run``.
+data return). Bool and complex samples raise ``TypeError``. The noise parameters are ``self.params``
+(:class:`~torchmotion.online.params.OnlineParameters`), so tuning backpropagates a prediction loss through ``step``.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from torch import Tensor, nn
 
 from torchmotion.functional.phase_belief import BeliefGrid, belief_grid, belief_log_weights, belief_moments
 from torchmotion.online.config import OnlineConfig
+from torchmotion.online.params import OnlineParameters
 from torchmotion.online.onset import advance_idle_rows, detect_onset, init_rows, reset_rows
 from torchmotion.online.motion import advance_motion, selected_posterior, step_output
 from torchmotion.online.state import PredictorState, StepOutput, stack_outputs
@@ -63,10 +64,6 @@ def check_sample_dtype(y, where: str) -> None:
         raise TypeError(f"{where} expects real joint angles (a floating-point or integer tensor), got dtype {y.dtype}")
 
 
-def _log_param(value: float, dtype: torch.dtype) -> nn.Parameter:
-    return nn.Parameter(torch.tensor(math.log(value), dtype=dtype))
-
-
 class MotionPredictor(nn.Module):
     """Online recognition and prediction for ``B`` independent streams at the database's rate.
 
@@ -88,11 +85,11 @@ class MotionPredictor(nn.Module):
         self.tables = ModelTables(database, self.config.grid_size, dtype)
         dtype = self.tables.prior_mean.dtype
         cfg = self.config
-        self.log_process_noise = _log_param(cfg.process_noise, dtype)
-        self.log_noise_scale = _log_param(cfg.noise_scale, dtype)
-        self.log_conditioning_noise = _log_param(cfg.conditioning_noise, dtype)
-        self.log_gamma = _log_param(cfg.gamma, dtype)
-        self.log_initial_variance = _log_param(cfg.initial_variance, dtype)
+        # the noise parameters (online/params.py), starting at the config's values
+        self.params = OnlineParameters.from_config(cfg, self.tables.rate, dtype)
+        if cfg.observation_noise_scale != 1.0:
+            with torch.no_grad():
+                self.tables.set_noise_scale(float(cfg.observation_noise_scale))
         T = self.tables.duration
         self.capacity = int(math.ceil(cfg.max_duration_factor * float(T.max()) * self.rate)) + cfg.window + 2
         self.register_buffer("_slots", torch.arange(self.capacity), persistent=False)  # ring-buffer slot numbers
@@ -110,27 +107,47 @@ class MotionPredictor(nn.Module):
         self.register_buffer("_belief_log_prior", grid.log_prior, persistent=False)
         self.belief_prefix = int(math.ceil(max(0.0, -cfg.belief_origin_min))) + 2 * cfg.window + cfg.every + 2
 
-    # ----- parameters (positive through exp) -------------------------------------------------------------
+    # ----- parameters (self.params: positive, GPyTorch-style raw parameters) -----------------------------------
     @property
     def process_noise(self) -> Tensor:
-        return self.log_process_noise.exp()
+        """``Q`` per sample (what the IEKF adds each step; ``params.process_noise`` is per second)."""
+        return self.params.process_noise_per_sample
 
     @property
     def noise_scale(self) -> Tensor:
-        return self.log_noise_scale.exp()
+        return self.params.noise_scale
 
     @property
     def conditioning_noise(self) -> Tensor:
         """``rho_cond^2``."""
-        return self.log_conditioning_noise.exp()
+        return self.params.conditioning_noise
 
     @property
     def gamma(self) -> Tensor:
-        return self.log_gamma.exp()
+        return self.params.gamma
 
     @property
     def initial_variance(self) -> Tensor:
-        return self.log_initial_variance.exp()
+        return self.params.initial_variance
+
+    @property
+    def belief_obs_weight(self) -> Tensor:
+        return self.params.belief_obs_weight
+
+    def refresh(self) -> None:
+        """Rebuild what is precomputed from the parameters: the tables that hold ``Sigma_y`` (its scale) and the
+        belief's speed prior (``P0``), from their current values, in the autograd graph when they require grad.
+
+        The step reads the other parameters directly; these two enter tables made once, so after changing
+        ``params.observation_noise_scale`` or ``params.initial_variance`` (an optimiser step, ``set_values``,
+        ``load_state_dict``) call this before stepping. The tuning objective calls it at every forward.
+        """
+        p = self.params
+        self.tables.set_noise_scale(p.observation_noise_scale)
+        if self.config.phase == "belief":
+            speed = self._belief_speed
+            log_prior = -0.5 * (speed - self.config.initial_speed) ** 2 / p.initial_variance
+            self._belief_log_prior = log_prior - torch.logsumexp(log_prior, 0)
 
     @property
     def belief_grid(self) -> BeliefGrid:
@@ -331,8 +348,9 @@ class MotionPredictor(nn.Module):
         keep = (index >= first[:, None]) & (index >= count[:, None] - self.capacity) & (index >= 0)
         obs, clk = read_buffer(new.buffer, new.buffer_clock, index.clamp_min(0), rows)
         t = (clk - part(onset_clock)[:, None]).to(obs.dtype)  # input samples after the detected onset
+        w = self.belief_obs_weight
         log_belief = belief_log_weights(obs, t, keep, grid, tb.duration_samples, tb.belief_table,
-                                        cfg.belief_obs_weight)
+                                        w if w.requires_grad else float(w))
         origin, speed, variance = belief_moments(log_belief, grid)
         out = (origin, log_belief, speed, variance)
         if rows is None:

@@ -127,8 +127,13 @@ class ModelTables(nn.Module):
         scale_tril = psd_safe_cholesky(cov)
         HL = H @ scale_tril[:, None]  # (M, G, D, m)
         # the phase belief's per-joint marginal of eq. 4, m_d(s) and (H Sigma_x H^T)_dd + noise_d, on the same grid
-        marginal_var = (HL * HL).sum(-1) + noise[:, None, :]  # (M, G, D)
+        quad = (HL * HL).sum(-1)  # (M, G, D)
+        marginal_var = quad + noise[:, None, :]
         self.register_buffer("belief_table", marginal_table(mean[..., :D], marginal_var), persistent=False)
+        # what the noise-dependent tables are rebuilt from (set_noise_scale)
+        self.register_buffer("base_noise", noise, persistent=False)
+        self.register_buffer("_belief_quad", quad, persistent=False)
+        self.register_buffer("_belief_mean", mean[..., :D], persistent=False)
         # the spread between demonstrations per joint, in the data's units: the thresholds' scale (OnlineConfig.q_spread)
         self.register_buffer("joint_spread", marginal_var.sqrt().mean((0, 1)), persistent=False)
         # the database's range per joint: its means' extremes widened by three spreads (the stream units check)
@@ -139,9 +144,9 @@ class ModelTables(nn.Module):
         # but for y (one interpolation gives it whole: no concatenation). Each model's last grid point twice (G + 1
         # rows: the cell of x = G - 1 needs no clamp).
         rs = noise.rsqrt()
-        factor = torch.cat([HL, -mean[..., :D, None]], -1) * rs[:, None, :, None]  # (M, G, D, m + 1)
-        factor = torch.cat([factor, factor[:, -1:]], 1).reshape(M * (G + 1), D * (m + 1))
-        self.register_buffer("intent_factor", factor, persistent=False)
+        unscaled = torch.cat([HL, -mean[..., :D, None]], -1)  # (M, G, D, m + 1)
+        self.register_buffer("_intent_unscaled", unscaled, persistent=False)
+        self.register_buffer("intent_factor", self._intent_factor(unscaled, rs), persistent=False)
         self.register_buffer("noise_rsqrt_column", rs[:, None, :], persistent=False)  # (M, 1, D)
         # the rows k, k + 1 of each model's cell k
         pairs = torch.arange(M)[:, None, None] * (G + 1) + torch.arange(2)  # (M, 1, 2)
@@ -172,6 +177,28 @@ class ModelTables(nn.Module):
                 ref_mask[i, :n] = True
         self.register_buffer("reference", ref)
         self.register_buffer("reference_mask", ref_mask)
+
+    @staticmethod
+    def _intent_factor(unscaled: Tensor, rs: Tensor) -> Tensor:
+        M, G, D, m1 = unscaled.shape
+        factor = unscaled * rs[:, None, :, None]
+        return torch.cat([factor, factor[:, -1:]], 1).reshape(M * (G + 1), D * m1)
+
+    def set_noise_scale(self, scale: Tensor | float) -> None:
+        """Rebuild every table that holds ``Sigma_y`` (``noise``, its log-norm and ``R^-1/2``, the intent's factor,
+        the belief's marginal table) for ``Sigma_y = scale * base_noise``, differentiably in ``scale``: under
+        autograd the tables become part of the graph (the tuning objective calls it once per forward, through
+        :meth:`MotionPredictor.refresh`). The onset thresholds' ``joint_spread`` stays at the fitted noise (a
+        structural setting, not a noise parameter).
+        """
+        noise = self.base_noise * scale
+        rs = noise.rsqrt()
+        D = self.n_joints
+        self.noise = noise
+        self.noise_log_norm = noise.log().sum(-1) + D * math.log(2.0 * math.pi)
+        self.noise_rsqrt_column = rs[:, None, :]
+        self.intent_factor = self._intent_factor(self._intent_unscaled, rs)
+        self.belief_table = marginal_table(self._belief_mean, self._belief_quad + noise[:, None, :])
 
     @staticmethod
     def _with_slopes(values: Tensor) -> Tensor:
