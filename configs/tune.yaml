@@ -26,16 +26,16 @@ trainer:
       init_args: {filename: last, save_top_k: 1, enable_version_counter: false}
 model:
   database: null            # null: the fold's database, learned by the data module on the training subjects
-  initial: null             # null: the study's hand-set values (Q 1e-4, P0 0.0038691, rho_cond^2 0.001, R = sigma_avg^2)
-  tune: [q, p0, r_scale, rho_cond, obs_noise_scale]
+  online: {}                # OnlineConfig fields: the pipeline and the parameters' initial values (the defaults)
+  # the parameters the default pipeline reads (phase belief, labelled onset): rho_cond^2, P0, Sigma_y scale and
+  # the belief's temperature (process_noise, noise_scale: the IEKF, phase: iekf_paper; gamma: onset soft_dtw)
+  tune: [conditioning_noise, initial_variance, observation_noise_scale, belief_obs_weight]
   cross_entropy_weight: 1.0
   lr: 0.08
-  iekf_iterations: 3
-  max_intent_obs: 30
-  conditioning_every: 0.05
+  start: onset              # or stream: from the lead-in (set data.lead_in, e.g. 60; online: {onset: soft_dtw})
+  max_future: 50            # future samples in each pair's joint predictive density
+  eps: 0.05                 # bounded cross-entropy: at most -log(eps) = 3 nats per pair
   figures: true
-  onset: labelled           # or soft_dtw: differentiable onset (learns gamma; set data.lead_in, e.g. 30)
-  window: 30                # X, samples in the onset query
 data:
   dataset: paper_like
   options: {seed: 0}
@@ -50,5 +50,4 @@ data:
   progress_low: 0.15
   progress_high: 0.85
   levels: [0.2, 0.5, 0.8]
-  stride: 2                 # every 2nd sample (50 Hz) in the unrolled filter; Q is per kept sample
-  lead_in: 0                # samples before each onset served with the pairs (soft_dtw onset only)
+  lead_in: 0                # samples before each onset served with the pairs (model.start: stream only)

@@ -28,17 +28,19 @@ def _tiny_database():
     return db, demos
 
 
-def _tuned_checkpoint(tmp_path, stride=1):
+def _tuned_checkpoint(tmp_path):
     from lightning.pytorch.callbacks import ModelCheckpoint
 
     from torchmotion.training.pairs import PairDataset, collate_pairs
     from torchmotion.training.system import TuningSystem
 
     db, demos = _tiny_database()
+    # the demos are aligned on 20 samples, played at the database's 10 Hz
     pairs = PairDataset([(x[i], k, 10.0) for k, (x, _) in enumerate(demos.values()) for i in range(3)])
     loader = torch.utils.data.DataLoader(pairs, batch_size=6, collate_fn=collate_pairs)
-    system = TuningSystem(lr=0.2, figures=False, stride=stride,
-                          tune=("q", "p0", "r_scale", "rho_cond", "obs_noise_scale"))
+    system = TuningSystem(lr=0.2, figures=False, online={"phase": "iekf_paper"},
+                          tune=("process_noise", "initial_variance", "noise_scale", "conditioning_noise",
+                                "observation_noise_scale"))
     system.set_database(db)
     ckpt = ModelCheckpoint(dirpath=tmp_path / "ckpt", save_last=True)
     L.Trainer(max_steps=2, enable_progress_bar=False, enable_model_summary=False, logger=False,
@@ -48,17 +50,17 @@ def _tuned_checkpoint(tmp_path, stride=1):
 
 def test_export_database_holds_the_tuned_values(tmp_path):
     from torchmotion.models import MotionDatabase
+    from torchmotion.online import MotionPredictor
     from torchmotion.training.export import load_tuned
 
-    ckpt, system, db = _tuned_checkpoint(tmp_path, stride=2)
-    tuned = system.noise.values()
-    assert tuned.obs_noise_scale != 1.0
+    ckpt, system, db = _tuned_checkpoint(tmp_path)
+    tuned = system.tuned_values()  # OnlineConfig fields
+    assert tuned["observation_noise_scale"] != 1.0 and tuned["process_noise"] != system.config.process_noise
     out = tmp_path / "tuned.pt"
     assert main(["export", "--checkpoint", str(ckpt), "--out", str(out)]) == 0
-    plain = MotionDatabase.load(out)  # an ordinary database file for every reader
+    plain = MotionDatabase.load(out)  # an ordinary database file for every reader, the fitted models unchanged
     assert plain.names == ["squat", "stoop"]
     for before, after in zip(db.models, plain.models):
-        assert float(after.noise_scale) == pytest.approx(float(before.noise_scale) * tuned.obs_noise_scale, rel=1e-9)
         assert torch.equal(after.prior_mean.double(), before.prior_mean.double())
     # torchmotion predict reads the exported file like any database
     from torchmotion.data import Recording, write_mot
@@ -69,11 +71,13 @@ def test_export_database_holds_the_tuned_values(tmp_path):
     assert main(["predict", "--checkpoint", str(out), "--input", str(mot), "--out", str(tmp_path / "p.csv")]) == 0
     assert len((tmp_path / "p.csv").read_text().splitlines()) == 26
     database, online = load_tuned(out)
-    assert online.process_noise == pytest.approx(tuned.q / 2, rel=1e-9)  # per sample: tuned with stride 2
-    assert online.initial_variance == pytest.approx(tuned.p0, rel=1e-9)
-    assert online.noise_scale == pytest.approx(tuned.r_scale, rel=1e-9)
-    assert online.conditioning_noise == pytest.approx(tuned.rho_cond**2, rel=1e-9)
-    assert online.gamma == pytest.approx(tuned.gamma, rel=1e-9)
+    assert online.phase == "iekf_paper"  # the settings it was tuned with travel with the values
+    for name, value in tuned.items():
+        assert getattr(online, name) == pytest.approx(value, rel=1e-12), name
+    # nothing is translated: the loaded predictor's parameters are the tuned ones
+    rebuilt = MotionPredictor(database, online, dtype=torch.float64)
+    for name, value in system.params.values().items():
+        assert rebuilt.params.values()[name] == pytest.approx(value, rel=1e-12), name
 
 
 def test_export_rejects_corrupt_and_foreign_files(tmp_path, capsys):

@@ -40,7 +40,6 @@ class TuneCLI(LightningCLI):
     def add_arguments_to_parser(self, parser) -> None:
         # The progress levels are given once, in data; the system reports the same ones.
         parser.link_arguments("data.levels", "model.levels")
-        parser.link_arguments("data.stride", "model.stride")
 
 
 def _explain(message: str, args: list[str]) -> str:

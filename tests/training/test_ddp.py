@@ -22,7 +22,7 @@ class RecordParameters(Callback):
         self.folder = folder
 
     def on_train_end(self, trainer, pl_module) -> None:
-        values = {n: float(p.detach()) for n, p in pl_module.noise.named_parameters()}
+        values = {n: float(p.detach()) for n, p in pl_module.params.named_parameters()}
         with open(f"{self.folder}/rank{trainer.global_rank}.json", "w") as f:
             json.dump({"world": trainer.world_size, "step": trainer.global_step, "raw": values}, f)
 
@@ -33,7 +33,7 @@ def test_two_process_ddp_on_gloo_ends_with_equal_parameters(tmp_path):
     loader = torch.utils.data.DataLoader(train, batch_size=2, collate_fn=collate_pairs)
     system = toy_system_class()(lr=0.1, figures=False)
     system.set_database(ToyDatabase())
-    initial = {n: float(p.detach()) for n, p in system.noise.named_parameters()}
+    initial = {n: float(p.detach()) for n, p in system.params.named_parameters()}
     trainer = L.Trainer(accelerator="cpu", devices=2, num_nodes=1, strategy="ddp_spawn", max_steps=2,
                         enable_progress_bar=False, enable_model_summary=False, logger=False,
                         enable_checkpointing=False, callbacks=[RecordParameters(str(tmp_path))],
@@ -42,5 +42,5 @@ def test_two_process_ddp_on_gloo_ends_with_equal_parameters(tmp_path):
     ranks = [json.loads((tmp_path / f"rank{k}.json").read_text()) for k in range(2)]
     assert [r["world"] for r in ranks] == [2, 2] and [r["step"] for r in ranks] == [2, 2]
     assert ranks[0]["raw"] == ranks[1]["raw"]  # exactly equal: gradients were all-reduced
-    moved = [n for n in system.noise.tuned if ranks[0]["raw"][f"raw_{n}"] != initial[f"raw_{n}"]]
-    assert moved == list(system.noise.tuned)
+    moved = [n for n in system.params.tuned if ranks[0]["raw"][f"raw_{n}"] != initial[f"raw_{n}"]]
+    assert moved == list(system.params.tuned)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from torchmotion.training.pairs import fold_split
-from torchmotion.training.parameters import HAND_SET
+from torchmotion.online import OnlineConfig
 from torchmotion.training.protocol import pool, select_epoch
 
 
@@ -31,7 +31,9 @@ def test_select_epoch_keeps_intent_accuracy_and_falls_back_to_hand_set():
     assert select_epoch(epochs, hand)["epoch"] == 1
     worse = [{"epoch": 0, "val": {"intent_accuracy": 0.5, "nlpd": 1.0}, "noise": {}}]
     chosen = select_epoch(worse, hand)
-    assert chosen["epoch"] == -1 and chosen["noise"] == HAND_SET.to_dict()
+    assert chosen["epoch"] == -1 and chosen["noise"]["conditioning_noise"] == OnlineConfig().conditioning_noise
+    assert chosen["noise"]["process_noise"] == OnlineConfig().process_noise  # OnlineConfig fields, per sample
+    assert select_epoch(worse, hand, hand={"gamma": 3.0})["noise"] == {"gamma": 3.0}
 
 
 def test_pool_weights_by_counts():

@@ -115,7 +115,7 @@ def test_tune_script_test_and_fit_refuse_the_pickle(tmp_path, forced_unsafe):
     evil = _evil_checkpoint(tmp_path / "evil.ckpt", marker)
     common = ["--config", str(REPO_ROOT / "configs" / "tune.yaml"), f"--trainer.logger.init_args.save_dir={tmp_path}",
               "--trainer.max_steps", "1", "--data.align", "linear", "--data.n_samples", "40", "--data.max_demos", "7",
-              "--data.max_pairs", "3", "--data.stride", "4", "--model.figures", "false", "--ckpt_path", str(evil)]
+              "--data.max_pairs", "3", "--model.figures", "false", "--ckpt_path", str(evil)]
     for command in ("test", "fit"):
         with pytest.raises(CheckpointError, match="evil.ckpt: refused"):
             tune.main([command, *common])

@@ -13,6 +13,7 @@ from lightning.pytorch.loggers import TensorBoardLogger  # noqa: E402
 from tests.training.toy import ToyDatabase, toy_pair_datasets, toy_system_class  # noqa: E402
 from torchmotion.training.checkpoint import CheckpointError, read_checkpoint  # noqa: E402
 from torchmotion.training.figures import read_scalars  # noqa: E402
+from torchmotion.online.params import PARAMETER_NAMES  # noqa: E402
 from torchmotion.training.pairs import collate_pairs  # noqa: E402
 
 
@@ -40,25 +41,26 @@ def _trainer(tmp_path, max_steps, callbacks=(), logger=None):
 class _StepAtStart(Callback):
     def on_train_start(self, trainer, pl_module):
         self.step = trainer.global_step
-        self.values = pl_module.noise.values()
+        self.values = pl_module.params.values()
 
 
 def test_tensorboard_holds_the_named_scalars_and_a_figure(tmp_path):
     train, val = _loaders()
     logger = TensorBoardLogger(tmp_path, name="tb")
     system = _system(figures=True)
-    before = system.noise.values()
+    before = system.params.values()
     _trainer(tmp_path, 2, logger=logger).fit(system, train, val)
     scalars = read_scalars(logger.log_dir)
     names = ["train/loss", "train/nlpd", "train/cross_entropy", "train/intent_accuracy", "val/loss"]
-    names += [f"param/{k}" for k in ("q", "p0", "r_scale", "rho_cond", "gamma", "obs_noise_scale")]
+    names += [f"param/{k}" for k in PARAMETER_NAMES]
     names += [f"val/{m}_{lv}" for m in ("intent_accuracy", "rmse", "nlpd", "lpd") for lv in (20, 50, 80)]
     missing = [n for n in names if n not in scalars]
     assert not missing, f"missing {missing}; have {sorted(scalars)}"
     assert len(scalars["train/loss"]) == 2
     # the logged parameter is the module's value after the step it was logged at (moved by the optimiser)
-    assert scalars["param/q"][0][1] == pytest.approx(before.q, rel=1e-6)
-    assert system.noise.values().q != pytest.approx(before.q, rel=1e-6)
+    key = "conditioning_noise"
+    assert scalars[f"param/{key}"][0][1] == pytest.approx(before[key], rel=1e-6)
+    assert system.params.values()[key] != pytest.approx(before[key], rel=1e-6)
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     acc = EventAccumulator(logger.log_dir)
@@ -74,10 +76,11 @@ def test_resume_continues_where_it_stopped_and_reload(tmp_path):
     ckpt = ModelCheckpoint(dirpath=tmp_path / "ckpt", save_last=True, every_n_train_steps=1)
     system = _system(figures=False)
     _trainer(tmp_path, 2, [ckpt]).fit(system, train, val)
-    stopped = system.noise.values()
+    stopped = system.params.values()
     last = tmp_path / "ckpt" / "last.ckpt"
     info = read_checkpoint(last)
-    assert info.global_step == 2 and info.noise == stopped and info.names == ["squat", "stoop"]
+    assert info.global_step == 2 and info.names == ["squat", "stoop"]
+    assert info.online == system.online_config().to_dict()  # the tuned values, as OnlineConfig fields
 
     probe = _StepAtStart()
     resumed = ToyTuningSystem(lr=0.1, figures=False)  # no database: restored from the checkpoint
@@ -85,10 +88,10 @@ def test_resume_continues_where_it_stopped_and_reload(tmp_path):
     trainer.fit(resumed, train, val, ckpt_path=last)
     assert probe.step == 2 and probe.values == stopped
     assert trainer.global_step == 4
-    assert resumed.noise.values() != stopped
+    assert resumed.params.values() != stopped
 
     again = ToyTuningSystem.from_checkpoint(str(last))
-    assert again.noise.values() == stopped and again.hparams.lr == 0.1
+    assert again.params.values() == stopped and again.hparams.lr == 0.1
     assert torch.equal(again.database.stacked().prior_mean, ToyDatabase().stacked().prior_mean)
 
 

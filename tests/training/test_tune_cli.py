@@ -27,21 +27,21 @@ def test_tune_script_fits_and_saves_its_config_beside_the_checkpoints(tmp_path):
         "--trainer.max_epochs", "1", "--trainer.max_steps", "1",
         f"--trainer.logger.init_args.save_dir={tmp_path}",
         "--data.align", "linear", "--data.n_samples", "40", "--data.max_demos", "7", "--data.max_pairs", "3",
-        "--data.stride", "4", "--data.fold", "2", "--model.figures", "false",
-        "--model.onset", "soft_dtw", "--data.lead_in", "40", "--model.window", "10",
-        "--model.tune", "[gamma, rho_cond]",
+        "--data.fold", "2", "--model.figures", "false", "--data.batch_size", "2",
+        "--model.start", "stream", "--model.online", "{onset: soft_dtw, gamma: 50.0}", "--data.lead_in", "60",
+        "--model.tune", "[gamma, conditioning_noise]",
     ])
     trainer = cli.trainer
     assert trainer.global_step == 1
     log_dir = tmp_path / "fold0" / "version_0"
     saved = yaml.safe_load((log_dir / "config.yaml").read_text())
-    assert saved["data"]["fold"] == 2 and saved["data"]["stride"] == 4
-    assert cli.model.hparams.stride == 4  # given once, in data, and linked into the system
+    assert saved["data"]["fold"] == 2 and saved["model"]["online"]["onset"] == "soft_dtw"
+    assert cli.model.hparams.levels == saved["data"]["levels"]  # given once, in data, and linked into the system
     assert saved["trainer"]["strategy"] == "auto" and saved["trainer"]["devices"] == 1
     checkpoints = sorted(p.name for p in (log_dir / "checkpoints").iterdir())
     assert "last.ckpt" in checkpoints
     assert cli.datamodule.split.test == "S3" and "S3" not in cli.datamodule.split.train
-    assert cli.model.noise.values().gamma != 10.0  # the soft-DTW onset put gamma in the graph
+    assert cli.model.params.values()["gamma"] != 50.0  # the predictor's soft-DTW onset put gamma in the graph
 
 
 def test_tune_script_rejects_abbreviated_options_and_its_help_has_no_raw_markup(capsys, tmp_path):
@@ -91,7 +91,7 @@ def test_last_ckpt_is_the_last_epoch_even_when_the_monitor_does_not_improve(tmp_
         "--trainer.max_epochs", "3", "--trainer.limit_train_batches", "1", "--trainer.limit_val_batches", "1",
         "--trainer.enable_progress_bar", "false", f"--trainer.logger.init_args.save_dir={tmp_path}",
         "--data.align", "linear", "--data.n_samples", "40", "--data.max_demos", "7", "--data.max_pairs", "3",
-        "--data.stride", "4", "--model.figures", "false", "--model.lr", "0.0",
+        "--model.figures", "false", "--model.lr", "0.0",
     ])
     assert cli.trainer.global_step == 3
     folder = tmp_path / "fold0" / "version_0" / "checkpoints"

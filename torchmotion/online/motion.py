@@ -239,8 +239,10 @@ def _mark_bounds(pred, speed, count, onset, onset_clock, origin=None) -> tuple[T
     onset_v = (onset.detach() if onset.requires_grad else onset)[:, None]
     onset_clock = onset_clock[:, None]
     if origin is not None:
+        # where a mark lies (a sample index) is a discrete choice: located with the detached origin; the phase of
+        # that sample moves with the origin (onset_clock is only read for it), so its gradient is kept
         shift = (origin.detach() if origin.requires_grad else origin).to(onset_v.dtype)
-        onset_v, onset_clock = onset_v + shift, onset_clock + shift
+        onset_v, onset_clock = onset_v + shift, onset_clock + origin.to(onset_v.dtype)
     first = torch.maximum(torch.ceil(onset_v), last - pred.capacity + 1)
     speed_v = speed.detach() if speed.requires_grad else speed
     return onset_v, first, last, speed_v.clamp_min(1e-6), onset_clock

@@ -131,7 +131,7 @@ class ModelTables(nn.Module):
         marginal_var = quad + noise[:, None, :]
         self.register_buffer("belief_table", marginal_table(mean[..., :D], marginal_var), persistent=False)
         # what the noise-dependent tables are rebuilt from (set_noise_scale)
-        self.register_buffer("base_noise", noise, persistent=False)
+        self.register_buffer("base_noise", noise.clone(), persistent=False)  # (own storage: no buffer sharing)
         self.register_buffer("_belief_quad", quad, persistent=False)
         self.register_buffer("_belief_mean", mean[..., :D], persistent=False)
         # the spread between demonstrations per joint, in the data's units: the thresholds' scale (OnlineConfig.q_spread)

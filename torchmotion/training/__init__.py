@@ -4,14 +4,13 @@ The only subpackage that imports Lightning, and only when one of its Lightning c
 (``import torchmotion.training`` stays light):
 
 - :class:`TuningSystem` (LightningModule) and :class:`FoldDataModule` (LightningDataModule);
-- plain-PyTorch pieces: :class:`NoiseParameters`, :class:`NoiseValues`, :data:`HAND_SET`,
-  :func:`run_episode` (the objective), :func:`fold_split`, :class:`PairDataset`, :func:`collate_pairs`,
+- plain-PyTorch pieces: :func:`run_episode` (the objective), :func:`episode_loss`, :func:`fold_split`, :class:`PairDataset`, :func:`collate_pairs`,
   :func:`learn_database`, :func:`score_pairs`, :func:`read_checkpoint`, :func:`export_database`,
   :func:`load_tuned`, :func:`export_torchscript`, :func:`read_scalars`.
 
-The tuning objective (:func:`run_episode`) is the online pipeline batched over (prefix, future) pairs from the
-labelled onset, built from the same functional pieces as :class:`torchmotion.online.MotionPredictor`
-(``iekf_phase_update``, ``condition``, the Woodbury log-density); the exported values drive that predictor.
+The tuning objective (:func:`run_episode`) is a scan of :meth:`torchmotion.online.MotionPredictor.step` over
+(prefix, future) pairs, scored with the predictor's own forecast; the tuned values are the predictor's parameters
+(:class:`torchmotion.online.params.OnlineParameters`).
 """
 
 from __future__ import annotations
@@ -22,10 +21,8 @@ _EXPORTS = {
     "TuningSystem": "system",
     "CheckpointError": "checkpoint",
     "FoldDataModule": "datamodule",
-    "NoiseParameters": "parameters",
-    "NoiseValues": "parameters",
-    "HAND_SET": "parameters",
     "run_episode": "objective",
+    "episode_loss": "objective",
     "Episode": "objective",
     "fold_split": "pairs",
     "FoldSplit": "pairs",

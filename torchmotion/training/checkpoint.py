@@ -1,8 +1,9 @@
 """Reading tuning checkpoints without Lightning: validation with clear errors, and the tuned values they hold.
 
 A Lightning checkpoint of :class:`~torchmotion.training.system.TuningSystem` is a ``torch.save`` dict with
-``state_dict`` (the raw log-parameters ``noise.raw_<name>``), ``hyper_parameters``, ``global_step`` and the
-``torchmotion`` entry (format version, the database's portable file as bytes, the model names, the noise values).
+``state_dict`` (the predictor's raw parameters ``predictor.params.raw_<name>`` and its tables), ``hyper_parameters``,
+``global_step`` and the ``torchmotion`` entry (format version, the database's portable file as bytes, the model
+names, the tuned OnlineConfig: the parameters' current values under its field names).
 Everything in it is plain tensors and built-in types, so it loads with ``weights_only=True``.
 """
 
@@ -17,13 +18,13 @@ from pathlib import Path
 
 import torch
 
-from torchmotion.training.parameters import NAMES, NoiseValues
+from torchmotion.online.params import PARAMETER_NAMES
 
 __all__ = ["CheckpointError", "TunedCheckpoint", "read_checkpoint", "CHECKPOINT_KEY", "CHECKPOINT_FORMAT",
            "database_to_tensor", "database_from_tensor"]
 
 CHECKPOINT_KEY = "torchmotion"
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2  # 2: the predictor's own parameters and the tuned OnlineConfig
 
 
 class CheckpointError(ValueError):
@@ -76,7 +77,7 @@ class TunedCheckpoint:
     """What a tuning checkpoint holds, read without Lightning."""
 
     path: Path
-    noise: NoiseValues
+    online: dict  # the tuned OnlineConfig fields (process_noise per sample)
     database_bytes: torch.Tensor  # (n,) uint8, the database's portable file
     names: list[str]
     hyper_parameters: dict
@@ -119,19 +120,25 @@ def read_checkpoint(path: str | os.PathLike) -> TunedCheckpoint:
     state = raw.get("state_dict")
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: no state_dict")
-    values = {}
-    for name in NAMES:
-        key = f"noise.raw_{name}"
+    for name in PARAMETER_NAMES:
+        key = f"predictor.params.raw_{name}"
         if key not in state:
             raise CheckpointError(f"{path}: state_dict lacks {key!r} (a checkpoint of another module?); "
-                                  f"has {sorted(state)}")
-        value = math.exp(float(state[key]))
-        if not math.isfinite(value) or value <= 0:
-            raise CheckpointError(f"{path}: tuned {name} = {value} is not a finite positive number")
-        values[name] = value
+                                  f"has {sorted(state)[:12]}")
+        if not math.isfinite(float(state[key])):
+            raise CheckpointError(f"{path}: tuned raw {name} = {float(state[key])} is not finite")
+    online = payload.get("online")
+    if not isinstance(online, dict):
+        raise CheckpointError(f"{path}: the '{CHECKPOINT_KEY}' entry holds no tuned 'online' settings")
+    from torchmotion.online import OnlineConfig
+
+    try:
+        OnlineConfig(**online)
+    except (TypeError, ValueError) as error:
+        raise CheckpointError(f"{path}: bad tuned 'online' settings: {error}") from None
     data = payload.get("database")
     if not isinstance(data, torch.Tensor) or data.dtype != torch.uint8 or data.dim() != 1 or data.numel() == 0:
         raise CheckpointError(f"{path}: the embedded database is missing or not a byte tensor")
-    return TunedCheckpoint(path=path, noise=NoiseValues(**values), database_bytes=data,
+    return TunedCheckpoint(path=path, online=dict(online), database_bytes=data,
                            names=list(payload.get("names", [])), hyper_parameters=dict(raw.get("hyper_parameters", {})),
                            global_step=int(raw.get("global_step", 0)))

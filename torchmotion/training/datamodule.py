@@ -45,7 +45,6 @@ class FoldDataModule(L.LightningDataModule):
         progress_low: lower end of the random cut during training (fraction of the demonstration).
         progress_high: upper end of the random cut during training.
         levels: fixed cuts of validation and test.
-        stride: keep every stride-th sample of a pair (shorter unrolled filter; Q is then per kept sample).
         lead_in: samples of the recording before each labelled onset served with every pair (for the system's
             soft-DTW onset; 0 = none).
         num_workers: DataLoader workers.
@@ -71,7 +70,6 @@ class FoldDataModule(L.LightningDataModule):
         progress_low: float = 0.15,
         progress_high: float = 0.85,
         levels: Sequence[float] = (0.2, 0.5, 0.8),
-        stride: int = 1,
         lead_in: int = 0,
         num_workers: int = 0,
     ) -> None:
@@ -112,9 +110,10 @@ class FoldDataModule(L.LightningDataModule):
             if not subjects:
                 raise ValueError(f"fold {h.fold} of {h.dataset!r}: no {name} demonstrations of {list(index)}")
         self._datasets = {
-            "train": PairDataset(tune, None, h.progress_low, h.progress_high, h.stride),
-            "val": PairDataset(tune, h.levels, stride=h.stride),
-            "test": PairDataset(test, h.levels, stride=h.stride),
+            # every sample: the objective runs the predictor's step at the database's rate
+            "train": PairDataset(tune, None, h.progress_low, h.progress_high),
+            "val": PairDataset(tune, h.levels),
+            "test": PairDataset(test, h.levels),
         }
 
     def _loader(self, name: str, shuffle: bool) -> torch.utils.data.DataLoader:

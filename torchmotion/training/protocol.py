@@ -17,14 +17,29 @@ from pathlib import Path
 
 import torch
 
-from torchmotion.training.parameters import HAND_SET, NoiseValues
 from torchmotion.training.scoring import level_name, score_pairs
 
 __all__ = ["run_fold", "pool", "write_report", "main"]
 
 # exported from the event files
 CURVES = ["train/loss", "train/nlpd", "train/cross_entropy", "val/nlpd", "val/intent_accuracy", "val/rmse",
-          "param/q", "param/p0", "param/r_scale", "param/rho_cond", "param/obs_noise_scale", "val/loss"]
+          "param/conditioning_noise", "param/initial_variance", "param/observation_noise_scale",
+          "param/belief_obs_weight", "val/loss"]
+
+
+def _hand_values(online: dict | None = None) -> dict[str, float]:
+    """The hand-set values (the config's, before tuning) as OnlineConfig fields."""
+    from torchmotion.online import OnlineConfig
+    from torchmotion.online.params import PARAMETER_NAMES
+
+    config = OnlineConfig(**(online or {}))
+    return {n: float(getattr(config, n)) for n in PARAMETER_NAMES}
+
+
+def _predictor(database, online: dict | None, values: dict[str, float]):
+    from torchmotion.online import MotionPredictor, OnlineConfig
+
+    return MotionPredictor(database.double(), OnlineConfig(**{**(online or {}), **values}), dtype=torch.float64)
 
 
 def _record_class():
@@ -39,7 +54,7 @@ def _record_class():
         def on_validation_end(self, trainer, pl_module) -> None:  # after the module logged its epoch metrics
             metrics = {k[4:]: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
             self.epochs.append({"epoch": trainer.current_epoch, "step": trainer.global_step, "val": metrics,
-                                "noise": pl_module.noise.values().to_dict()})
+                                "noise": pl_module.tuned_values()})
 
     return RecordValidation
 
@@ -48,19 +63,20 @@ def _RecordValidation():
     return _record_class()()
 
 
-def select_epoch(epochs: list[dict], hand_val: dict, keep_rmse: bool = False) -> dict:
+def select_epoch(epochs: list[dict], hand_val: dict, keep_rmse: bool = False, hand: dict | None = None) -> dict:
     """The epoch with the lowest validation NLPD among those whose validation intent accuracy (on the tuning
     subject) is not below the hand-set values' (and, with ``keep_rmse``, whose validation RMSE is not above
     theirs); the hand-set values themselves when no epoch qualifies.
 
-    Selection sees only the tuning subject, never the held-out one.
+    Selection sees only the tuning subject, never the held-out one. ``hand``: the hand-set values (OnlineConfig
+    fields; default: the config defaults').
     """
     # 1e-6: logged metrics are float32, the hand-set scores float64
     ok = [e for e in epochs if e["val"].get("intent_accuracy", -1.0) >= hand_val["intent_accuracy"] - 1e-6
           and e["val"].get("nlpd", float("inf")) < hand_val["nlpd"]
           and (not keep_rmse or e["val"].get("rmse", float("inf")) <= hand_val["rmse"] * (1 + 1e-6))]
     if not ok:
-        return {"epoch": -1, "val": hand_val, "noise": HAND_SET.to_dict()}
+        return {"epoch": -1, "val": hand_val, "noise": hand if hand is not None else _hand_values()}
     return min(ok, key=lambda e: e["val"]["nlpd"])
 
 
@@ -81,15 +97,14 @@ def run_fold(fold: int, out_dir: Path, epochs: int = 12, data: dict | None = Non
     dm.setup("fit")
     learn_s = time.perf_counter() - start
     levels = tuple(dm.hparams.levels)
-    system = TuningSystem(levels=levels, stride=dm.hparams.stride, **(model or {}))
+    system = TuningSystem(levels=levels, **(model or {}))
     system.set_database(dm.database)
-    stacked, log_prior = system._stacked, system.database.log_prior
-    options = {"iekf_iterations": system.hparams.iekf_iterations, "max_intent_obs": system.hparams.max_intent_obs,
-               "conditioning_every": system.hparams.conditioning_every, "onset": system.hparams.onset,
-               "rate": float(dm.database.rate) / dm.hparams.stride, "window": system.hparams.window}
-    hand = score_pairs(stacked, log_prior, dm.test_dataloader(), HAND_SET, levels, **options)
-
-    hand_val = score_pairs(stacked, log_prior, dm.val_dataloader(), HAND_SET, levels, **options)
+    online = system.hparams.online
+    hand_values = _hand_values(online)
+    options = {"start": system.hparams.start, "max_future": system.hparams.max_future, "eps": system.hparams.eps}
+    hand_predictor = _predictor(dm.database, online, hand_values)
+    hand = score_pairs(hand_predictor, dm.test_dataloader(), levels, **options)
+    hand_val = score_pairs(hand_predictor, dm.val_dataloader(), levels, **options)
 
     logger = TensorBoardLogger(str(out_dir / "runs"), name=f"fold{fold}")
     ckpt = ModelCheckpoint(filename="{epoch}", save_top_k=-1, save_last=True)
@@ -99,15 +114,15 @@ def run_fold(fold: int, out_dir: Path, epochs: int = 12, data: dict | None = Non
     start = time.perf_counter()
     run.fit(system, dm)
     tune_s = time.perf_counter() - start
-    chosen = select_epoch(record.epochs, hand_val)
-    values = NoiseValues(**chosen["noise"])
-    tuned = score_pairs(stacked, log_prior, dm.test_dataloader(), values, levels, **options)
+    chosen = select_epoch(record.epochs, hand_val, hand=hand_values)
+    values = chosen["noise"]
+    tuned = score_pairs(_predictor(dm.database, online, values), dm.test_dataloader(), levels, **options)
     logger.experiment.flush()
     curves = out_dir / f"curves_fold{fold}.png"
     plot_scalars(read_scalars(logger.log_dir), CURVES, curves,
                  title=f"fold {fold}: held out {dm.split.test}, tuned on {', '.join(dm.split.tune)}")
     return {"fold": fold, "test": dm.split.test, "tune": list(dm.split.tune), "train": list(dm.split.train),
-            "models": list(dm.database.names), "hand": hand, "tuned": tuned, "tuned_values": values.to_dict(),
+            "models": list(dm.database.names), "hand": hand, "tuned": tuned, "tuned_values": values,
             "hand_val": hand_val, "chosen_epoch": chosen["epoch"], "chosen_val": chosen["val"],
             "epochs": record.epochs, "checkpoint_dir": str(ckpt.dirpath), "log_dir": logger.log_dir,
             "curves": curves.name, "learn_seconds": learn_s, "tune_seconds": tune_s}
@@ -126,21 +141,20 @@ def rescore(out_dirs: list[Path], suffix: str = "_keep_rmse") -> list[Path]:
     new = [[] for _ in reports]
     for k, first in enumerate(reports[0]["folds"]):
         settings = reports[0]["settings"]
-        data = {key: settings[key] for key in ("labels", "model", "align", "stride", "model_options", "n_tune",
+        data = {key: settings[key] for key in ("labels", "model", "align", "model_options", "n_tune",
                                                "batch_size") if key in settings}
         dm = FoldDataModule(fold=first["fold"], **data)
         dm.setup("fit")
-        system = TuningSystem(levels=tuple(dm.hparams.levels), stride=dm.hparams.stride)
-        system.set_database(dm.database)
+        online = settings.get("online")
         # both value sets scored again, with this code, on the same pairs
-        hand = score_pairs(system._stacked, system.database.log_prior, dm.test_dataloader(), HAND_SET,
+        hand = score_pairs(_predictor(dm.database, online, _hand_values(online)), dm.test_dataloader(),
                            dm.hparams.levels)
         for i, report in enumerate(reports):
             r = dict(report["folds"][k])
             r["hand"] = hand
             chosen = select_epoch(r["epochs"], r["hand_val"], keep_rmse=True)
-            r["tuned"] = score_pairs(system._stacked, system.database.log_prior, dm.test_dataloader(),
-                                     NoiseValues(**chosen["noise"]), dm.hparams.levels)
+            r["tuned"] = score_pairs(_predictor(dm.database, online, chosen["noise"]), dm.test_dataloader(),
+                                     dm.hparams.levels)
             r["tuned_values"], r["chosen_epoch"], r["chosen_val"] = chosen["noise"], chosen["epoch"], chosen["val"]
             new[i].append(r)
     paths = []
@@ -188,17 +202,17 @@ def write_report(results: list[dict], out_dir: Path, settings: dict) -> Path:
                      f"{tuned['lpd' + suffix]:.3f} |")
     lines += ["", "## Per fold", "",
               "| fold | held out | tuned on | intent acc. hand -> tuned | RMSE hand -> tuned | LPD hand -> tuned | "
-              "tuned Q, P0, R scale, rho_cond, obs. noise scale | curves |", "|---|---|---|---|---|---|---|---|"]
+              "tuned values | curves |", "|---|---|---|---|---|---|---|---|"]
+    tuned_names = settings.get("tune") or []
     for r in results:
-        v = r["tuned_values"]
+        v = ", ".join(f"{n} {r['tuned_values'][n]:.3g}" for n in tuned_names if n in r["tuned_values"])
         lines.append(f"| {r['fold']} | {r['test']} | {', '.join(r['tune'])} | {r['hand']['intent_accuracy']:.3f} -> "
                      f"{r['tuned']['intent_accuracy']:.3f} | {r['hand']['rmse']:.2f} -> {r['tuned']['rmse']:.2f} | "
-                     f"{r['hand']['lpd']:.3f} -> {r['tuned']['lpd']:.3f} | {v['q']:.3g}, {v['p0']:.3g}, "
-                     f"{v['r_scale']:.3g}, {v['rho_cond']:.3g}, {v['obs_noise_scale']:.3g} | "
+                     f"{r['hand']['lpd']:.3f} -> {r['tuned']['lpd']:.3f} | {v} | "
                      f"[png]({r['curves']}) (epoch {r['chosen_epoch']}) |")
-    h = HAND_SET
-    lines += ["", f"Hand-set (the study's): Q {h.q:g}, P0 {h.p0:g}, R scale {h.r_scale:g} (R = sigma_avg^2 I), "
-              f"rho_cond {h.rho_cond:.4g} (rho_cond^2 = 0.001), obs. noise scale {h.obs_noise_scale:g}.", ""]
+    h = _hand_values(settings.get("online"))
+    lines += ["", "Hand-set (the config's, OnlineConfig fields; process_noise per sample): "
+              + ", ".join(f"{k} {v:g}" for k, v in h.items()) + ".", ""]
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "results.json").write_text(json.dumps({"settings": settings, "pooled": {"hand": hand, "tuned": tuned},
                                                       "folds": results}, indent=1))
@@ -214,14 +228,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="reports/tune")
     parser.add_argument("--model", default="ppca", choices=["ppca", "promp"])
     parser.add_argument("--align", default="linear")
-    parser.add_argument("--stride", type=int, default=3)
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--lr", type=float, default=0.15)
     parser.add_argument("--cross-entropy-weight", type=float, default=1.0)
-    parser.add_argument("--tune", nargs="+", default=["q", "p0", "r_scale", "rho_cond", "obs_noise_scale"])
+    parser.add_argument("--tune", nargs="+", default=["conditioning_noise", "initial_variance",
+                                                      "observation_noise_scale", "belief_obs_weight"])
     parser.add_argument("--n-tune", type=int, default=1, help="tuning subjects per fold")
     parser.add_argument("--onset", default="labelled", choices=["labelled", "soft_dtw"])
     parser.add_argument("--lead-in", type=int, default=60, help="samples before each onset (soft_dtw onset)")
+    parser.add_argument("--max-pairs", type=int, default=0, help="at most this many pairs per split (0: all)")
     parser.add_argument("--rescore", nargs="+", default=None, metavar="REPORT_DIR",
                         help="re-select epochs that also keep the validation RMSE, rescore, write <dir>_keep_rmse")
     parser.add_argument("--replot", action="store_true", help="only redraw the curves of an existing report from "
@@ -247,14 +262,14 @@ def main(argv: list[str] | None = None) -> int:
             plot_scalars(read_scalars(r["log_dir"]), CURVES, out_dir / r["curves"],
                          title=f"fold {r['fold']}: held out {r['test']}, tuned on {', '.join(r['tune'])}")
         return 0
-    data = {"labels": ["squat", "stoop"], "model": args.model, "align": args.align, "stride": args.stride,
+    data = {"labels": ["squat", "stoop"], "model": args.model, "align": args.align, "max_pairs": args.max_pairs,
             "model_options": {"n_latent": 5} if args.model == "ppca" else {"n_basis": 20}}
     data["n_tune"] = args.n_tune
     data["batch_size"] = args.batch_size
-    model = {"lr": args.lr, "cross_entropy_weight": args.cross_entropy_weight, "figures": True, "tune": args.tune,
-             "onset": args.onset}
-    if args.onset == "soft_dtw":
+    model = {"lr": args.lr, "cross_entropy_weight": args.cross_entropy_weight, "figures": True, "tune": args.tune}
+    if args.onset == "soft_dtw":  # from the lead-in on: the predictor's soft-DTW onset starts the motion
         data["lead_in"] = args.lead_in
+        model.update(start="stream", online={"onset": "soft_dtw"})
     results = []
     for fold in args.folds:
         results.append(run_fold(fold, out_dir, args.epochs, data, model))

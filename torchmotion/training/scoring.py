@@ -11,7 +11,6 @@ from collections.abc import Iterable, Sequence
 import torch
 
 from torchmotion.training.objective import Episode, EpisodeResult, run_episode
-from torchmotion.training.parameters import NoiseValues
 
 __all__ = ["LevelScores", "score_pairs", "level_name"]
 
@@ -42,12 +41,15 @@ class LevelScores:
         s["correct"] += float(result.correct[select].sum())
         s["rmse"] += float(result.rmse.detach()[select].sum())
         s["cross_entropy"] += float(result.cross_entropy.detach()[select].sum())
+        s["active"] = s.get("active", 0.0) + float(result.active[select].sum())
 
     def update(self, result: EpisodeResult, progress: torch.Tensor) -> None:
         """Add a batch. Shape: result fields (B,), progress (B,)."""
-        self._add("all", result, torch.ones_like(progress, dtype=torch.bool))
+        # pairs whose motion was not found (start="stream") have no forecast: counted only in "active"
+        scored = result.active & torch.isfinite(result.nlpd.detach())
+        self._add("all", result, scored)
         for level in self.levels:
-            self._add(level_name(level), result, (progress - level).abs() < 1e-6)
+            self._add(level_name(level), result, scored & ((progress - level).abs() < 1e-6))
 
     def compute(self) -> dict[str, float]:
         """``{"nlpd": .., "lpd": .., "intent_accuracy": .., "rmse": .., "cross_entropy": .., "nlpd_20": .., ...}``."""
@@ -65,20 +67,11 @@ class LevelScores:
 
 
 @torch.no_grad()
-def score_pairs(stacked, log_prior: torch.Tensor, batches: Iterable[Episode], values: NoiseValues,
-                levels: Sequence[float] = (0.2, 0.5, 0.8), onset: str = "labelled", rate: float | None = None,
-                window: int = 30, **options) -> dict[str, float]:
-    """Score fixed noise ``values`` on ``batches`` of pairs (see :meth:`LevelScores.compute` for the keys).
-
-    ``onset="soft_dtw"`` scores with the soft-DTW onset at ``values.gamma`` (pairs need a lead-in; ``rate`` is
-    their sample rate). ``options`` go to :func:`~torchmotion.training.objective.run_episode`
-    (``iekf_iterations``, ...).
-    """
+def score_pairs(predictor, batches: Iterable[Episode], levels: Sequence[float] = (0.2, 0.5, 0.8),
+                **options) -> dict[str, float]:
+    """Score a predictor at its current parameter values on ``batches`` of pairs (see :meth:`LevelScores.compute`
+    for the keys); ``options`` go to :func:`~torchmotion.training.objective.run_episode` (``start``, ...)."""
     scores = LevelScores(levels)
-    as_tensor = {k: torch.tensor(v, dtype=torch.float64) for k, v in values.to_dict().items()}
     for batch in batches:
-        soft = {"gamma": as_tensor["gamma"], "rate": rate, "window": window} if onset == "soft_dtw" else {}
-        result = run_episode(stacked, log_prior, batch, as_tensor["q"], as_tensor["p0"], as_tensor["r_scale"],
-                             as_tensor["rho_cond"], as_tensor["obs_noise_scale"], **soft, **options)
-        scores.update(result, batch.progress)
+        scores.update(run_episode(predictor, batch, **options), batch.progress)
     return scores.compute()

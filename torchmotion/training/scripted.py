@@ -185,13 +185,11 @@ def export_torchscript(checkpoint_path: str | os.PathLike, out: str | os.PathLik
     from torchmotion.models import MotionDatabase
     from torchmotion.online import OnlineConfig
     from torchmotion.training.checkpoint import CheckpointError, read_checkpoint
-    from torchmotion.training.export import online_values, tuned_database
 
     try:
         checkpoint = read_checkpoint(checkpoint_path)
-        database = tuned_database(checkpoint)
-        stride = int(checkpoint.hyper_parameters.get("stride", 1) or 1)
-        config = OnlineConfig(**online_values(checkpoint.noise, stride))
+        database = checkpoint.database()
+        config = OnlineConfig(**checkpoint.online)
     except CheckpointError as error:
         if "not a torchmotion tuning checkpoint" not in str(error):
             raise

@@ -1,15 +1,17 @@
-"""The tuning *system*: a LightningModule around a motion-model database whose noise parameters it learns.
+"""The tuning *system*: a LightningModule around a :class:`~torchmotion.online.MotionPredictor` whose noise
+parameters it learns.
 
-The database (learned in closed form or by EM, never by this optimiser) is held fixed; only the noise
-parameters of the online pipeline (:class:`~torchmotion.training.parameters.NoiseParameters`) are trained, on
-held-out subjects' (observed prefix, future) pairs, by the loss
+The database (learned in closed form or by EM, never by this optimiser) is held fixed; only the predictor's own
+noise parameters (``predictor.params``, :class:`~torchmotion.online.params.OnlineParameters`) named in ``tune``
+are trained, on held-out subjects' (observed prefix, future) pairs, by the loss
 
-    NLPD(true future | posterior mixture of conditioned models) + cross_entropy_weight * CE(intent posterior)
+    NLPD(true future | predictor.predict) + cross_entropy_weight * bounded CE(intent posterior)
 
-through the unrolled IEKF (:func:`~torchmotion.training.objective.run_episode`).
+of a scan of the shipped ``predictor.step`` (:func:`~torchmotion.training.objective.run_episode`). The tuned values
+ARE the predictor's parameters: :meth:`TuningSystem.online_config` is the OnlineConfig that rebuilds it.
 
 The database travels inside every Lightning checkpoint (``checkpoint["torchmotion"]``, its portable file as
-bytes), so a checkpoint reloads and exports without the data that built it.
+bytes, with the tuned OnlineConfig), so a checkpoint reloads and exports without the data that built it.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from collections.abc import Sequence
 import lightning.pytorch as L
 import torch
 
+from torchmotion.online import MotionPredictor, OnlineConfig
+from torchmotion.online.params import PARAMETER_NAMES
 from torchmotion.training.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_KEY,
@@ -29,42 +33,41 @@ from torchmotion.training.checkpoint import (
     database_to_tensor,
     read_checkpoint,
 )
-from torchmotion.training.objective import Episode, EpisodeResult, run_episode
-from torchmotion.training.parameters import HAND_SET, NAMES, NoiseParameters, NoiseValues
+from torchmotion.training.objective import Episode, EpisodeResult, episode_loss, run_episode
 from torchmotion.training.safe_io import require_weights_only
 from torchmotion.training.scoring import LevelScores
 
-__all__ = ["TuningSystem", "CheckpointError", "CHECKPOINT_KEY", "database_to_tensor", "database_from_tensor"]
+__all__ = ["TuningSystem", "CheckpointError", "CHECKPOINT_KEY", "database_to_tensor", "database_from_tensor",
+           "DEFAULT_TUNE"]
 
-DEFAULT_TUNE = ("q", "p0", "r_scale", "rho_cond", "obs_noise_scale")
+#: what the default pipeline (phase belief, labelled onset) reads of the noise parameters: Q, R and gamma only
+#: enter the IEKF and the soft-DTW onset
+DEFAULT_TUNE = ("conditioning_noise", "initial_variance", "observation_noise_scale", "belief_obs_weight")
 #: the file TuningSystem.load_from_checkpoint is reading (named in errors of its on_load_checkpoint)
 _LOADING: contextvars.ContextVar[str | None] = contextvars.ContextVar("torchmotion_loading_checkpoint", default=None)
 
 
 class TuningSystem(L.LightningModule):
-    """Learns the noise parameters of the online pipeline end to end.
+    """Learns the noise parameters of the online pipeline end to end, through its own step.
 
     Args:
         database: path of a database file (written by torchmotion fit); None takes the data module's fold
             database at setup (the fold protocol), or the one restored from a checkpoint.
-        initial: starting noise values by name (missing names: the study's hand-set values).
-        tune: names of the parameters to learn (the others stay at their initial values); gamma only matters
-            with a soft-DTW onset.
-        cross_entropy_weight: weight of the intent cross-entropy in the loss.
-        lr: Adam learning rate on the log-parameters (a relative step per update).
-        iekf_iterations: unrolled IEKF iterations per sample.
-        max_intent_obs: observations used for intent (the study's 30).
-        conditioning_every: conditioning step in phase (the study's 5 %).
+        online: OnlineConfig fields: the pipeline's settings and the parameters' initial values (missing: the
+            defaults; process_noise per sample, as in every config).
+        tune: names of the parameters to learn (torchmotion.online.params.PARAMETER_NAMES); the others stay at
+            their initial values.
+        cross_entropy_weight: weight of the bounded intent cross-entropy in the loss.
+        lr: Adam learning rate on the raw parameters (a relative step per update).
+        start: onset (each pair's prefix starts inside a motion at its labelled onset) or stream (from the
+            lead-in before it: the predictor's onset rule starts the motion; with online.onset soft_dtw, gamma is
+            learned too; needs a data module with lead_in > 0).
+        max_future: future samples (spread evenly) in the joint predictive density of each pair.
+        eps: floor of the true model's probability in the bounded cross-entropy (at most -log(eps) per pair).
         levels: progress levels reported separately.
         figures: log a figure of predictions with bands at every validation epoch (TensorBoard only).
             TensorBoard's hp_metric is the mean log predictive density of the validation pairs, then of the
             held-out subject's after test.
-        stride: the data's sample stride (linked from the data module by train/tune.py); export turns the
-            tuned per-kept-step Q into a per-sample one with it.
-        onset: labelled (each pair's prefix starts at its labelled onset) or soft_dtw (every model's onset is
-            the differentiable soft-DTW expected onset over the lead-in and the first window samples, so gamma
-            is learned too; needs a data module with lead_in > 0).
-        window: X, samples in the onset query.
 
     Shape:
         batches are :class:`~torchmotion.training.objective.Episode` s; see there.
@@ -76,30 +79,30 @@ class TuningSystem(L.LightningModule):
     def __init__(
         self,
         database: str | None = None,
-        initial: dict[str, float] | None = None,
+        online: dict | None = None,
         tune: Sequence[str] = DEFAULT_TUNE,
         cross_entropy_weight: float = 1.0,
         lr: float = 0.05,
-        iekf_iterations: int = 3,
-        max_intent_obs: int = 30,
-        conditioning_every: float = 0.05,
+        start: str = "onset",
+        max_future: int = 50,
+        eps: float = 0.05,
         levels: Sequence[float] = (0.2, 0.5, 0.8),
         figures: bool = True,
-        stride: int = 1,
-        onset: str = "labelled",
-        window: int = 30,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        start = {**HAND_SET.to_dict(), **(initial or {})}
-        unknown = sorted(set(start) - set(NAMES))
+        try:
+            self.config = OnlineConfig(**(online or {}))
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"TuningSystem: bad 'online' settings {online}: {error}") from None
+        unknown = sorted(set(tune) - set(PARAMETER_NAMES))
         if unknown:
-            raise ValueError(f"initial: unknown noise parameter(s) {unknown}; known: {list(NAMES)}")
-        if onset not in ("labelled", "soft_dtw"):
-            raise ValueError(f"TuningSystem: onset must be 'labelled' or 'soft_dtw', got {onset!r}")
-        self.noise = NoiseParameters(NoiseValues(**start), tuple(tune))
+            raise ValueError(f"TuningSystem: unknown noise parameter(s) {unknown} in 'tune'; known: "
+                             f"{list(PARAMETER_NAMES)}")
+        if start not in ("onset", "stream"):
+            raise ValueError(f"TuningSystem: start must be 'onset' or 'stream', got {start!r}")
+        self.predictor: MotionPredictor | None = None
         self._database = None
-        self._stacked = None
         self._scores: dict[str, LevelScores] = {}
         self._figure_batch: Episode | None = None
         if database is not None:
@@ -107,9 +110,24 @@ class TuningSystem(L.LightningModule):
 
     # -- the database ---------------------------------------------------------------------------------
     def set_database(self, database) -> None:
-        """Use ``database`` (a MotionDatabase, or any object with ``stacked()``, ``log_prior``, ``save``)."""
+        """Use ``database`` (a MotionDatabase): the predictor over it (float64) starts at the config's values."""
         self._database = database.double() if hasattr(database, "double") else database
-        self._stacked = self._database.stacked()
+        self.predictor = MotionPredictor(self._database, self.config, dtype=torch.float64)
+        tune = set(self.hparams.tune)
+        for name in PARAMETER_NAMES:
+            getattr(self.predictor.params, f"raw_{name}").requires_grad_(name in tune)
+
+    @property
+    def params(self):
+        """The predictor's noise parameters (the tuned values)."""
+        self._require_database()
+        return self.predictor.params
+
+    def online_config(self) -> OnlineConfig:
+        """The OnlineConfig of the current values: ``MotionPredictor(database, system.online_config())`` is the
+        predictor being tuned."""
+        self._require_database()
+        return self.config.replace(**self.predictor.params.config_values())
 
     @property
     def database(self):
@@ -145,7 +163,7 @@ class TuningSystem(L.LightningModule):
             "format": CHECKPOINT_FORMAT,
             "database": database_to_tensor(self._database),
             "names": list(self._database.names),
-            "noise": self.noise.values().to_dict(),
+            "online": self.online_config().to_dict(),
         }
 
     def _checkpoint_name(self) -> str:
@@ -171,18 +189,11 @@ class TuningSystem(L.LightningModule):
     # -- the objective --------------------------------------------------------------------------------
     def forward(self, batch: Episode) -> EpisodeResult:
         self._require_database()
-        n, h = self.noise, self.hparams
-        soft = h.onset == "soft_dtw"
-        if soft and batch.lead is None:
-            raise ValueError("TuningSystem(onset='soft_dtw') needs pairs with a lead-in (FoldDataModule(lead_in=...))")
-        return run_episode(self._stacked, self._database.log_prior, batch, n.q, n.p0, n.r_scale, n.rho_cond,
-                           n.obs_noise_scale, iekf_iterations=h.iekf_iterations, max_intent_obs=h.max_intent_obs,
-                           conditioning_every=h.conditioning_every, gamma=n.gamma if soft else None,
-                           rate=float(self._database.rate) / h.stride if soft else None, window=h.window)
+        h = self.hparams
+        return run_episode(self.predictor, batch, start=h.start, max_future=h.max_future, eps=h.eps)
 
     def _loss(self, result: EpisodeResult) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        nlpd, ce = result.nlpd.mean(), result.cross_entropy.mean()
-        return nlpd + self.hparams.cross_entropy_weight * ce, nlpd, ce
+        return episode_loss(result, self.hparams.cross_entropy_weight)
 
     def training_step(self, batch: Episode, batch_idx: int) -> torch.Tensor:
         result = self(batch)
@@ -190,7 +201,7 @@ class TuningSystem(L.LightningModule):
         size = batch.y.shape[0]
         self.log_dict({"train/loss": loss, "train/nlpd": nlpd, "train/cross_entropy": ce,
                        "train/intent_accuracy": result.correct.double().mean()}, batch_size=size)
-        self.log_dict({f"param/{k}": v for k, v in self.noise.values().to_dict().items()}, batch_size=size)
+        self.log_dict({f"param/{k}": v for k, v in self.predictor.params.values().items()}, batch_size=size)
         return loss
 
     def _eval_step(self, stage: str, batch: Episode, batch_idx: int) -> None:
@@ -227,7 +238,8 @@ class TuningSystem(L.LightningModule):
         self._eval_epoch_end("test")
 
     def configure_optimizers(self):
-        params = [p for p in self.noise.parameters() if p.requires_grad]
+        self._require_database()
+        params = [p for p in self.predictor.params.parameters() if p.requires_grad]
         if not params:
             raise ValueError("TuningSystem: 'tune' names no parameter to learn")
         return torch.optim.Adam(params, lr=self.hparams.lr)
@@ -264,7 +276,6 @@ class TuningSystem(L.LightningModule):
         finally:
             _LOADING.reset(token)
 
-    def tuned_values(self) -> NoiseValues:
-        """The current noise values (plain floats)."""
-        return self.noise.values()
-
+    def tuned_values(self) -> dict[str, float]:
+        """The current values as OnlineConfig fields (plain floats; ``process_noise`` per sample)."""
+        return self.params.config_values()
