@@ -32,9 +32,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="no progress bar on stderr (it is drawn when stderr is a terminal; the log lines stay)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--tuned", default=None, metavar="FILE",
-                        help="a file written by `torchmotion export`: its tuned online values (Q, P0, R scale, "
-                             "rho_cond^2, gamma) replace the config's online block; the models are still learned "
-                             "per fold")
+                        help="a file written by `torchmotion export`: its tuned online settings (the noise parameters "
+                             "and the settings they were tuned with) replace the config's online block; the models "
+                             "are still learned per fold")
 
 
 def default_out(name: str) -> Path:
