@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -44,7 +45,7 @@ def test_values_are_the_config_and_positive_whatever_the_raw_value():
 
 def test_predictor_reads_its_parameters(db):
     _, database = db
-    pred = MotionPredictor(database.double())
+    pred = MotionPredictor(copy.deepcopy(database).double())
     assert isinstance(pred.params, OnlineParameters)
     names = sorted(n for n, _ in pred.named_parameters())
     assert names == sorted(f"params.raw_{n}" for n in PARAMETER_NAMES)
@@ -55,7 +56,7 @@ def test_sigma_y_scale_and_p0_refresh_equal_a_predictor_built_with_them(db):
     """Changing the parameters and refreshing gives the predictor built from a config with those values, and
     the Sigma_y scale reaches the outputs through the tables (a gradient)."""
     data, database = db
-    database = database.double()
+    database = copy.deepcopy(database).double()
     rec = next(r for r in data.recordings if r.segments)
     Y = rec.values[None, :300].double()
     built = MotionPredictor(database, OnlineConfig(observation_noise_scale=2.5, initial_variance=0.01))

@@ -3,6 +3,7 @@ speed, posterior and forecast at the end of a prefix are ``MotionPredictor.run``
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -18,7 +19,7 @@ from torchmotion.training.pairs import PairDataset, collate_pairs
 @pytest.fixture(scope="module")
 def setup():
     data, db = paper_like_database("ppca")
-    db = db.double()
+    db = copy.deepcopy(db).double()  # (nn.Module.double converts in place: not the shared cached one)
     index = {n: k for k, n in enumerate(db.names)}
     demos = [(d.values.double(), index[d.label], data.rate)
              for label in db.names for d in data.demonstrations(label=label)[:1]]
@@ -123,4 +124,16 @@ def test_stream_start_detects_the_onset_and_gamma_gets_a_gradient(setup):
     assert bool(result.active.all())
     episode_loss(result)[0].backward()
     grad = pred.params.raw_gamma.grad
+    assert grad is not None and math.isfinite(float(grad)) and float(grad) != 0.0
+
+
+def test_float32_predictor_runs_and_gets_finite_gradients(setup):
+    _, db, demos = setup
+    pred = MotionPredictor(copy.deepcopy(db).float(), OnlineConfig())
+    ep = _episode(demos, (0.3,))
+    result = run_episode(pred, ep, max_future=10)
+    loss = episode_loss(result)[0]
+    assert loss.dtype == torch.float32 and bool(torch.isfinite(loss))
+    loss.backward()
+    grad = pred.params.raw_observation_noise_scale.grad
     assert grad is not None and math.isfinite(float(grad)) and float(grad) != 0.0

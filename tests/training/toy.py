@@ -18,7 +18,7 @@ def _fitted():
     from tests.online.helpers import paper_like_database
 
     data, db = paper_like_database("ppca")
-    return data, db.double()
+    return data, copy.deepcopy(db).double()  # (double() converts in place: not the shared cached one)
 
 
 def ToyDatabase():  # noqa: N802 (a stand-in for the former class)

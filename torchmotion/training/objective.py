@@ -76,7 +76,7 @@ class EpisodeResult:
     mean: Tensor
     std: Tensor
     active: Tensor
-    state: object = None
+    state: object = None  # the PredictorState after each pair's last prefix sample
 
 
 def onset_state(predictor, batch_size: int):
@@ -178,8 +178,9 @@ def run_episode(predictor, episode: Episode, *, start: str = "onset", max_future
     t_last = episode.t.to(dtype).gather(1, mask.long().sum(1, keepdim=True).clamp_min(1) - 1)[:, 0]
     F = episode.y_future.shape[1]
     nan = torch.full((), float("nan"), dtype=dtype)
-    nlpd, mean, std, sq = [], torch.full((B, F, D), float("nan"), dtype=dtype), None, []
+    mean = torch.full((B, F, D), float("nan"), dtype=dtype)
     std = mean.clone()
+    nlpd, sq = [], []
     for b in range(B):
         fidx = torch.nonzero(episode.future_mask[b]).flatten()
         if not bool(state.active[b]) or fidx.numel() == 0:
