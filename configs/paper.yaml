@@ -37,6 +37,15 @@ evaluation:
   baselines: [nn_dtw, hold_last, model_mean, oracle]
   figures: true
   dtw_downsample: 2         # nearest-neighbour DTW baseline works on every 2nd sample (speed)
+calibrate:                  # the forecast's bands (torchmotion.evaluation.calibration; the library's default is off)
+  enabled: true             # per fold: learn on the training subjects minus the next subject, play that subject's
+                            # streams through the predictor, fit the band parameter (std x a(p) (1 + b(p) tau), p the
+                            # progress at the forecast, tau s ahead) there, apply it to the fold's held-out subject
+  levels: null              # the knots p of the fit (progress at which the inner forecasts are taken); null = the
+                            # evaluation's levels
+  nominal: [0.5, 0.8, 0.95] # the band levels whose coverage the fit matches ...
+  weights: [1.0, 1.0, 4.0]  # ... with these weights on the squared coverage errors (95 %'s target is half as wide)
+  growth: false             # also fit b (growth per second ahead); held out it did not beat a scale per knot
 quick:                      # --quick: 31 s wall, 29 s CPU on a 2-core machine (full run: 6 min, 6 min CPU)
   evaluation: {folds: 2, max_recordings: 4, mhe: false}
 tiny:                       # the test suite's smoke run (applied after quick)

@@ -53,6 +53,14 @@ DEFAULTS: dict[str, Any] = {
         # the config's own (the report's "phase estimate" table); the config's own phase is skipped here
         "compare_phase": ["iekf_paper"],
     },
+    # the forecast's bands calibrated per fold on an inner held-out subject (torchmotion.evaluation.calibration)
+    "calibrate": {
+        "enabled": False,
+        "levels": None,  # the knots (progress) at which the bands are fitted; None = evaluation.levels
+        "nominal": [0.5, 0.8, 0.95],  # the nominal levels whose coverage the fit matches
+        "weights": [1.0, 1.0, 4.0],  # their weights in the fit's squared coverage error
+        "growth": False,  # also fit a growth with the horizon (per second ahead); False: a scale per knot only
+    },
     # the same reduced runs as configs/paper.yaml (used when that file is not at hand)
     "quick": {"evaluation": {"folds": 2, "max_recordings": 4, "mhe": False}},
     "tiny": {"evaluation": {"folds": 1, "max_recordings": 1, "max_train_demos": 8, "figures": False,
@@ -137,10 +145,39 @@ def _check(cfg: dict) -> None:
     if not isinstance(compare, list) or set(compare) - set(PHASE_METHODS):
         raise ConfigError(f"{where}: evaluation.compare_phase must be a list among {list(PHASE_METHODS)}, got "
                           f"{compare!r}")
+    _check_calibrate(cfg["calibrate"], where)
     known = {"nn_dtw", "hold_last", "model_mean", "oracle"}
     bad = set(cfg["evaluation"]["baselines"]) - known
     if bad:
         raise ConfigError(f"{where}: unknown baselines {sorted(bad)}; known: {sorted(known)}")
+
+
+def _numbers(value) -> bool:
+    import math
+
+    return isinstance(value, list) and bool(value) and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(float(x)) for x in value)
+
+
+def _check_calibrate(c: dict, where: str) -> None:
+    """The ``calibrate:`` block: each bad field named with what it must be."""
+    if not isinstance(c, dict):
+        raise ConfigError(f"{where}: calibrate must be a mapping, got {c!r}")
+    for name in ("enabled", "growth"):
+        if not isinstance(c[name], bool):
+            raise ConfigError(f"{where}: calibrate.{name} must be true or false, got {c[name]!r}")
+    levels = c["levels"]
+    if levels is not None and (not _numbers(levels) or not all(0.0 < float(x) < 1.0 for x in levels)
+                               or any(b <= a for a, b in zip(levels, levels[1:]))):
+        raise ConfigError(f"{where}: calibrate.levels must be null or strictly increasing progress values in (0, 1), "
+                          f"got {levels!r}")
+    if not _numbers(c["nominal"]) or not all(0.0 < float(x) < 1.0 for x in c["nominal"]):
+        raise ConfigError(f"{where}: calibrate.nominal must be a non-empty list of band levels in (0, 1), got "
+                          f"{c['nominal']!r}")
+    w = c["weights"]
+    if not _numbers(w) or len(w) != len(c["nominal"]) or any(float(x) < 0 for x in w) or not any(float(x) > 0 for x in w):
+        raise ConfigError(f"{where}: calibrate.weights must be {len(c['nominal'])} numbers >= 0 (one per "
+                          f"calibrate.nominal level), not all 0, got {w!r}")
 
 
 def resolve_root(cfg: dict) -> Path | None:

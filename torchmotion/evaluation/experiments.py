@@ -169,6 +169,7 @@ class RunState:
     seconds: float = 0.0
     cpu_seconds: float = 0.0
     compare: dict = field(default_factory=dict)  # phase method -> RunState of the same streams (compare_phase)
+    calibration: dict = field(default_factory=dict)  # kind -> fold -> the fitted band parameter (calibrate:)
 
     def time(self, kind: str, name: str, seconds: float, count: int = 1) -> None:
         entry = self.timing.setdefault(kind, {}).setdefault(name, [0.0, 0])
@@ -202,7 +203,8 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
 
     torch.manual_seed(int(cfg.get("seed", 0)))
     start, cpu_start = time.perf_counter(), time.process_time()
-    folds, info = make_folds(cfg, data)
+    calibrate = bool(cfg["calibrate"]["enabled"])
+    folds, info = make_folds(cfg, data, inner=calibrate)
     state = RunState(cfg, info)
     ocfg = online_config(cfg)
     kinds = list(cfg["models"])
@@ -234,10 +236,16 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
                 state.time(kind, "learn_database", time.perf_counter() - t0)
             db = cache[key]
             if fold.streams:
+                fold_ocfg = ocfg
+                if calibrate:  # the bands fitted on the inner subject, applied to this fold's held-out one
+                    stage(fold, kind, "calibrating the bands")
+                    t0 = time.perf_counter()
+                    fold_ocfg = calibrate_fold(state, kind, fold, ocfg, aligned)
+                    state.time(kind, "calibration", time.perf_counter() - t0)
                 stage(fold, kind, f"{len(fold.streams)} streams")
-                outputs, per_sample = run_streams(db, fold.streams, ocfg, ev["levels"])
+                outputs, per_sample = run_streams(db, fold.streams, fold_ocfg, ev["levels"])
                 state.time(kind, "predictor_step", per_sample)
-                evaluate_streams(state, kind, fold, db, outputs, ocfg)
+                evaluate_streams(state, kind, fold, db, outputs, fold_ocfg)
                 for phase, alt in state.compare.items():
                     stage(fold, kind, f"streams, phase {phase}")
                     alt_ocfg = dataclasses.replace(ocfg, phase=phase)
@@ -259,6 +267,42 @@ def _run(cfg: dict, progress: bool, data) -> RunState:
     state.seconds = time.perf_counter() - start
     state.cpu_seconds = time.process_time() - cpu_start  # wall time on a shared machine overstates the cost
     return state
+
+
+def calibrate_fold(state: RunState, kind: str, fold: FoldData, ocfg, align_cache: dict):
+    """``ocfg`` with the band parameter fitted on ``fold.inner`` (learned without the fold's held-out subject, the
+    inner subject's streams played through the predictor: :mod:`torchmotion.evaluation.calibration`); the fit is
+    kept in ``state.calibration[kind][fold.name]``. An inner subject with no registered instance leaves the
+    bands as they are (recorded as such)."""
+    from torchmotion.evaluation.calibration import DEFAULT_GROWTHS, fit_bands, forecast_samples
+    from torchmotion.evaluation.config import ConfigError
+
+    cfg, info, c = state.cfg, state.info, state.cfg["calibrate"]
+    ev = cfg["evaluation"]
+    inner = fold.inner
+    if inner is None or not inner.streams:
+        raise ConfigError(f"{cfg['_path']}: calibrate.enabled needs a third {cfg['cv']} to calibrate on beside "
+                          f"fold {fold.name!r}'s training and held-out ones; this data set has "
+                          f"{info.get('possible_folds', 0)}")
+    levels = [float(x) for x in (c["levels"] or ev["levels"])]
+    db = learn_database(inner.train, kind, cfg, info["rate"], info["joints"], align_cache=align_cache,
+                        fold=inner.name)
+    outputs, _ = run_streams(db, inner.streams, ocfg, levels)
+    samples = forecast_samples(db, inner.streams, outputs, levels, float(info["rate"]), int(ev["onset_tolerance"]),
+                               int(ev["end_slack"]))
+    record = {"inner": inner.name, "elements": len(samples)}
+    if not len(samples):
+        log.warning("fold %s %s: no registered instance on the calibration subject %s; bands left as they are",
+                    fold.name, kind, inner.name)
+        state.calibration.setdefault(kind, {})[fold.name] = record
+        return ocfg
+    knots, scale, growth = fit_bands(samples, levels, c["nominal"], c["weights"],
+                                     growths=DEFAULT_GROWTHS if c["growth"] else (0.0,))
+    record.update(knots=list(knots), scale=list(scale), growth=list(growth))
+    state.calibration.setdefault(kind, {})[fold.name] = record
+    log.info("fold %s %s: bands calibrated on %s (%d elements): scale %s, growth %s /s", fold.name, kind,
+             inner.name, len(samples), [round(x, 2) for x in scale], growth)
+    return dataclasses.replace(ocfg, band_knots=knots, band_scale=scale, band_growth=growth)
 
 
 def _lifting_database(fold: FoldData, kind: str, cfg: dict, info: dict, align_cache: dict):

@@ -51,6 +51,7 @@ class FoldData:
     streams: list[Stream]
     lift_train: list[torch.Tensor] = field(default_factory=list)
     lift_test: list[torch.Tensor] = field(default_factory=list)
+    inner: "FoldData | None" = None  # the calibration fold inside the training groups (make_folds(inner=True))
 
 
 def load_dataset(cfg: dict):
@@ -118,8 +119,12 @@ def _dtw_segments(recording_values: torch.Tensor, reference: torch.Tensor, rate:
     return kept
 
 
-def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
+def make_folds(cfg: dict, data=None, inner: bool = False) -> tuple[list[FoldData], dict]:
     """Cross-validation folds of the config's dataset, limited by ``evaluation.folds/max_*``.
+
+    With ``inner``, each fold also carries ``inner``: a fold inside its training groups (the next group of the full
+    protocol held out, learned on the remaining ones), on which the forecast's bands are calibrated; None when
+    there are fewer than 3 groups.
 
     Returns:
         ``(folds, info)`` with ``info`` describing the data (labels, joints, rate, counts).
@@ -159,29 +164,31 @@ def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
     key = (lambda r: r.subject) if cfg["cv"] == "subject" else (lambda r: f"{r.subject}/{r.trial}")
     groups = list(dict.fromkeys(key(r) for r in recordings if any(s.label in labels for s in r.segments)))
     n_groups = len(groups)  # the folds of the full protocol; evaluation.folds (--quick) runs the first few
+    all_groups = list(groups)
     if ev.get("folds"):
         if cfg["cv"] == "trial":  # a trial holds one motion: take the first folds of each motion in turn
             first = {key(r): next(s.label for s in r.segments if s.label in labels) for r in recordings
                      if any(s.label in labels for s in r.segments)}
             groups = _interleave(groups, first.get)
         groups = groups[: int(ev["folds"])]
-    folds = []
-    for g in groups:
+
+    def split(name, held_out: set, tested) -> FoldData:
+        """Train on the groups outside ``held_out``; test on the streams of group ``tested``."""
         train = {label: [] for label in labels}
         lift_train, lift_test, streams = [], [], []
         for r in recordings:
-            held = key(r) == g
+            held, test = key(r) in held_out, key(r) == tested
             for s in r.segments:
                 demo = r.values[s.start : s.end]
                 if s.label in labels and not held:
                     train[s.label].append(demo)
                 elif s.label in lift:
-                    if held:
+                    if test:
                         lift_test.append((demo, s.label))
-                    else:
+                    elif not held:
                         lift_train.append(demo)
             segs = [(s.start, s.end, s.label) for s in r.segments if s.label in labels]
-            if held and segs:
+            if test and segs:
                 streams.append(Stream(r.values, segs, r.phase, r.subject, r.trial))
         if ev.get("max_recordings"):
             # balanced over motions: the first recording of each label in turn
@@ -194,9 +201,19 @@ def make_folds(cfg: dict, data=None) -> tuple[list[FoldData], dict]:
             lift_train = lift_train[:n]
         missing = [k for k, v in train.items() if len(v) < need]
         if missing:
-            raise ConfigError(f"{cfg['_path']}: fold {g!r} has fewer than {need} training demonstrations of {missing} "
-                              f"({ {k: len(train[k]) for k in missing} })")
-        folds.append(FoldData(g, train, streams, lift_train, lift_test))
+            raise ConfigError(f"{cfg['_path']}: fold {name!r} has fewer than {need} training demonstrations of "
+                              f"{missing} ({ {k: len(train[k]) for k in missing} })")
+        return FoldData(name, train, streams, lift_train, lift_test)
+
+    folds = []
+    for g in groups:
+        fold = split(g, {g}, g)
+        if inner and len(all_groups) > 2:
+            # the next group of the full protocol (cyclically): learned on the others, never the outer one
+            h = all_groups[(all_groups.index(g) + 1) % len(all_groups)]
+            fold.inner = split(f"{h} (calibration, fold {g})", {g, h}, h)
+            fold.inner.lift_train, fold.inner.lift_test = [], []
+        folds.append(fold)
     if not folds:
         raise ConfigError(f"{cfg['_path']}: no recording holds any of the labels {labels}; present: {data.labels}")
     info = {

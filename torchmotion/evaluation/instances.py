@@ -23,7 +23,7 @@ import torch
 from torchmotion.evaluation import baselines as B
 from torchmotion.evaluation import metrics as M
 
-__all__ = ["evaluate_streams", "conditioned_model"]
+__all__ = ["evaluate_streams", "conditioned_model", "forecast_mean_std"]
 
 
 def _process_noise(ocfg) -> float:
@@ -38,6 +38,7 @@ def evaluate_streams(state, kind: str, fold, db, outputs: list[dict], ocfg) -> N
     rate = float(state.info["rate"])
     names = list(db.names)
     rho2 = _process_noise(ocfg)
+    bands = (ocfg.band_knots, ocfg.band_scale, ocfg.band_growth)
     every = float(getattr(ocfg, "conditioning_every", 0.05))
     demos, demo_labels = [], []
     for label, ds in fold.train.items():
@@ -74,7 +75,7 @@ def evaluate_streams(state, kind: str, fold, db, outputs: list[dict], ocfg) -> N
                     sel = snap["selected"]
                     rec.update(t=t, selected=names[sel], correct=names[sel] == label, motion_start=snap["onset_time"],
                                posterior=torch.softmax(snap["log_posterior"].double(), -1).tolist())
-                    _predict(state, kind, rec, db.models[sel], snap, Y, end, rate)
+                    _predict(state, kind, rec, db.models[sel], snap, Y, end, rate, bands)
                     if "nn_dtw" in ev["baselines"]:
                         t0 = time.perf_counter()
                         nn = B.nearest_neighbour_intent(Y[det : t + 1], demos, demo_labels,
@@ -92,32 +93,56 @@ def conditioned_model(model, snap):
     return model.with_prior(snap["mu"][:m].to(dtype), snap["Sigma"][:m, :m].to(dtype))
 
 
-def _predict(state, kind, rec, model, snap, Y, end, rate) -> None:
+def forecast_mean_std(model, snap, rate: float, bands=None):
+    """The running predictor's forecast of the rest of the motion from a snapshot: mean and std per sample from the
+    sample after ``snap["t"]`` on (the mixture over the belief's points, moment-matched, with the phase belief),
+    each component widened by the band parameter ``bands = (knots, scale, growth)`` (None or no knots: the
+    conditioned model's own), as :meth:`MotionPredictor.predict` widens it.
+
+    Shape:
+        -> (L, D), (L, D), L the samples until the point estimate's phase passes 1.
+    """
+    from torchmotion.online.bands import band_factor, is_identity
+
+    t, duration = snap["t"], float(model.duration)
+    phases = B.future_phases(snap["onset_time"], t, snap["speed"], duration, rate)
+    factor = None
+    if bands is not None and not is_identity(bands[0]):
+        progress = min(max(snap["speed"] * (t - snap["onset_time"]) / rate / duration, 0.0), 1.0)
+        ahead = torch.arange(1, phases.shape[0] + 1, dtype=torch.float64) / rate
+        factor = band_factor(*bands, torch.tensor(progress, dtype=torch.float64), ahead)[:, None]  # (L, 1)
+    if snap.get("belief_points"):  # the phase belief's forecast: the mixture over its points, moment-matched
+        return _mixture_mean_std(conditioned_model(model, snap), snap["belief_points"], t, phases.shape[0],
+                                 duration, rate, factor)
+    mean, std = B.predictive_mean_std(conditioned_model(model, snap), phases)
+    return mean, std if factor is None else std * factor.to(std.dtype)
+
+
+def _predict(state, kind, rec, model, snap, Y, end, rate, bands=None) -> None:
     t = snap["t"]
     truth = Y[t + 1 : end]
-    phases = B.future_phases(snap["onset_time"], t, snap["speed"], float(model.duration), rate)
     t0 = time.perf_counter()
-    if snap.get("belief_points"):  # the phase belief's forecast: the mixture over its points, moment-matched
-        mean, std = _mixture_mean_std(conditioned_model(model, snap), snap["belief_points"], t, phases.shape[0],
-                                      float(model.duration), rate)
-    else:
-        mean, std = B.predictive_mean_std(conditioned_model(model, snap), phases)
+    mean, std = forecast_mean_std(model, snap, rate, bands)
     state.time(kind, "prediction_of_remainder", time.perf_counter() - t0)
     rec["framework"] = M.prediction_score(mean, truth, std)
+    if bands is not None and bands[0]:  # the same forecast before calibration (same mean: only the bands differ)
+        rec["framework_uncalibrated"] = M.prediction_score(*_swap(forecast_mean_std(model, snap, rate), truth))
     # the unconditioned model at the same phases (eq. 4 with the prior)
+    phases = B.future_phases(snap["onset_time"], t, snap["speed"], float(model.duration), rate)
     rec["model_mean"] = M.prediction_score(*_swap(B.predictive_mean_std(model, phases), truth))
     # same elements as the framework: the shorter of its predicted remainder and the truth
     rec["hold_last"] = M.prediction_score(B.hold_last(Y[t], min(truth.shape[0], phases.shape[0])), truth)
     rec["nis"] = snap["nis"]
 
 
-def _mixture_mean_std(model, points: dict, t: int, length: int, duration: float, rate: float):
+def _mixture_mean_std(model, points: dict, t: int, length: int, duration: float, rate: float, factor=None):
     """Mean and std per sample of the mixture over the belief's points (each at its own phases) for the ``length``
-    samples after ``t`` (those of the point estimate's remainder)."""
+    samples after ``t`` (those of the point estimate's remainder); ``factor`` (length, 1) widens every component."""
     k = torch.arange(t + 1, t + 1 + length, dtype=torch.float64)
     mean = second = torch.zeros(length, model.n_joints, dtype=torch.float64)
     for origin, speed, weight in zip(points["origin"], points["speed"], points["weight"]):
         m, sd = B.predictive_mean_std(model, (speed * (k - origin) / rate / duration).clamp(0.0, 1.0))
+        sd = sd if factor is None else sd * factor.to(sd.dtype)
         mean = mean + weight * m
         second = second + weight * (sd * sd + m * m)
     return mean, (second - mean * mean).clamp_min(0.0).sqrt()

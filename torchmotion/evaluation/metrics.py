@@ -20,7 +20,10 @@ each rule can be tested on hand-made cases with known answers. The counting rule
 * **Prediction (IV-D).** The conditioned mean and the truth after the last conditioning are compared element by
   element over the length of the shorter of the two ("all the elements of the shortest trajectory are used
   exactly once"), in degrees; the negative log predictive density and the share inside the 95 % band are taken
-  over the same elements.
+  over the same elements, and the share inside the central band of every nominal level of :data:`NOMINAL`
+  (50 / 80 / 95 / 99 %: the reliability diagram). An element is inside the ``q`` band when
+  ``|truth - mean| <= z_q std``, ``z_q`` the two-sided standard normal quantile (the band of the moment-matched
+  Gaussian).
 """
 
 from __future__ import annotations
@@ -47,9 +50,25 @@ __all__ = [
     "PredictionScore",
     "prediction_score",
     "aggregate_predictions",
+    "NOMINAL",
+    "z_two_sided",
 ]
 
 Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
+#: The nominal levels of the central bands whose coverage every prediction score counts (reliability diagram).
+NOMINAL = (0.5, 0.8, 0.95, 0.99)
+
+
+def z_two_sided(level: float) -> float:
+    """``z`` with ``P(|Z| <= z) = level`` for a standard normal ``Z`` (1.96 at 0.95)."""
+    from statistics import NormalDist
+
+    if not 0.0 < float(level) < 1.0:
+        raise ValueError(f"a nominal band level must lie in (0, 1), got {level!r}")
+    return NormalDist().inv_cdf(0.5 + 0.5 * float(level))
+
+
+_Z_NOMINAL = tuple(z_two_sided(q) for q in NOMINAL)
 
 
 # --------------------------------------------------------------------------------------------------- onsets
@@ -279,6 +298,7 @@ class PredictionScore:
     abs_error_sum: float
     nlpd_sum: float
     covered: int
+    covered_at: tuple = ()  # elements inside the band of each level of NOMINAL (empty: no std)
 
     @property
     def mae(self) -> float:
@@ -292,9 +312,19 @@ class PredictionScore:
     def coverage(self) -> float:
         return _pct(self.covered, self.n)
 
+    def coverage_at(self) -> dict[float, float]:
+        """Percent inside the band of each nominal level of :data:`NOMINAL` (NaN for point predictions)."""
+        if not self.covered_at:
+            return {q: math.nan for q in NOMINAL}
+        return {q: _pct(c, self.n) for q, c in zip(NOMINAL, self.covered_at)}
+
     def __add__(self, other: "PredictionScore") -> "PredictionScore":
+        # a score of no elements (an empty remainder) has no band counts: it adds nothing to them
+        a = self.covered_at or (0,) * len(other.covered_at)
+        b = other.covered_at or (0,) * len(a)
         return PredictionScore(self.n + other.n, self.abs_error_sum + other.abs_error_sum,
-                               self.nlpd_sum + other.nlpd_sum, self.covered + other.covered)
+                               self.nlpd_sum + other.nlpd_sum, self.covered + other.covered,
+                               tuple(x + y for x, y in zip(a, b)))
 
 
 def prediction_score(mean: torch.Tensor, truth: torch.Tensor, std: torch.Tensor | None = None) -> PredictionScore:
@@ -307,7 +337,8 @@ def prediction_score(mean: torch.Tensor, truth: torch.Tensor, std: torch.Tensor 
             nothing counts as covered (point predictions such as holding the last observation).
 
     Returns:
-        Summed absolute error, summed per-element Gaussian negative log density and count inside the 95 % band.
+        Summed absolute error, summed per-element Gaussian negative log density, count inside the 95 % band and
+        the counts inside the bands of :data:`NOMINAL`.
 
     Shape:
         mean (Lp, D), truth (Lt, D), std (Lp, D) -> scores over min(Lp, Lt) * D elements.
@@ -325,7 +356,8 @@ def prediction_score(mean: torch.Tensor, truth: torch.Tensor, std: torch.Tensor 
         raise ValueError(f"std {tuple(std.shape)} must have the shape of mean {tuple(mean.shape)}")
     std = std.clamp_min(torch.finfo(torch.float64).tiny ** 0.25)
     nlpd = 0.5 * math.log(2 * math.pi) + std.log() + 0.5 * (err / std) ** 2
-    return PredictionScore(err.numel(), float(err.sum()), float(nlpd.sum()), int((err <= Z95 * std).sum()))
+    at = tuple(int((err <= z * std).sum()) for z in _Z_NOMINAL)
+    return PredictionScore(err.numel(), float(err.sum()), float(nlpd.sum()), int((err <= Z95 * std).sum()), at)
 
 
 def aggregate_predictions(scores: Sequence[PredictionScore]) -> PredictionScore:

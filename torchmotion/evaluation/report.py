@@ -73,7 +73,7 @@ def _records(state) -> dict:
         rows = []
         for r in state.instances.get(kind, []):
             row = {k: r[k] for k in keys if k in r}
-            for m in ("framework", "model_mean", "hold_last", "oracle"):
+            for m in ("framework", "framework_uncalibrated", "model_mean", "hold_last", "oracle"):
                 if m in r:
                     row[m] = {"n": r[m].n, "mae": r[m].mae, "coverage": r[m].coverage}
             rows.append(row)
@@ -231,6 +231,8 @@ def render_markdown(s: dict) -> str:
         md.append(_table(["model", "predicting the remainder (ms)", "oracle: up to 16 conditionings + prediction (ms)"]
                          + (["study: one conditioning (ms)"] if quote else []), rows))
 
+        md.append(_bands_section(cfg, K, kinds, levels, title, lv))
+
     compare = s.get("phase_compare") or {}
     kinds = [k for k in all_kinds if "prediction" in K[k]]
     if kinds:
@@ -301,6 +303,57 @@ def render_markdown(s: dict) -> str:
     return "\n".join(md) + "\n"
 
 
+def _bands_section(cfg, K, kinds, levels, title, lv) -> str:
+    """Coverage of the framework's bands at every nominal level per progress level, before and after the
+    ``calibrate:`` fit, and the fitted band parameters."""
+    from torchmotion.evaluation.metrics import NOMINAL
+
+    calibrated = any("framework_uncalibrated" in K[k]["prediction"][l] for k in kinds for l in levels)
+    md = ["### Calibration of the bands (coverage at nominal levels)\n"]
+    head = [f"{round(q * 100)} %" for q in NOMINAL]
+    rows = []
+    for l in levels:
+        for k in kinds:
+            p = K[k]["prediction"][l]
+            after = p["framework"].get("coverage_pct", {})
+            before = p.get("framework_uncalibrated", p["framework"]).get("coverage_pct", {})
+            cells = []
+            for q in NOMINAL:
+                b, a = before.get(str(q)), after.get(str(q))
+                cells.append(f"{_f(b, 1)} → {_f(a, 1)}" if calibrated else _f(a, 1))
+            nl = [_f(p.get("framework_uncalibrated", p["framework"])["nlpd"]), _f(p["framework"]["nlpd"])]
+            rows.append([lv(l), title[k]] + cells + ([f"{nl[0]} → {nl[1]}"] if calibrated else [nl[1]]))
+    md.append(_table(["level", "model"] + [f"{h} band" for h in head] + ["NLPD"], rows))
+    c = cfg.get("calibrate") or {}
+    if calibrated:
+        md.append("Share of the true future inside the framework's central band of each nominal level (the band of "
+                  "the moment-matched Gaussian, `|truth − mean| ≤ z_q std`), before → after the bands were "
+                  "calibrated; the mean, and so MAE and intent, is the same. Per fold the band parameter (std × "
+                  "a(p) (1 + b(p) τ), p the progress at the forecast, τ seconds ahead) was fitted on one inner "
+                  "held-out subject, learned without the fold's held-out subject and played through the predictor, "
+                  f"matching the coverage at {', '.join(f'{round(float(q) * 100)} %' for q in c.get('nominal', []))} "
+                  f"(weights {c.get('weights')}); the reported subject is never used by the fit.\n")
+        rows = []
+        for k in kinds:
+            for fold, r in (K[k].get("calibration") or {}).items():
+                if "scale" not in r:
+                    rows.append([title[k], fold, r["inner"], r["elements"], "– (no instance: uncalibrated)", "–"])
+                    continue
+                rows.append([title[k], fold, r["inner"], r["elements"],
+                             " / ".join(f"{x:.2f}" for x in r["scale"]), " / ".join(f"{x:.1f}" for x in r["growth"])])
+        if rows:
+            knots = next((r["knots"] for k in kinds for r in (K[k].get("calibration") or {}).values()
+                          if "knots" in r), [])
+            at = " / ".join(f"{round(x * 100)} %" for x in knots)
+            md.append(_table(["model", "fold", "calibrated on", "elements", f"scale a at {at}",
+                              f"growth b (per s) at {at}"], rows))
+    else:
+        md.append("Share of the true future inside the framework's central band of each nominal level (the band of "
+                  "the moment-matched Gaussian); the bands are the conditioned models' own (no `calibrate:` fit in "
+                  "this config).\n")
+    return "\n".join(md)
+
+
 # ---------------------------------------------------------------------------------------------------- figures
 TITLE = {"ppca": "PPCA", "promp": "ProMP"}
 
@@ -317,6 +370,9 @@ def write_figures(state, out: Path) -> list[str]:
         if runs:
             name = f"fig3_phase_{kind}.png"
             captions[name] = _fig3(state, kind, runs, out / name, plt)
+    summary = summarise(state)
+    if any("prediction" in k for k in summary["models"].values()):
+        captions["fig_reliability.png"] = _reliability(state, summary, out / "fig_reliability.png", plt)
     examples = _pick_example(state)
     if examples:
         captions["fig4_prediction.png"] = _fig4(state, examples, out / "fig4_prediction.png", plt)
@@ -349,6 +405,43 @@ def _fig3(state, kind: str, runs: list, path: Path, plt) -> str:
     return (f"{TITLE.get(kind, kind)}, IV-B: the IEKF's phase speed (left) and phase (right) for every labelled "
             f"demonstration, each run alone from its labelled onset against its true model ({len(runs)} runs); "
             f"blue: the {n_fail} runs whose final phase stayed below {threshold:g} (counted as failures).")
+
+
+def _reliability(state, summary: dict, path: Path, plt) -> str:
+    """Coverage against nominal level per progress level, one panel per model type; dashed: before the
+    calibration of the bands (when the config calibrates them)."""
+    from torchmotion.evaluation.metrics import NOMINAL
+
+    kinds = [k for k in state.cfg["models"] if "prediction" in summary["models"].get(k, {})]
+    levels = [str(float(x)) for x in state.cfg["evaluation"]["levels"]]
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 4), squeeze=False, constrained_layout=True)
+    x = [100 * q for q in NOMINAL]
+    calibrated = False
+    for ax, kind in zip(axes[0], kinds):
+        ax.plot([0, 100], [0, 100], color="0.6", lw=0.8, ls=":")
+        for i, l in enumerate(levels):
+            p = summary["models"][kind]["prediction"][l]
+            color = f"C{i}"
+            after = [p["framework"]["coverage_pct"].get(str(q)) for q in NOMINAL]
+            label = f"{round(float(l) * 100)} % progress"
+            if "framework_uncalibrated" in p:
+                calibrated = True
+                before = [p["framework_uncalibrated"]["coverage_pct"].get(str(q)) for q in NOMINAL]
+                ax.plot(x, [float("nan") if v is None else v for v in before], color=color, ls="--", lw=1,
+                        marker="o", ms=3, alpha=0.7)
+                label += " (dashed: uncalibrated)" if i == 0 else ""
+            ax.plot(x, [float("nan") if v is None else v for v in after], color=color, lw=1.5, marker="o", ms=4,
+                    label=label)
+        ax.set(xlim=(40, 100), ylim=(0, 100), xlabel="nominal level of the central band (%)",
+               ylabel="share of the true future inside it (%)", title=f"{TITLE.get(kind, kind)}: reliability")
+        ax.legend(fontsize=7, loc="upper left")
+    _savefig(fig, path)
+    plt.close(fig)
+    return ("Reliability of the framework's bands of the rest of the motion: the share of the true future inside the "
+            f"central band of nominal level {', '.join(f'{round(q * 100)} %' for q in NOMINAL)}, per progress level at "
+            "which the forecast was made (dotted: perfect calibration)"
+            + ("; solid: with the bands calibrated on an inner held-out subject per fold, dashed: before." if calibrated
+               else "."))
 
 
 def _pick_example(state) -> dict:

@@ -22,7 +22,8 @@ STUDY = {
 
 
 def _score(s: M.PredictionScore) -> dict:
-    return {"n": s.n, "mae_deg": s.mae, "nlpd": s.nlpd, "coverage95_pct": s.coverage}
+    return {"n": s.n, "mae_deg": s.mae, "nlpd": s.nlpd, "coverage95_pct": s.coverage,
+            "coverage_pct": {str(q): c for q, c in s.coverage_at().items()}}
 
 
 def _pool(records, key) -> M.PredictionScore:
@@ -74,6 +75,8 @@ def summarise(state) -> dict:
                                   "framework_accuracy_same": 100.0 * sum(r["correct"] for r in with_nn) / len(with_nn)
                                   if with_nn else math.nan}
                 pred[str(level)] = {m: _score(_pool(reg, m)) for m in ("framework", "model_mean", "hold_last")}
+                if any("framework_uncalibrated" in r for r in reg):  # the same forecasts before the bands' fit
+                    pred[str(level)]["framework_uncalibrated"] = _score(_pool(reg, "framework_uncalibrated"))
                 pred[str(level)]["oracle"] = _score(_pool(rs, "oracle"))
             k["intent"], k["prediction"], k["nn_dtw_intent"] = intent, pred, nn
             # when the motion started by the predictor (the belief's origin; the detected onset with the IEKF)
@@ -85,6 +88,8 @@ def summarise(state) -> dict:
                 k["origin_error"][str(level)] = {"n": len(e), "mean": sum(e) / len(e) if e else math.nan,
                                                  "mean_abs": sum(abs(x) for x in e) / len(e) if e else math.nan}
             k["demonstrations"] = len({(r["fold"], r["trial"], r["segment"]) for r in recs})
+        if getattr(state, "calibration", None) and state.calibration.get(kind):
+            k["calibration"] = state.calibration[kind]
         lift = state.lifting.get(kind, [])
         if lift:
             k["lifting"] = {}

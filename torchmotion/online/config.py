@@ -87,6 +87,13 @@ class OnlineConfig:
             61.0 / 71.2 / 79.7, 40.7 / 57.6 / 66.1; iekf_paper 55.9 / 76.3 / 79.7, 50.8 / 78.0 / 64.4.
         belief_forecast_points: the forecast (:meth:`MotionPredictor.predict`) is the mixture over this many of the
             selected model's most probable grid points (8), each conditioned eq. 4 at its own phases.
+        band_knots, band_scale, band_growth: the forecast's band parameter (:mod:`torchmotion.online.bands`): each
+            forecast component's std times ``a(p) (1 + b(p) tau)``, ``p`` the selected model's progress at the
+            forecast, ``tau`` seconds ahead, ``a`` (``band_scale``) and ``b`` (``band_growth``, per second) piecewise
+            linear between the progress ``band_knots``. Only :meth:`MotionPredictor.predict` /
+            ``predict_remaining`` read them (never intent, phase or conditioning). Empty (default): the identity.
+            The evaluation's ``calibrate:`` block fits them on a held-out subject
+            (:mod:`torchmotion.evaluation.calibration`).
     """
 
     window: int = 30
@@ -127,6 +134,9 @@ class OnlineConfig:
     belief_obs_weight: float = 0.1
     belief_intent_points: int = 0
     belief_forecast_points: int = 8
+    band_knots: tuple = ()
+    band_scale: tuple = ()
+    band_growth: tuple = ()
 
     def __post_init__(self) -> None:
         for name, allowed in (("onset", ONSET_METHODS), ("phase", PHASE_METHODS), ("onset_rows", ONSET_ROWS)):
@@ -181,6 +191,11 @@ class OnlineConfig:
         if self.q_spread is not None and not (isinstance(self.q_spread, (int, float)) and not isinstance(self.q_spread, bool)
                                               and math.isfinite(float(self.q_spread)) and float(self.q_spread) > 0):
             raise ValueError(f"OnlineConfig.q_spread must be None or a finite number > 0, got {self.q_spread!r}")
+        from torchmotion.online.bands import check_bands
+
+        check_bands(self.band_knots, self.band_scale, self.band_growth)
+        self.band_knots, self.band_scale, self.band_growth = (
+            tuple(float(x) for x in v) for v in (self.band_knots, self.band_scale, self.band_growth))
         # any grid of at least 2 points runs (the IEKF's table search clamps its windows to the grid)
         G = self.grid_size
         if isinstance(G, bool) or not isinstance(G, numbers.Integral) or G < 2:

@@ -418,7 +418,9 @@ class MotionPredictor(nn.Module):
         Returns:
             A ``torch.distributions`` object over the flattened (time-major) ``(T*D,)`` trajectory
             (low rank: ``H L`` factor plus the diagonal noise), batch ``(B,)``; with ``phase="belief"`` the mixture
-            (``MixtureSameFamily``) of those over the belief's most probable points.
+            (``MixtureSameFamily``) of those over the belief's most probable points. With a band parameter
+            (``OnlineConfig.band_*``) every component's covariance is widened per future sample (the means and the
+            mixture weights stay).
 
         Shape:
             ahead: (T,) or (B, T) seconds -> event (T*D,).
@@ -436,9 +438,21 @@ class MotionPredictor(nn.Module):
         s = (v_sel * (now[:, None] + ahead) / tb.duration[sel][:, None]).clamp(0.0, 1.0)
         mu_sel, Sigma_sel = selected_posterior(state.mu, state.Sigma, sel)
         if self.config.phase == "belief" and state.log_belief.shape[-1]:
-            return self._predict_belief(state, ahead, mu_sel, Sigma_sel)
-        H, b = tb.interp_basis(s, sel[:, None])
-        return marginal(H, b, mu_sel, Sigma_sel, tb.noise[sel])
+            dist = self._predict_belief(state, ahead, mu_sel, Sigma_sel)
+        else:
+            H, b = tb.interp_basis(s, sel[:, None])
+            dist = marginal(H, b, mu_sel, Sigma_sel, tb.noise[sel])
+        return self._widen(dist, (v_sel[:, 0] * now / tb.duration[sel]).clamp(0.0, 1.0), ahead)
+
+    def _widen(self, dist, progress: Tensor, ahead: Tensor):
+        """The forecast with the config's band parameter (:mod:`torchmotion.online.bands`); itself when none."""
+        from torchmotion.online.bands import band_factor, inflate, is_identity
+
+        cfg = self.config
+        if is_identity(cfg.band_knots):
+            return dist
+        factor = band_factor(cfg.band_knots, cfg.band_scale, cfg.band_growth, progress, ahead)
+        return inflate(dist, factor, self.tables.n_joints)
 
     def _predict_belief(self, state: PredictorState, ahead: Tensor, mu_sel: Tensor, Sigma_sel: Tensor):
         """The selected model's forecast as the mixture over its belief's ``belief_forecast_points`` most probable
