@@ -83,7 +83,7 @@ def evaluate_streams(state, kind: str, fold, db, outputs: list[dict], ocfg) -> N
                         state.time(kind, "nn_dtw_intent", time.perf_counter() - t0)
                         rec["nn_dtw"] = nn == label
                 records.append(rec)
-            _maybe_example(state, kind, fold, stream, k, out, db, names, matched[k], rate)
+            _maybe_example(state, kind, fold, stream, k, out, db, names, matched[k], rate, bands)
 
 
 def conditioned_model(model, snap):
@@ -163,7 +163,7 @@ def _oracle(db, names, label, Yseg, true_phase, level, rho2, every):
     return M.prediction_score(mean, Yseg[c + 1 :], std)
 
 
-def _maybe_example(state, kind, fold, stream, k, out, db, names, det, rate) -> None:
+def _maybe_example(state, kind, fold, stream, k, out, db, names, det, rate, bands=None) -> None:
     """Keep Fig. 4 candidates: every demonstration of the first label registered at every level.
 
     They are kept per model type under the same key ``(fold, trial, segment)``, so that the figure can show the
@@ -182,8 +182,8 @@ def _maybe_example(state, kind, fold, stream, k, out, db, names, det, rate) -> N
         if snap is None:
             return
         model = db.models[snap["selected"]]
-        phases = B.future_phases(snap["onset_time"], snap["t"], snap["speed"], float(model.duration), rate)
-        mean, std = B.predictive_mean_std(conditioned_model(model, snap), phases)
+        # the point estimate's forecast (the figure's band, widened by the fold's band parameter if calibrated)
+        mean, std = forecast_mean_std(model, {**snap, "belief_points": None}, rate, bands)
         post = torch.softmax(snap["log_posterior"].double(), -1)
         panels.append({"level": level, "t": snap["t"], "selected": names[snap["selected"]], "mean": mean,
                        "std": std, "posterior": {n: float(p) for n, p in zip(names, post)},
