@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "fit": ("fit", "format the demonstrations of a config's dataset and learn a motion-model database"),
     "predict": ("predict", "run the online predictor over a recording and write per-sample outputs"),
     "evaluate": ("evaluate", "the paper's experiments with inter-subject cross-validation, with baselines"),
+    "calibrate": ("calibrate", "fit the forecast's bands on a held-out subject through the predictor (online values)"),
     "export": ("export", "export a tuned checkpoint as a portable database or a TorchScript streaming step"),
 }
 

@@ -33,7 +33,8 @@ import torch
 from torchmotion.evaluation import baselines as B
 from torchmotion.evaluation import metrics as M
 
-__all__ = ["ForecastSamples", "forecast_samples", "fit_bands", "DEFAULT_SCALES", "DEFAULT_GROWTHS"]
+__all__ = ["ForecastSamples", "forecast_samples", "select_samples", "coverage_grid", "fit_bands", "DEFAULT_SCALES",
+           "DEFAULT_GROWTHS"]
 
 #: the scale grid (std multipliers) and the growth grid (per second ahead) of the fit
 DEFAULT_SCALES = tuple(float(x) for x in torch.exp(torch.linspace(math.log(0.25), math.log(20.0), 401)))
@@ -111,7 +112,7 @@ def forecast_samples(db, streams, outputs, levels, rate: float, onset_tolerance:
     return ForecastSamples.cat(parts)
 
 
-def _select(samples: ForecastSamples, mask: torch.Tensor) -> ForecastSamples:
+def select_samples(samples: ForecastSamples, mask: torch.Tensor) -> ForecastSamples:
     return ForecastSamples(*(getattr(samples, f)[mask] for f in ("error", "within", "between", "ahead", "level")))
 
 
@@ -163,7 +164,7 @@ def fit_bands(samples: ForecastSamples, knots, nominal=(0.5, 0.8, 0.95), weights
         if len(growths) > 1 and horizon_bins > 1:
             edges = torch.quantile(sub.ahead, torch.linspace(0, 1, horizon_bins + 1, dtype=torch.float64)[1:-1])
             bins = torch.bucketize(sub.ahead, edges)
-            parts = [_select(sub, bins == i) for i in range(horizon_bins)]
+            parts = [select_samples(sub, bins == i) for i in range(horizon_bins)]
             parts = [p for p in parts if len(p)]
         top = (math.inf, 1.0, 0.0)
         for b in growths:
@@ -176,7 +177,7 @@ def fit_bands(samples: ForecastSamples, knots, nominal=(0.5, 0.8, 0.95), weights
     pooled = None
     scale, growth = [], []
     for k in knots:
-        sub = _select(samples, (samples.level - float(k)).abs() < 1e-9)
+        sub = select_samples(samples, (samples.level - float(k)).abs() < 1e-9)
         if len(sub) < max(1, int(min_elements)):
             pooled = pooled or best(samples)
             a, b = pooled
