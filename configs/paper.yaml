@@ -38,6 +38,8 @@ evaluation:
   figures: true
   dtw_downsample: 2         # nearest-neighbour DTW baseline works on every 2nd sample (speed)
 calibrate:                  # the forecast's bands (torchmotion.evaluation.calibration; the library's default is off)
+                            # (8 folds: 95 % coverage 69/72/75 -> 91.5/93.5/92.2 % PPCA, 64/73/78 -> 87.1/89.1/92.7 %
+                            # ProMP at 20/50/80 %; intent and MAE unchanged; 8-10 s per fold and model type)
   enabled: true             # per fold: learn on the training subjects minus the next subject, play that subject's
                             # streams through the predictor, fit the band parameter (std x a(p) (1 + b(p) tau), p the
                             # progress at the forecast, tau s ahead) there, apply it to the fold's held-out subject
