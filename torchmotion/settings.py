@@ -1,4 +1,4 @@
-"""Numerical knobs as context managers (not YAML): Cholesky jitter and its retries.
+"""Numerical knobs as context managers (not YAML): Cholesky jitter and its retries, the native CPU step.
 
 The jitter default depends on the dtype, because float32 needs a much larger diagonal nudge than
 float64 before a nearly singular covariance factors.
@@ -15,11 +15,12 @@ float64 before a nearly singular covariance factors.
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 
 import torch
 
-__all__ = ["cholesky_jitter", "cholesky_max_tries"]
+__all__ = ["cholesky_jitter", "cholesky_max_tries", "native_step"]
 
 
 class _DtypeValue:
@@ -73,3 +74,30 @@ class _IntValue:
 cholesky_jitter = _DtypeValue(float32=1e-6, float64=1e-8)
 #: How many times the jitter is multiplied by ten before giving up with ``NotPSDError``.
 cholesky_max_tries = _IntValue(4)
+
+
+class _Switch:
+    """An on/off setting with a thread-local override (``with setting(False): ...``); ``value()`` reads it."""
+
+    def __init__(self, default: bool) -> None:
+        self._default = default
+        self._local = threading.local()
+
+    def value(self) -> bool:
+        return getattr(self._local, "value", self._default)
+
+    @contextlib.contextmanager
+    def __call__(self, value: bool):
+        previous = self.value()
+        self._local.value = bool(value)
+        try:
+            yield self
+        finally:
+            self._local.value = previous
+
+
+#: Whether :meth:`MotionPredictor.step <torchmotion.online.MotionPredictor.step>` may run its numba kernels
+#: (``torchmotion.native``, installed by ``pip install torchmotion[fast]``) where they apply: no autograd, CPU, few
+#: streams (see ``torchmotion.native.dispatch``). On unless the environment sets ``TORCHMOTION_NATIVE=0``; the torch
+#: path stays the reference (``with settings.native_step(False):`` runs it).
+native_step = _Switch(os.environ.get("TORCHMOTION_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off"))

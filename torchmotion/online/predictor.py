@@ -33,6 +33,7 @@ import math
 import torch
 from torch import Tensor, nn
 
+from torchmotion.native.dispatch import native_step
 from torchmotion.functional.phase_belief import BeliefGrid, belief_grid, belief_log_weights, belief_moments
 from torchmotion.online.config import OnlineConfig
 from torchmotion.online.onset import advance_idle_rows, detect_onset, init_rows, reset_rows
@@ -195,6 +196,9 @@ class MotionPredictor(nn.Module):
         Shape:
             y: (B, D) -> output fields (B,), (B, M) or (B, D).
         """
+        native = native_step(self, y, state)  # the numba kernels where they apply (torchmotion.native.dispatch)
+        if native is not None:
+            return native
         y = self._check_input(y)
         if y.shape[0] != state.clock.shape[0]:
             raise ValueError(f"batch of {y.shape[0]} samples for a state of {state.clock.shape[0]} streams")

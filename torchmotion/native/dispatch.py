@@ -1,0 +1,164 @@
+"""When the predictor's step runs the native kernels, and the glue between its tensors and them: the one place that
+decides (:func:`native_applies`, :func:`native_step`).
+
+The native step runs when every one of these holds, else the torch step runs (the reference):
+
+* numba is installed (``pip install torchmotion[fast]``) and ``settings.native_step`` is on (the environment's
+  ``TORCHMOTION_NATIVE=0`` or ``with settings.native_step(False):`` turn it off);
+* no autograd (``torch.no_grad`` or ``torch.inference_mode``), not tracing or compiling;
+* CPU samples (B, D) of the predictor's dtype, float32 or float64, at most :data:`MAX_STREAMS` streams (other
+  samples take the torch step, which checks and converts them);
+* the predictor's stages are those the kernels implement: ``phase="belief"`` with ``belief_intent_points=0`` (the
+  default);
+* at this sample every stream is inside a motion and every sample is valid (finite, within ``sample_limit``); and
+  the conditioning's innovation covariance is positive definite without jitter (the kernel says so; else the torch
+  step runs this sample).
+
+The idle samples, the detection and the sample that starts a motion take the torch step: the state is the same
+either way, so the two alternate freely.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from torchmotion import settings
+from torchmotion.native._jit import NUMBA_VERSION
+
+__all__ = ["MAX_STREAMS", "available", "native_applies", "native_step"]
+
+#: the most streams a native step takes: beyond, the torch step's batched ops cost less per stream than a loop
+MAX_STREAMS = 8
+
+_DTYPES = (torch.float32, torch.float64)
+
+
+def available() -> bool:
+    """Whether numba is installed (the native kernels can run)."""
+    return NUMBA_VERSION is not None
+
+
+def native_applies(pred, y, state) -> bool:
+    """Whether the step of ``pred`` on samples ``y`` may run natively: every condition of the module docstring that
+    holds before reading the state (the kernel checks the streams' activity and samples)."""
+    if NUMBA_VERSION is None or not settings.native_step.value():
+        return False
+    if torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
+        return False
+    if type(y) is not torch.Tensor or y.dim() != 2 or y.device.type != "cpu":
+        return False
+    dtype = state.speed.dtype
+    B, D = y.shape
+    if y.dtype is not dtype or dtype not in _DTYPES or B > MAX_STREAMS or B != state.clock.shape[0] \
+            or D != state.buffer.shape[-1] or state.log_belief.shape[-1] == 0:
+        return False
+    cfg = pred.config
+    return cfg.phase == "belief" and int(cfg.belief_intent_points) == 0
+
+
+def _constants(pred):
+    """The kernel's constant arguments (numpy views of the predictor's buffers, numbers), cached on ``pred`` until a
+    buffer is replaced, the config is replaced or the conditioning noise changes."""
+    tables = pred._modules["tables"]
+    buffers, own = tables._buffers, pred._buffers
+    param = pred._parameters["log_conditioning_noise"]
+    hit = pred.__dict__.get("_native_constants")
+    if hit is not None:
+        key = hit[0]
+        if key[0] is pred.config and key[1] is buffers["hb"] and key[2] is buffers["belief_table"] \
+                and key[3] is buffers["noise"] and key[4] is buffers["duration"] and key[5] is buffers["log_prior"] \
+                and key[6] is own["_belief_origin"] and key[7] is own["_max_duration"] and key[8] is param \
+                and key[9] == param._version:
+            return hit[1]
+    from torchmotion.native.belief import phase_rate
+
+    tb, cfg = pred.tables, pred.config
+
+    def view(t):
+        return t.detach().contiguous().numpy()
+
+    values = (float(tb.rate), view(pred._belief_origin), view(pred._belief_speed),
+              view(phase_rate(pred._belief_speed.double(), tb.duration_samples.double())), view(tb.belief_table),
+              float(cfg.belief_obs_weight), view(tb.log_prior), view(tb.duration), view(tb.hb), int(tb.grid_size),
+              view(tb.noise), float(pred.conditioning_noise.detach()), float(cfg.conditioning_every),
+              int(cfg.n_conditioning), float(cfg.end_phase), view(pred._max_duration), float(cfg.horizon))
+    key = (cfg, buffers["hb"], buffers["belief_table"], buffers["noise"], buffers["duration"], buffers["log_prior"],
+           own["_belief_origin"], own["_max_duration"], param, param._version)
+    pred.__dict__["_native_constants"] = (key, values)
+    return values
+
+
+#: the state fields the kernel reads, in its order
+_READ = ("active", "clock", "count", "buffer", "buffer_clock", "onset", "onset_clock", "speed", "variance",
+         "log_posterior", "mu", "Sigma", "n_cond", "nis", "origin", "log_belief")
+
+
+def _arrays(pred, state) -> list:
+    """Numpy views of the state's fields of :data:`_READ`: those the last native step made, else made here (a state
+    from the torch step, or one made with autograd on: RuntimeError)."""
+    last = pred.__dict__.get("_native_last")
+    if last is not None and last[0] is state:
+        return last[1]
+    return [getattr(state, name).numpy() for name in _READ]
+
+
+def native_step(pred, y, state):
+    """``pred.step(y, state)`` by the native kernels, or None where they do not apply (the caller then runs the torch
+    step, which also checks the input)."""
+    if not native_applies(pred, y, state):
+        return None
+    if not (bool(state.active) if y.shape[0] == 1 else bool(state.active.all())):  # (idle: the torch step)
+        return None
+    try:
+        arrays = _arrays(pred, state)
+        yn = y.numpy()
+    except RuntimeError:  # a tensor that requires grad (a state made with autograd on)
+        return None
+    from torchmotion.native.motion import OK, motion_step
+
+    status, conditioned, new, out = motion_step(np.ascontiguousarray(yn), _limit(y.dtype), *arrays,
+                                                *_constants(pred))
+    if status != OK:
+        return None
+    from torchmotion.online.state import StepOutput
+
+    t = torch.from_numpy
+    clock, count, buffer, buffer_clock, speed, variance, log_post, selected = (t(a) for a in new[:8])
+    if conditioned:
+        mu, Sigma, n_cond, nis = (t(a) for a in new[8:12])
+        np_cond = new[8:12]
+    else:  # no model crossed a mark: the state's own
+        mu, Sigma, n_cond, nis = state.mu, state.Sigma, state.n_cond, state.nis
+        np_cond = arrays[10:14]
+    origin, log_belief = t(new[12]), t(new[13])
+    phase, ended, timed_out, mean, std, nis_sel, start, onset, detected, valid = (t(a) for a in out)
+    active = state.active
+    output = StepOutput(active, detected, ended, onset, state.onset_clock, phase, speed, log_post, selected, mean,
+                        std, nis_sel, valid, timed_out, start)
+    new_state = state._replace(clock=clock, count=count, buffer=buffer, buffer_clock=buffer_clock, speed=speed,
+                               variance=variance, log_posterior=log_post, selected=selected, mu=mu, Sigma=Sigma,
+                               n_cond=n_cond, nis=nis, origin=origin, log_belief=log_belief)
+    if out[1].any():  # a motion ended: later matches must start after it (the torch step's reset)
+        from torchmotion.online.onset import reset_rows
+
+        rows, row_start = reset_rows(pred.config, state.rows, state.row_start, ended, False)
+        new_state = new_state._replace(min_start=torch.where(ended, count, state.min_start), rows=rows,
+                                       row_start=row_start, active=active & ~ended)
+        pred.__dict__["_native_last"] = None
+    else:  # the next native step reads these views instead of making them again
+        pred.__dict__["_native_last"] = (new_state, [arrays[0], *new[:2], *new[2:4], arrays[5], arrays[6], *new[4:7],
+                                                     *np_cond, new[12], new[13]])
+    return output, new_state
+
+
+_LIMITS: dict = {}
+
+
+def _limit(dtype: torch.dtype) -> float:
+    limit = _LIMITS.get(dtype)
+    if limit is None:
+        from torchmotion.online.predictor import sample_limit
+
+        limit = _LIMITS[dtype] = sample_limit(dtype)
+    return limit
