@@ -4,11 +4,13 @@ Database of 3 PPCA models (paper-like squat, stoop, lift_knee; D = 2 joints). Pr
 per call of: one onset-row update + onset evaluation, one IEKF update (3 models), one intent evaluation, one
 conditioning, the aten ops of one in-motion step per stage (as dispatched, views included), one full ``step`` inside
 a motion (eager under ``no_grad`` and under ``inference_mode`` as the live wrapper runs it, and ``torch.compile`` with
-its compile time), and one ``step`` for 1,000 streams with the time of its stages (under both modes). Study (i7-8650U, per call):
+its compile time), the native step (``torchmotion.native``, numba: ``pip install torchmotion[fast]``) alternated with the
+torch step in the same process with their ratios (median, p99), and one ``step`` for 1,000 streams with the time of its
+stages (under both modes). Every figure but the native lines is the torch step's (the native step off). Study (i7-8650U, per call):
 onset 90 ms, IEKF 3.4 ms, intent 3.9 ms, conditioning 0.06 ms. Targets: full step < 1 ms median and < 2 ms p99,
 onset work < 0.2 ms per sample, 1,000-stream step < 10 ms.
 
-    .venv/bin/python benchmarks/bench_online.py [--quick | --smoke] [--part single|many]
+    .venv/bin/python benchmarks/bench_online.py [--quick | --smoke] [--part single|many] [--no-native]
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._machine import machine_header  # noqa: E402
+from torchmotion import settings  # noqa: E402
+from torchmotion.native import available as native_available  # noqa: E402
 from tests.online.helpers import aligned  # noqa: E402
 from torchmotion.datasets import paper_like  # noqa: E402
 from torchmotion.models import MotionDatabase  # noqa: E402
@@ -124,9 +128,70 @@ def played(model, speed=1.0, rest=60):
     return Y + 0.3 * torch.randn_like(Y)
 
 
-def single_stream(pred, db, dtype, n: int, quick: bool, compile: bool = True) -> None:
+def single_stream(pred, db, dtype, n: int, quick: bool, compile: bool = True, native: bool = True) -> None:
     """Each stage, and the whole step inside a motion, for one stream (eager, inference_mode, compiled unless not
-    ``compile``)."""
+    ``compile``; the native step beside the torch step unless not ``native``). The torch figures are taken with the
+    native step off."""
+    with settings.native_step(False):
+        _single_stream_torch(pred, db, dtype, n, quick, compile)
+    if native:
+        native_stream(pred, db, quick)
+
+
+def along_motions(pred, db, step_fn, repeats, cpu: list | None = None):
+    """Seconds per call of ``step_fn`` on the samples inside a motion, along ``repeats`` played motions (and their
+    thread CPU times appended to ``cpu``, when given)."""
+    times = []
+    for r in range(repeats):
+        Ys = played(db[db.names[r % 3]], (0.9, 1.0, 1.2)[r % 3])
+        st = pred.initial_state(1)
+        for t in range(len(Ys)):
+            c0, t0 = time.thread_time(), time.perf_counter()
+            out, st = step_fn(Ys[t : t + 1], st)
+            dt, dc = time.perf_counter() - t0, time.thread_time() - c0
+            if bool(out.active[0]):
+                times.append(dt)
+                if cpu is not None:
+                    cpu.append(dc)
+    return times
+
+
+def native_stream(pred, db, quick: bool) -> None:
+    """The step inside a motion with the native kernels, alternated with the torch step (native off) in rounds in
+    this process, under ``no_grad`` and ``inference_mode``: medians, p99 and their ratios. The detections (a few
+    steps per motion, the torch step: they start the belief) are among the samples timed."""
+    from torchmotion.native._jit import NUMBA_VERSION
+
+    if not native_available():
+        print("full step inside a motion, native:  numba not installed (pip install torchmotion[fast])")
+        return
+    if pred.config.phase != "belief":
+        print(f"full step inside a motion, native:  not for phase {pred.config.phase!r} (the belief's kernels only)")
+        return
+    repeats, rounds = (1, 2) if quick else (2, 3)
+    for mode in (torch.no_grad, torch.inference_mode):
+        with mode():
+            along_motions(pred, db, pred.step, 1)  # compiles the kernels (or loads them from numba's cache)
+            nat, ref, nat_cpu, ref_cpu = [], [], [], []
+            for _ in range(rounds):
+                nat += along_motions(pred, db, pred.step, repeats, nat_cpu)
+                with settings.native_step(False):
+                    ref += along_motions(pred, db, pred.step, repeats, ref_cpu)
+        label = mode.__name__
+        print(f"full step inside a motion, native:  {stats(nat)}   ({label}, numba {NUMBA_VERSION})")
+        print(f"  the torch step, alternated:       {stats(ref)}   ({label})")
+        print(f"  native / torch: median {statistics.median(nat) / statistics.median(ref):.3f}x, "
+              f"p99 {_p99(nat) / _p99(ref):.3f}x   ({label})")
+        # the thread's CPU time leaves out the time it waited for a core (on a shared machine, most of the p99)
+        print(f"  in thread CPU time: native {stats(nat_cpu)}; torch {stats(ref_cpu)}")
+
+
+def _p99(times: list[float]) -> float:
+    ordered = sorted(times)
+    return ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
+
+
+def _single_stream_torch(pred, db, dtype, n: int, quick: bool, compile: bool = True) -> None:
     tb, cfg = pred.tables, pred.config
     Y = played(db["squat"], 1.1)
     with torch.no_grad():
@@ -175,29 +240,16 @@ def single_stream(pred, db, dtype, n: int, quick: bool, compile: bool = True) ->
         print(f"intent (<= 30 obs, 3 models):       {stats(timed(intent, n))}")
         print(f"conditioning (1 obs, 3 models):     {stats(timed(conditioning, n))}")
 
-        def along_motions(step_fn, repeats):
-            times = []
-            for r in range(repeats):
-                Ys = played(db[db.names[r % 3]], (0.9, 1.0, 1.2)[r % 3])
-                st = pred.initial_state(1)
-                for t in range(len(Ys)):
-                    t0 = time.perf_counter()
-                    out, st = step_fn(Ys[t : t + 1], st)
-                    dt = time.perf_counter() - t0
-                    if bool(out.active[0]):
-                        times.append(dt)
-            return times
-
         print(f"aten ops per step inside a motion:  {op_counts(pred, db, played)}")
         repeats = 2 if quick else 6
-        eager = along_motions(pred.step, repeats)
+        eager = along_motions(pred, db, pred.step, repeats)
         print(f"full step inside a motion, eager:   {stats(eager)}   (no_grad)")
 
         def inference_step(y, st):  # how a live controller runs it (LiveMotionPredictor)
             with torch.inference_mode():
                 return pred.step(y, st)
 
-        print(f"full step inside a motion, eager:   {stats(along_motions(inference_step, repeats))}"
+        print(f"full step inside a motion, eager:   {stats(along_motions(pred, db, inference_step, repeats))}"
               f"   (inference_mode)")
         idle = timed(lambda: pred.step(y, pred.initial_state(1)), n)
         print(f"full step idle (no onset check):    {stats(idle)}")
@@ -206,9 +258,9 @@ def single_stream(pred, db, dtype, n: int, quick: bool, compile: bool = True) ->
             return
         t0 = time.perf_counter()
         compiled = torch.compile(pred.step, dynamic=False)
-        along_motions(compiled, 1)  # compiles, and runs the first motion
+        along_motions(pred, db, compiled, 1)  # compiles, and runs the first motion
         compile_s = time.perf_counter() - t0
-        comp = along_motions(compiled, repeats)
+        comp = along_motions(pred, db, compiled, repeats)
         print(f"full step inside a motion, compiled:{stats(comp)}   (compile + first motion {compile_s:.1f} s)")
 
 
@@ -220,6 +272,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     parser.add_argument("--part", default="all", choices=["all", "single", "many"],
                         help="one stream's stages and step, the 1,000-stream step, or both")
+    parser.add_argument("--no-native", action="store_true",
+                        help="leave out the native step's lines (torchmotion.native; they need numba)")
     parser.add_argument("--phase", default="belief", choices=["belief", "iekf_paper"],
                         help="the predictor's phase estimate (OnlineConfig.phase): the default belief or the study's IEKF")
     args = parser.parse_args(argv)
@@ -238,7 +292,7 @@ def main(argv: list[str] | None = None) -> None:
           f"onset rows '{cfg.onset_rows}', phase grid {cfg.grid_size}, phase '{cfg.phase}'")
 
     if args.part in ("all", "single"):
-        single_stream(pred, db, dtype, n, args.quick, compile=not args.smoke)
+        single_stream(pred, db, dtype, n, args.quick, compile=not args.smoke, native=not args.no_native)
     if args.part in ("all", "many"):
         many_streams(pred, db, 64 if args.smoke else 1000)
 

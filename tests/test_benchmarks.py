@@ -39,6 +39,7 @@ def test_online_benchmark_runs_every_part(capsys):
     for line in ("onset rows update + rule", "onset rows update only", "IEKF update (3 models):",
                  "IEKF update (3 models, generic fn)", "intent (<= 30 obs", "conditioning (1 obs",
                  "aten ops per step inside a motion", "(no_grad)", "(inference_mode)", "full step idle",
+                 "full step inside a motion, native",
                  "step for 64 streams, no_grad (>30% active)", "step for 64 streams, inference_mode (>30% active)"):
         assert line in out, f"bench_online.py --smoke printed no {line!r} line"
     assert out.count("mean per step: onset rows") == 2 and out.count("the same steps in thread CPU time") == 2

@@ -131,3 +131,27 @@ def belief_log_weights_row(obs, t, keep, origin, rate, log_prior, table, obs_wei
                     acc += e * e * prec + log_var
                 total += -0.5 * (acc + const)
             out[a, g] = log_prior[g] + obs_weight * total
+
+
+@njit
+def prefix_belief(obs, t, keep, origin, speed, rate, log_prior, table, obs_weight):
+    """The belief a detection starts, for ``b`` streams: :func:`belief_log_weights_row` of each prefix and its
+    :func:`belief_moments_row` (the predictor's ``_initial_belief``).
+
+    Returns:
+        ``(log_belief (b, M, G), origin (b, M), speed (b, M), variance (b, M))`` in the dtype of ``obs``.
+
+    Shape:
+        obs: (b, L, D); t, keep: (b, L); origin, speed, log_prior: (G,); rate: (M, G); table: (M, N, 6 D).
+    """
+    b = obs.shape[0]
+    M, G = rate.shape
+    log_belief = np.empty((b, M, G), obs.dtype)
+    o_origin = np.empty((b, M), obs.dtype)
+    o_speed = np.empty((b, M), obs.dtype)
+    o_variance = np.empty((b, M), obs.dtype)
+    evidence = np.empty(M, obs.dtype)
+    for i in range(b):
+        belief_log_weights_row(obs[i], t[i], keep[i], origin, rate, log_prior, table, obs_weight, log_belief[i])
+        belief_moments_row(log_belief[i], origin, speed, o_origin[i], o_speed[i], o_variance[i], evidence)
+    return log_belief, o_origin, o_speed, o_variance

@@ -15,7 +15,9 @@ The native step runs when every one of these holds, else the torch step runs (th
   step runs this sample).
 
 The idle samples, the detection and the sample that starts a motion take the torch step: the state is the same
-either way, so the two alternate freely.
+either way, so the two alternate freely. Inside that torch step, the belief a detection starts (the evidence of
+the ~110 samples before it, ``MotionPredictor._initial_belief``) takes :func:`native_prefix_belief` under the same
+conditions (a few streams detected at once): it is most of a detection step's time (35 ms of torch on one stream).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import torch
 from torchmotion import settings
 from torchmotion.native._jit import NUMBA_VERSION
 
-__all__ = ["MAX_STREAMS", "available", "native_applies", "native_step"]
+__all__ = ["MAX_STREAMS", "available", "native_applies", "native_step", "native_prefix_belief"]
 
 #: the most streams a native step takes: beyond, the torch step's batched ops cost less per stream than a loop
 MAX_STREAMS = 8
@@ -55,6 +57,37 @@ def native_applies(pred, y, state) -> bool:
         return False
     cfg = pred.config
     return cfg.phase == "belief" and int(cfg.belief_intent_points) == 0
+
+
+def _prefix_constants(pred):
+    """The prefix kernel's constants (a subset of :func:`_constants`' views)."""
+    c = _constants(pred)
+    return c[1], c[2], c[3], numpy_view(pred._belief_log_prior), c[4], c[5]
+
+
+def numpy_view(t):
+    return t.detach().contiguous().numpy()
+
+
+def native_prefix_belief(pred, obs, t, keep):
+    """``(origin, log_belief, speed, variance)`` of the prefixes ``obs`` (b, L, D) at ``t`` (b, L) samples after the
+    onset, ``keep`` (b, L) bool, by the native kernel; None where it does not apply (the torch functions then run:
+    ``belief_log_weights``, ``belief_moments``)."""
+    if NUMBA_VERSION is None or not settings.native_step.value() or torch.is_grad_enabled() \
+            or torch.jit.is_tracing() or torch.compiler.is_compiling():
+        return None
+    if obs.device.type != "cpu" or obs.dtype not in _DTYPES or obs.shape[0] > MAX_STREAMS or keep.dtype != torch.bool \
+            or pred.config.phase != "belief":
+        return None
+    try:
+        arrays = [np.ascontiguousarray(x.numpy()) for x in (obs, t.to(obs.dtype), keep)]
+    except RuntimeError:
+        return None
+    from torchmotion.native.belief import prefix_belief
+
+    log_belief, origin, speed, variance = (torch.from_numpy(a) for a in prefix_belief(*arrays,
+                                                                                      *_prefix_constants(pred)))
+    return origin, log_belief, speed, variance
 
 
 def _constants(pred):

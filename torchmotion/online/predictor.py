@@ -33,7 +33,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from torchmotion.native.dispatch import native_step
+from torchmotion.native.dispatch import native_prefix_belief, native_step
 from torchmotion.functional.phase_belief import BeliefGrid, belief_grid, belief_log_weights, belief_moments
 from torchmotion.online.config import OnlineConfig
 from torchmotion.online.onset import advance_idle_rows, detect_onset, init_rows, reset_rows
@@ -335,10 +335,12 @@ class MotionPredictor(nn.Module):
         keep = (index >= first[:, None]) & (index >= count[:, None] - self.capacity) & (index >= 0)
         obs, clk = read_buffer(new.buffer, new.buffer_clock, index.clamp_min(0), rows)
         t = (clk - part(onset_clock)[:, None]).to(obs.dtype)  # input samples after the detected onset
-        log_belief = belief_log_weights(obs, t, keep, grid, tb.duration_samples, tb.belief_table,
-                                        cfg.belief_obs_weight)
-        origin, speed, variance = belief_moments(log_belief, grid)
-        out = (origin, log_belief, speed, variance)
+        out = native_prefix_belief(self, obs, t, keep)  # the numba kernel where it applies (torchmotion.native)
+        if out is None:
+            log_belief = belief_log_weights(obs, t, keep, grid, tb.duration_samples, tb.belief_table,
+                                            cfg.belief_obs_weight)
+            origin, speed, variance = belief_moments(log_belief, grid)
+            out = (origin, log_belief, speed, variance)
         if rows is None:
             return out
         base = (new.origin, new.log_belief, *prior)
