@@ -170,3 +170,34 @@ def test_the_environment_turns_it_off():
     env = dict(os.environ, TORCHMOTION_NATIVE="0", PYTHONPATH=os.getcwd())
     result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert result.stdout.strip() == "False", result.stderr
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_idle_steps_give_the_torch_onset_rows_bit_for_bit(recordings, monkeypatch, dtype):
+    """Onset decisions compare costs with thresholds: the native idle step's rows and starts are the torch step's
+    exactly, at every sample of a recording (both steps in lockstep), and so are the detections."""
+    import torchmotion.native.onset as native_onset
+
+    calls = {"ok": 0}
+    kernel = native_onset.idle_step
+
+    def counted(*args):
+        result = kernel(*args)
+        calls["ok"] += result[0] == 0
+        return result
+
+    monkeypatch.setattr(native_onset, "idle_step", counted)
+    pred = predictor("ppca", dtype)
+    Y = recordings[0].values.to(dtype)[None]
+    with torch.no_grad():
+        a, b = pred.initial_state(1), pred.initial_state(1)
+        detections = 0
+        for t in range(Y.shape[1]):
+            out_a, a = pred.step(Y[:, t], a)
+            with settings.native_step(False):
+                out_b, b = pred.step(Y[:, t], b)
+            assert torch.equal(a.rows, b.rows) and torch.equal(a.row_start, b.row_start), f"rows differ at {t}"
+            assert torch.equal(out_a.detected, out_b.detected) and torch.equal(out_a.onset, out_b.onset)
+            assert torch.equal(a.buffer, b.buffer) and torch.equal(a.buffer_clock, b.buffer_clock)
+            detections += int(out_b.detected.sum())
+    assert detections >= 1 and calls["ok"] > 200

@@ -14,8 +14,11 @@ The native step runs when every one of these holds, else the torch step runs (th
   the conditioning's innovation covariance is positive definite without jitter (the kernel says so; else the torch
   step runs this sample).
 
-The idle samples, the detection and the sample that starts a motion take the torch step: the state is the same
-either way, so the two alternate freely. Inside that torch step, the belief a detection starts (the evidence of
+Idle samples run natively too (the ring buffer and the onset rows, :mod:`torchmotion.native.onset`: bit for bit the
+torch rows, as onset decisions need) where every stream is idle, no onset check is due at this sample (9 samples of
+10), the rule is the default fused staggered DTW and the streams have at most two joints. The onset checks, the
+detection and the sample that starts a motion take the torch step: the state is the same either way, so the two
+alternate freely. Inside that torch step, the belief a detection starts (the evidence of
 the ~110 samples before it, ``MotionPredictor._initial_belief``) takes :func:`native_prefix_belief` under the same
 conditions (a few streams detected at once): it is most of a detection step's time (35 ms of torch on one stream).
 """
@@ -141,8 +144,9 @@ def native_step(pred, y, state):
     step, which also checks the input)."""
     if not native_applies(pred, y, state):
         return None
-    if not (bool(state.active) if y.shape[0] == 1 else bool(state.active.all())):  # (idle: the torch step)
-        return None
+    B = y.shape[0]
+    if not (bool(state.active) if B == 1 else bool(state.active.all())):
+        return None if B > 1 and bool(state.active.any()) else _idle_step(pred, y, state)
     try:
         arrays = _arrays(pred, state)
         yn = y.numpy()
@@ -183,6 +187,68 @@ def native_step(pred, y, state):
         pred.__dict__["_native_last"] = (new_state, [arrays[0], *new[:2], *new[2:4], arrays[5], arrays[6], *new[4:7],
                                                      *np_cond, new[12], new[13]])
     return output, new_state
+
+
+def _onset_constants(pred):
+    """The staggered rows' tables as the idle kernel reads them, or None where it does not apply (another onset rule,
+    not the fused staggered rows, more than two joints: see :mod:`torchmotion.native.onset`)."""
+    cfg, tb = pred.config, pred.tables
+    if cfg.onset != "dtw" or cfg.onset_rows != "staggered" or tb.n_joints > 2:
+        return None
+    from torchmotion.online.onset import _staggered
+
+    fused = _staggered(tb, cfg)[0]  # (cached per database and rule)
+    if fused is None:
+        return None
+    hit = pred.__dict__.get("_native_onset")
+    if hit is not None and hit[0] is fused:
+        return hit[1]
+    X, K = fused.restart_rows.shape
+    M, N1 = fused.pad_cost.shape[0], fused.pad_cost.shape[-1]
+    values = (int(cfg.every), numpy_view(fused.reference.reshape(-1, M, N1)), numpy_view(fused.pad_cost.reshape(M, N1)),
+              numpy_view(fused.restart_cost.reshape(X, K)), numpy_view(fused.first_offset.reshape(X, K)),
+              float(fused.big))
+    pred.__dict__["_native_onset"] = (fused, values)
+    return values
+
+
+def _idle_step(pred, y, state):
+    """The step of idle streams at a sample that is no onset check, natively (else None: the torch step)."""
+    from torchmotion.functional.streaming_dtw import _MANY_CELLS
+
+    constants = _onset_constants(pred)
+    if constants is None or state.rows.numel() >= _MANY_CELLS or state.rows.dtype is not y.dtype:
+        return None
+    try:
+        arrays = [t.numpy() for t in (state.active, state.clock, state.count, state.buffer, state.buffer_clock,
+                                      state.rows, state.row_start)]
+        yn = np.ascontiguousarray(y.numpy())
+    except RuntimeError:
+        return None
+    from torchmotion.native.onset import idle_step
+
+    every, *tables = constants
+    status, new = idle_step(yn, _limit(y.dtype), arrays[0], every, *arrays[1:], *tables)
+    if status != 0:
+        return None
+    from torchmotion.online.state import StepOutput
+
+    clock, count, buffer, buffer_clock, rows, row_start = (torch.from_numpy(a) for a in new)
+    B, M, D = y.shape[0], state.speed.shape[1], y.shape[1]
+    f = dict(dtype=y.dtype)
+    nan = float("nan")
+    ended = torch.zeros(B, dtype=torch.bool)
+    output = StepOutput(
+        active=state.active, detected=torch.zeros(B, dtype=torch.bool), ended=ended,
+        onset=torch.full((B,), -1, dtype=torch.long), onset_time=torch.full((B,), nan, dtype=state.onset_clock.dtype),
+        phase=torch.full((B, M), nan, **f), speed=torch.full((B, M), nan, **f),
+        log_posterior=torch.full((B, M), nan, **f), selected=torch.full((B,), -1, dtype=torch.long),
+        mean=torch.full((B, D), nan, **f), std=torch.full((B, D), nan, **f), nis=torch.full((B,), nan, **f),
+        valid_sample=torch.ones(B, dtype=torch.bool), timed_out=ended,
+        motion_start=torch.full((B,), nan, dtype=state.onset_clock.dtype),
+    )
+    return output, state._replace(clock=clock, count=count, buffer=buffer, buffer_clock=buffer_clock, rows=rows,
+                                  row_start=row_start)
 
 
 _LIMITS: dict = {}
