@@ -154,11 +154,11 @@ def native_step(pred, y, state):
         return None
     from torchmotion.native.motion import OK, motion_step
 
-    status, conditioned, new, out = motion_step(np.ascontiguousarray(yn), _limit(y.dtype), *arrays,
+    status, conditioned, any_ended, new, out = motion_step(np.ascontiguousarray(yn), _limit(y.dtype), *arrays,
                                                 *_constants(pred))
     if status != OK:
         return None
-    from torchmotion.online.state import StepOutput
+    from torchmotion.online.state import PredictorState, StepOutput
 
     t = torch.from_numpy
     clock, count, buffer, buffer_clock, speed, variance, log_post, selected = (t(a) for a in new[:8])
@@ -173,10 +173,9 @@ def native_step(pred, y, state):
     active = state.active
     output = StepOutput(active, detected, ended, onset, state.onset_clock, phase, speed, log_post, selected, mean,
                         std, nis_sel, valid, timed_out, start)
-    new_state = state._replace(clock=clock, count=count, buffer=buffer, buffer_clock=buffer_clock, speed=speed,
-                               variance=variance, log_posterior=log_post, selected=selected, mu=mu, Sigma=Sigma,
-                               n_cond=n_cond, nis=nis, origin=origin, log_belief=log_belief)
-    if out[1].any():  # a motion ended: later matches must start after it (the torch step's reset)
+    new_state = PredictorState(clock, count, buffer, buffer_clock, *state[4:10], speed, variance, log_post, selected,
+                               mu, Sigma, n_cond, nis, origin, log_belief)
+    if any_ended:  # a motion ended: later matches must start after it (the torch step's reset)
         from torchmotion.online.onset import reset_rows
 
         rows, row_start = reset_rows(pred.config, state.rows, state.row_start, ended, False)
@@ -228,27 +227,18 @@ def _idle_step(pred, y, state):
     from torchmotion.native.onset import idle_step
 
     every, *tables = constants
-    status, new = idle_step(yn, _limit(y.dtype), arrays[0], every, *arrays[1:], *tables)
+    status, new, out = idle_step(yn, _limit(y.dtype), arrays[0], every, *arrays[1:], *tables)
     if status != 0:
         return None
-    from torchmotion.online.state import StepOutput
+    from torchmotion.online.state import PredictorState, StepOutput
 
-    clock, count, buffer, buffer_clock, rows, row_start = (torch.from_numpy(a) for a in new)
-    B, M, D = y.shape[0], state.speed.shape[1], y.shape[1]
-    f = dict(dtype=y.dtype)
-    nan = float("nan")
-    ended = torch.zeros(B, dtype=torch.bool)
-    output = StepOutput(
-        active=state.active, detected=torch.zeros(B, dtype=torch.bool), ended=ended,
-        onset=torch.full((B,), -1, dtype=torch.long), onset_time=torch.full((B,), nan, dtype=state.onset_clock.dtype),
-        phase=torch.full((B, M), nan, **f), speed=torch.full((B, M), nan, **f),
-        log_posterior=torch.full((B, M), nan, **f), selected=torch.full((B,), -1, dtype=torch.long),
-        mean=torch.full((B, D), nan, **f), std=torch.full((B, D), nan, **f), nis=torch.full((B,), nan, **f),
-        valid_sample=torch.ones(B, dtype=torch.bool), timed_out=ended,
-        motion_start=torch.full((B,), nan, dtype=state.onset_clock.dtype),
-    )
-    return output, state._replace(clock=clock, count=count, buffer=buffer, buffer_clock=buffer_clock, rows=rows,
-                                  row_start=row_start)
+    t = torch.from_numpy
+    clock, count, buffer, buffer_clock, rows, row_start = (t(a) for a in new)
+    detected, ended, onset, onset_time, phase, speed, log_post, selected, mean, std, nis, valid, start = \
+        (t(a) for a in out)
+    output = StepOutput(state.active, detected, ended, onset, onset_time, phase, speed, log_post, selected, mean, std,
+                        nis, valid, ended, start)  # (timed_out: the same all-False tensor as ended, as the torch step)
+    return output, PredictorState(clock, count, buffer, buffer_clock, rows, row_start, *state[6:])
 
 
 _LIMITS: dict = {}

@@ -31,7 +31,7 @@ def motion_step(y, limit, active, clock, count, buffer, buffer_clock, onset, ons
     """The in-motion step of ``B`` streams (every one inside a motion, every sample valid: else status ``IDLE`` or
     ``INVALID_SAMPLE``, before any work).
 
-    Returns ``(status, conditioned, state, output)``, tuples of new arrays (the inputs are not modified): ``state``
+    Returns ``(status, conditioned, any_ended, state, output)``, tuples of new arrays (the inputs are not modified): ``state``
     = ``(clock, count, buffer, buffer_clock, speed, variance, log_post, selected, mu, Sigma, n_cond, nis, origin,
     log_belief)`` (``mu, Sigma, n_cond, nis`` copies of the inputs unless ``conditioned``), ``output`` =
     ``(phase, ended, timed_out, mean, std, nis_selected, motion_start, onset, detected, valid)``; a status other
@@ -164,4 +164,4 @@ def motion_step(y, limit, active, clock, count, buffer, buffer_clock, onset, ons
              o_n_cond, o_nis, o_origin, o_log_belief)
     output = (o_phase, o_ended, o_timed_out, o_mean, o_std, o_nis_sel, o_start, o_onset, np.zeros(B, np.bool_),
               np.ones(B, np.bool_))
-    return status, conditioned, state, output
+    return status, conditioned, bool(o_ended.any()), state, output

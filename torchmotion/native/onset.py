@@ -85,7 +85,9 @@ def idle_step(y, limit, active, every, clock, count, buffer, buffer_clock, rows,
     invalid sample, a check due) status 1 and nothing done (the torch step runs).
 
     Returns:
-        ``(status, (clock, count, buffer, buffer_clock, rows, row_start))`` (new arrays).
+        ``(status, (clock, count, buffer, buffer_clock, rows, row_start), output)`` (new arrays), ``output`` the idle
+        step's ``(detected, ended, onset, onset_time, phase, speed, log_posterior, selected, mean, std, nis,
+        valid_sample, motion_start)``: -1 and NaN, nothing detected or ended, every sample valid.
     """
     B, D = y.shape
     C = buffer.shape[1]
@@ -114,4 +116,12 @@ def idle_step(y, limit, active, every, clock, count, buffer, buffer_clock, rows,
         o_buffer_clock[s, slot] = clock[s]
         staggered_update_row(rows[s], row_start[s], y[s], count[s], reference, pad_cost, restart_cost, first_offset,
                              big, o_rows[s], o_start[s], d, c, arrive, arrive_start)
-    return status, (o_clock, o_count, o_buffer, o_buffer_clock, o_rows, o_start)
+    M = reference.shape[1]
+    nan = np.nan
+    fill = np.empty(1, y.dtype)  # (NaN in the models' dtype)
+    fill[0] = nan
+    output = (np.zeros(B, np.bool_), np.zeros(B, np.bool_), np.full(B, -1, np.int64), np.full(B, nan),
+              np.full((B, M), fill[0]), np.full((B, M), fill[0]), np.full((B, M), fill[0]), np.full(B, -1, np.int64),
+              np.full((B, D), fill[0]), np.full((B, D), fill[0]), np.full(B, fill[0]), np.ones(B, np.bool_),
+              np.full(B, nan))
+    return status, (o_clock, o_count, o_buffer, o_buffer_clock, o_rows, o_start), output
