@@ -184,6 +184,17 @@ def native_stream(pred, db, quick: bool) -> None:
               f"p99 {_p99(nat) / _p99(ref):.3f}x   ({label})")
         # the thread's CPU time leaves out the time it waited for a core (on a shared machine, most of the p99)
         print(f"  in thread CPU time: native {stats(nat_cpu)}; torch {stats(ref_cpu)}")
+    y = played(db["squat"])[:1]
+    with torch.no_grad():
+        idle_state = pred.initial_state(1)  # (its next sample is no onset check: the native idle step)
+        n = 100 if quick else 400
+        nat, ref = [], []
+        for _ in range(rounds):
+            nat += timed(lambda: pred.step(y, idle_state), n)
+            with settings.native_step(False):
+                ref += timed(lambda: pred.step(y, idle_state), n)
+    print(f"full step idle (no onset check), native: {stats(nat)}; torch {stats(ref)}; median "
+          f"{statistics.median(nat) / statistics.median(ref):.3f}x   (no_grad)")
 
 
 def _p99(times: list[float]) -> float:
