@@ -33,6 +33,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.online.helpers import paper_like_database  # noqa: E402
+from torchmotion import settings  # noqa: E402
+from torchmotion.native import available as native_available  # noqa: E402
 from torchmotion.online import MotionPredictor  # noqa: E402
 
 KINDS = ("motions", "resampled", "nan_bursts", "inf", "radians", "steps", "constant", "long_rest", "noise", "huge",
@@ -169,8 +171,10 @@ def check(pred: MotionPredictor, Y: torch.Tensor, out, offset: int = 0) -> list[
 def run_fuzz(n_streams: int, seed: int = 0, length: int = 1000, dtype: torch.dtype = torch.float64,
              small: tuple[int, ...] = (1, 1, 3, 100), verbose: bool = True) -> dict:
     """Run and check ``n_streams`` fuzz streams: the first ones in batches of ``small``, then the rest in one
-    batch whose first streams repeat those of the small batches (their outputs compared). Returns a summary with
-    ``problems`` (empty when every check held)."""
+    batch whose first streams repeat those of the small batches (their outputs compared). Where numba is installed
+    the small batches of up to 8 streams take the native step: its outputs are checked and compared with the torch
+    step's (:func:`_same_native`), and the torch step's with the large batch's (the torch step throughout). Returns a
+    summary with ``problems`` (empty when every check held)."""
     t0 = time.perf_counter()
     data, db = paper_like_database("ppca", ("squat", "stoop", "lift_knee"))
     pred = MotionPredictor(db, dtype=dtype)
@@ -188,14 +192,22 @@ def run_fuzz(n_streams: int, seed: int = 0, length: int = 1000, dtype: torch.dty
     small_outputs = {}
     with torch.no_grad():
         for lo, hi in batches:
-            out = pred.run(Y[lo:hi])
+            out = pred.run(Y[lo:hi])  # (a few streams: the native step where numba is installed)
             problems += check(pred, Y[lo:hi], out, lo)
+            if native_available():  # the native step against the torch step; the torch one against the large batch
+                with settings.native_step(False):
+                    reference = pred.run(Y[lo:hi])
+                for field, x, want in zip(out._fields, out, reference):
+                    if not _same_native(x, want, field, dtype):
+                        problems.append(f"streams {lo}-{hi - 1}: {field} of the native step differs from the torch step")
+                out = reference
             for b in range(lo, hi):
                 small_outputs[b] = type(out)(*(x[b - lo] for x in out))
             _tally(stats, out)
         if start < n_streams:
             rows = torch.cat([torch.arange(repeated), torch.arange(start, n_streams)])
-            out = pred.run(Y[rows])
+            with settings.native_step(False):  # (the torch step throughout, as the small batches' reference)
+                out = pred.run(Y[rows])
             problems += check(pred, Y[rows[repeated:]], type(out)(*(x[repeated:] for x in out)), start)
             _tally(stats, type(out)(*(x[repeated:] for x in out)))
             for b in range(repeated):
@@ -220,6 +232,22 @@ def _tally(stats: dict, out) -> None:
     stats["skipped"] += int((~out.valid_sample).sum())
     for name in ("active", "detected", "ended", "timed_out"):
         stats[name] += int(getattr(out, name).sum())
+
+
+def _same_native(a: torch.Tensor, b: torch.Tensor, field: str, dtype: torch.dtype) -> bool:
+    """The native step's output against the torch step's, for a predictor of ``dtype``: integers and booleans equal;
+    floats in float64 to 1e-9, in float32 to 1e-4 relative and 1e-3 absolute (also the float64 fields, the onset
+    times plus a float32 origin). The native kernels compute in float64 from the float32 state, where
+    torch rounds every intermediate to float32: on a paper-like fuzz stream their NIS differ by 1.2e-4 (4e-5
+    relative), while each is 4-5e-4 from the float64 predictor's (float32's own error, carried in its state). The
+    log-posterior is compared as probabilities, as in :func:`_same`."""
+    if not a.is_floating_point():
+        return torch.equal(a, b)
+    if field == "log_posterior":
+        atol = 1e-3 if dtype == torch.float32 else 1e-9
+        return bool(torch.isclose(a.exp(), b.exp(), rtol=0.0, atol=atol, equal_nan=True).all())
+    rtol, atol = (1e-4, 1e-3) if dtype == torch.float32 else (1e-9, 1e-9)
+    return bool(torch.isclose(a, b, rtol=rtol, atol=atol, equal_nan=True).all())
 
 
 def _same(a: torch.Tensor, b: torch.Tensor, field: str = "") -> bool:

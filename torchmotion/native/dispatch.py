@@ -25,6 +25,8 @@ conditions (a few streams detected at once): it is most of a detection step's ti
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import torch
 
@@ -33,10 +35,22 @@ from torchmotion.native._jit import NUMBA_VERSION
 
 __all__ = ["MAX_STREAMS", "available", "native_applies", "native_step", "native_prefix_belief"]
 
-#: the most streams a native step takes: beyond, the torch step's batched ops cost less per stream than a loop
+#: the most streams a native step takes: the few streams of one controller (the kernels loop over them, ~45 us
+#: each inside a motion); larger batches stay with the torch step's batched ops (and its GPU path)
 MAX_STREAMS = 8
 
 _DTYPES = (torch.float32, torch.float64)
+
+#: per predictor: its constants as numpy views ("constants", "onset") and the last native state with its views
+#: ("last"); outside the module, so that copying or pickling a predictor carries none of them
+_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _entry(pred) -> dict:
+    entry = _CACHE.get(pred)
+    if entry is None:
+        entry = _CACHE[pred] = {}
+    return entry
 
 
 def available() -> bool:
@@ -99,7 +113,8 @@ def _constants(pred):
     tables = pred._modules["tables"]
     buffers, own = tables._buffers, pred._buffers
     param = pred._parameters["log_conditioning_noise"]
-    hit = pred.__dict__.get("_native_constants")
+    entry = _entry(pred)
+    hit = entry.get("constants")
     if hit is not None:
         key = hit[0]
         if key[0] is pred.config and key[1] is buffers["hb"] and key[2] is buffers["belief_table"] \
@@ -121,7 +136,7 @@ def _constants(pred):
               int(cfg.n_conditioning), float(cfg.end_phase), view(pred._max_duration), float(cfg.horizon))
     key = (cfg, buffers["hb"], buffers["belief_table"], buffers["noise"], buffers["duration"], buffers["log_prior"],
            own["_belief_origin"], own["_max_duration"], param, param._version)
-    pred.__dict__["_native_constants"] = (key, values)
+    entry["constants"] = (key, values)
     return values
 
 
@@ -133,7 +148,7 @@ _READ = ("active", "clock", "count", "buffer", "buffer_clock", "onset", "onset_c
 def _arrays(pred, state) -> list:
     """Numpy views of the state's fields of :data:`_READ`: those the last native step made, else made here (a state
     from the torch step, or one made with autograd on: RuntimeError)."""
-    last = pred.__dict__.get("_native_last")
+    last = _entry(pred).get("last")
     if last is not None and last[0] is state:
         return last[1]
     return [getattr(state, name).numpy() for name in _READ]
@@ -181,9 +196,9 @@ def native_step(pred, y, state):
         rows, row_start = reset_rows(pred.config, state.rows, state.row_start, ended, False)
         new_state = new_state._replace(min_start=torch.where(ended, count, state.min_start), rows=rows,
                                        row_start=row_start, active=active & ~ended)
-        pred.__dict__["_native_last"] = None
+        _entry(pred)["last"] = None
     else:  # the next native step reads these views instead of making them again
-        pred.__dict__["_native_last"] = (new_state, [arrays[0], *new[:2], *new[2:4], arrays[5], arrays[6], *new[4:7],
+        _entry(pred)["last"] = (new_state, [arrays[0], *new[:2], *new[2:4], arrays[5], arrays[6], *new[4:7],
                                                      *np_cond, new[12], new[13]])
     return output, new_state
 
@@ -199,7 +214,8 @@ def _onset_constants(pred):
     fused = _staggered(tb, cfg)[0]  # (cached per database and rule)
     if fused is None:
         return None
-    hit = pred.__dict__.get("_native_onset")
+    entry = _entry(pred)
+    hit = entry.get("onset")
     if hit is not None and hit[0] is fused:
         return hit[1]
     X, K = fused.restart_rows.shape
@@ -207,7 +223,7 @@ def _onset_constants(pred):
     values = (int(cfg.every), numpy_view(fused.reference.reshape(-1, M, N1)), numpy_view(fused.pad_cost.reshape(M, N1)),
               numpy_view(fused.restart_cost.reshape(X, K)), numpy_view(fused.first_offset.reshape(X, K)),
               float(fused.big))
-    pred.__dict__["_native_onset"] = (fused, values)
+    entry["onset"] = (fused, values)
     return values
 
 

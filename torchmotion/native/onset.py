@@ -88,6 +88,10 @@ def idle_step(y, limit, active, every, clock, count, buffer, buffer_clock, rows,
         ``(status, (clock, count, buffer, buffer_clock, rows, row_start), output)`` (new arrays), ``output`` the idle
         step's ``(detected, ended, onset, onset_time, phase, speed, log_posterior, selected, mean, std, nis,
         valid_sample, motion_start)``: -1 and NaN, nothing detected or ended, every sample valid.
+
+    Shape:
+        y: (B, D); active, clock, count: (B,); buffer: (B, C, D); buffer_clock: (B, C) int32; rows, row_start:
+        (B, M, K, N + 1); the tables as :func:`staggered_update_row`'s.
     """
     B, D = y.shape
     C = buffer.shape[1]
