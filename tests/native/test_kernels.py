@@ -14,6 +14,10 @@ import numpy as np
 import pytest
 import torch
 
+# the native kernels need numba (pip install torchmotion[fast]); without it they are never used and these tests skip
+pytest.importorskip("numba", reason="numba is not installed (pip install torchmotion[fast]): the native kernels are "
+                                    "not used, and their tests skip")
+
 from tests.online.helpers import paper_like_database
 from torchmotion.functional.conditioning import condition
 from torchmotion.functional.phase_belief import (

@@ -15,6 +15,10 @@ import sys
 import pytest
 import torch
 
+# the native kernels need numba (pip install torchmotion[fast]); without it they are never used and these tests skip
+pytest.importorskip("numba", reason="numba is not installed (pip install torchmotion[fast]): the native kernels are "
+                                    "not used, and their tests skip")
+
 import torchmotion.native.motion as native_motion
 from tests.online.helpers import motion_recordings, paper_like_database
 from torchmotion import settings
