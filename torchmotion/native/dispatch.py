@@ -35,8 +35,10 @@ from torchmotion.native._jit import NUMBA_VERSION
 
 __all__ = ["MAX_STREAMS", "available", "native_applies", "native_step", "native_prefix_belief"]
 
-#: the most streams a native step takes: the few streams of one controller (the kernels loop over them, ~45 us
-#: each inside a motion); larger batches stay with the torch step's batched ops (and its GPU path)
+#: the most streams a native step takes: the few streams of one controller. The kernels loop over them: every stream
+#: in a motion, float64, 1 / 2 / 4 / 8 streams took 0.111 / 0.158 / 0.241 / 0.403 ms against the torch step's
+#: 1.18 / 1.82 / 2.94 / 4.18 ms (0.08-0.10x). A batch runs natively only where all its streams are in a motion or
+#: all idle, which larger batches seldom are; they stay with the torch step's batched ops (and its GPU path)
 MAX_STREAMS = 8
 
 _DTYPES = (torch.float32, torch.float64)
