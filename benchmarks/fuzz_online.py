@@ -190,6 +190,7 @@ def run_fuzz(n_streams: int, seed: int = 0, length: int = 1000, dtype: torch.dty
     repeated = min(start, 8, n_streams - start)  # small-batch streams repeated at the front of the large batch
     stats = dict.fromkeys(("stream-samples", "skipped", "active", "detected", "ended", "timed_out"), 0)
     small_outputs = {}
+    scale = float(pred.tables.joint_range.abs().max())  # the size of the data's terms (degrees here)
     with torch.no_grad():
         for lo, hi in batches:
             out = pred.run(Y[lo:hi])  # (a few streams: the native step where numba is installed)
@@ -198,7 +199,7 @@ def run_fuzz(n_streams: int, seed: int = 0, length: int = 1000, dtype: torch.dty
                 with settings.native_step(False):
                     reference = pred.run(Y[lo:hi])
                 for field, x, want in zip(out._fields, out, reference):
-                    if not _same_native(x, want, field, dtype):
+                    if not _same_native(x, want, field, dtype, scale):
                         problems.append(f"streams {lo}-{hi - 1}: {field} of the native step differs from the torch step")
                 out = reference
             for b in range(lo, hi):
@@ -234,19 +235,20 @@ def _tally(stats: dict, out) -> None:
         stats[name] += int(getattr(out, name).sum())
 
 
-def _same_native(a: torch.Tensor, b: torch.Tensor, field: str, dtype: torch.dtype) -> bool:
+def _same_native(a: torch.Tensor, b: torch.Tensor, field: str, dtype: torch.dtype, scale: float = 1.0) -> bool:
     """The native step's output against the torch step's, for a predictor of ``dtype``: integers and booleans equal;
-    floats in float64 to 1e-9, in float32 to 1e-4 relative and 1e-3 absolute (also the float64 fields, the onset
-    times plus a float32 origin). The native kernels compute in float64 from the float32 state, where
-    torch rounds every intermediate to float32: on a paper-like fuzz stream their NIS differ by 1.2e-4 (4e-5
-    relative), while each is 4-5e-4 from the float64 predictor's (float32's own error, carried in its state). The
-    log-posterior is compared as probabilities, as in :func:`_same`."""
+    floats in float64 to 1e-9, in float32 to 1e-4 relative and ``1e-4 * scale`` absolute, ``scale`` the size of the
+    data's terms (the database's largest posture, ~200 degrees). The native kernels compute in float64 from the
+    float32 state, where torch rounds every intermediate to float32, so the two differ by float32's own error: a
+    predicted mean near 0 is a sum of terms near 100 degrees, and on fuzz stream 1 (float32, seed 1) it is 0.010
+    (native) and 0.008 (torch) from the float64 predictor's, 0.0014 from each other (the NIS: 0.06 and 0.05, 0.012).
+    The log-posterior is compared as probabilities, as in :func:`_same`."""
     if not a.is_floating_point():
         return torch.equal(a, b)
     if field == "log_posterior":
         atol = 1e-3 if dtype == torch.float32 else 1e-9
         return bool(torch.isclose(a.exp(), b.exp(), rtol=0.0, atol=atol, equal_nan=True).all())
-    rtol, atol = (1e-4, 1e-3) if dtype == torch.float32 else (1e-9, 1e-9)
+    rtol, atol = (1e-4, 1e-4 * scale) if dtype == torch.float32 else (1e-9, 1e-9)
     return bool(torch.isclose(a, b, rtol=rtol, atol=atol, equal_nan=True).all())
 
 
