@@ -33,6 +33,7 @@ import math
 import torch
 from torch import Tensor, nn
 
+from torchmotion.native.dispatch import native_prefix_belief, native_step
 from torchmotion.functional.phase_belief import BeliefGrid, belief_grid, belief_log_weights, belief_moments
 from torchmotion.online.config import OnlineConfig
 from torchmotion.online.params import OnlineParameters
@@ -214,6 +215,9 @@ class MotionPredictor(nn.Module):
         Shape:
             y: (B, D) -> output fields (B,), (B, M) or (B, D).
         """
+        native = native_step(self, y, state)  # the numba kernels where they apply (torchmotion.native.dispatch)
+        if native is not None:
+            return native
         y = self._check_input(y)
         if y.shape[0] != state.clock.shape[0]:
             raise ValueError(f"batch of {y.shape[0]} samples for a state of {state.clock.shape[0]} streams")
@@ -366,11 +370,13 @@ class MotionPredictor(nn.Module):
         keep = (index >= first[:, None]) & (index >= count[:, None] - self.capacity) & (index >= 0)
         obs, clk = read_buffer(new.buffer, new.buffer_clock, index.clamp_min(0), rows)
         t = (clk - part(onset_clock)[:, None]).to(obs.dtype)  # input samples after the detected onset
-        w = self.belief_obs_weight
-        log_belief = belief_log_weights(obs, t, keep, grid, tb.duration_samples, tb.belief_table,
-                                        w if w.requires_grad else float(w))
-        origin, speed, variance = belief_moments(log_belief, grid)
-        out = (origin, log_belief, speed, variance)
+        out = native_prefix_belief(self, obs, t, keep)  # the numba kernel where it applies (torchmotion.native)
+        if out is None:
+            w = self.belief_obs_weight
+            log_belief = belief_log_weights(obs, t, keep, grid, tb.duration_samples, tb.belief_table,
+                                            w if w.requires_grad else float(w))
+            origin, speed, variance = belief_moments(log_belief, grid)
+            out = (origin, log_belief, speed, variance)
         if rows is None:
             return out
         base = (new.origin, new.log_belief, *prior)
