@@ -48,7 +48,7 @@ calibrate:                  # the forecast's bands (torchmotion.evaluation.calib
   nominal: [0.5, 0.8, 0.95] # the band levels whose coverage the fit matches ...
   weights: [1.0, 1.0, 4.0]  # ... with these weights on the squared coverage errors (95 %'s target is half as wide)
   growth: false             # also fit b (growth per second ahead); held out it did not beat a scale per knot
-quick:                      # --quick: 31 s wall, 29 s CPU on a 2-core machine (full run: 6 min, 6 min CPU)
+quick:                      # --quick: 46 s wall, 46 s CPU on a 2-core machine (full run: 9 min, 9 min CPU)
   evaluation: {folds: 2, max_recordings: 4, mhe: false}
 tiny:                       # the test suite's smoke run (applied after quick)
   evaluation: {folds: 1, max_recordings: 1, max_train_demos: 8, figures: false, lifting: false,

@@ -22,8 +22,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "when that file is absent the built-in paper defaults are used)")
     parser.add_argument("--quick", action="store_true",
                         help="reduced run, the config's quick block (configs/paper.yaml: 2 of the 8 folds, 4 "
-                             "recordings each, no MHE; 31 s wall, 29 s CPU on a 2-core machine, against 5 min 58 s "
-                             "wall, 5 min 57 s CPU for the full run)")
+                             "recordings each, no MHE; 46 s wall, 46 s CPU on a 2-core machine, against 9 min 11 s "
+                             "wall, 9 min 10 s CPU for the full run)")
     parser.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # the test suite's smoke run
     parser.add_argument("--out", default=None,
                         help="output folder (default runs/<config name>; the committed reports are refreshed by "
