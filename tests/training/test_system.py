@@ -53,7 +53,8 @@ def test_tensorboard_holds_the_named_scalars_and_a_figure(tmp_path):
     scalars = read_scalars(logger.log_dir)
     names = ["train/loss", "train/nlpd", "train/cross_entropy", "train/intent_accuracy", "val/loss"]
     names += [f"param/{k}" for k in PARAMETER_NAMES]
-    names += [f"val/{m}_{lv}" for m in ("intent_accuracy", "rmse", "nlpd", "lpd") for lv in (20, 50, 80)]
+    names += [f"val/{m}_{lv}" for m in ("intent_accuracy", "rmse", "nlpd", "lpd", "coverage_95") for lv in (20, 50, 80)]
+    names += [f"val/coverage_{q}" for q in (50, 80, 95, 99)]
     missing = [n for n in names if n not in scalars]
     assert not missing, f"missing {missing}; have {sorted(scalars)}"
     assert len(scalars["train/loss"]) == 2
@@ -65,7 +66,9 @@ def test_tensorboard_holds_the_named_scalars_and_a_figure(tmp_path):
 
     acc = EventAccumulator(logger.log_dir)
     acc.Reload()
-    assert "val/predictions" in acc.Tags()["images"]
+    assert "val/predictions" in acc.Tags()["images"] and "val/reliability" in acc.Tags()["images"]
+    coverage = [scalars[f"val/coverage_{q}"][-1][1] for q in (50, 80, 95, 99)]
+    assert all(0.0 <= c <= 1.0 for c in coverage) and coverage == sorted(coverage)  # wider bands hold more
     # hp_metric is the validation score, not Lightning's placeholder -1
     assert scalars["hp_metric"][-1][1] == pytest.approx(scalars["val/lpd"][-1][1], rel=1e-6)
     assert scalars["hp_metric"][-1][1] != -1

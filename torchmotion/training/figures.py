@@ -9,7 +9,7 @@ import torch
 
 from torchmotion.training.objective import Episode, EpisodeResult
 
-__all__ = ["prediction_figure", "read_scalars", "plot_scalars"]
+__all__ = ["prediction_figure", "reliability_figure", "read_scalars", "plot_scalars"]
 
 
 def prediction_figure(batch: Episode, result: EpisodeResult, names: Sequence[str], joint_names: Sequence[str] = (),
@@ -55,6 +55,35 @@ def prediction_figure(batch: Episode, result: EpisodeResult, names: Sequence[str
                Line2D([], [], color="C0", lw=1.2, label="predicted mean of the selected model"),
                Patch(color="C0", alpha=0.25, label="±2 std band")]
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=7, frameon=False)
+    return fig
+
+
+def reliability_figure(scores: dict[str, float], levels: Sequence[float] = (0.2, 0.5, 0.8)):
+    """Coverage of the forecast's central bands against their nominal level, one line per progress level (and all
+    pairs), from :meth:`~torchmotion.training.scoring.LevelScores.compute`'s ``coverage_<q>[_<level>]`` values;
+    None when the scores hold no coverage (no true futures were given)."""
+    from torchmotion.evaluation.metrics import NOMINAL
+    from torchmotion.training.scoring import level_name
+
+    lines = [("all pairs", "")] + [(f"{level_name(level)} % progress", f"_{level_name(level)}") for level in levels]
+    lines = [(label, suffix) for label, suffix in lines if f"coverage_{round(100 * NOMINAL[0])}{suffix}" in scores]
+    if not lines:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    x = [100 * q for q in NOMINAL]
+    fig, ax = plt.subplots(figsize=(4.2, 4), layout="constrained")
+    ax.plot([0, 100], [0, 100], color="0.6", lw=0.8, ls=":", label="perfect calibration")
+    for i, (label, suffix) in enumerate(lines):
+        y = [100 * scores[f"coverage_{round(100 * q)}{suffix}"] for q in NOMINAL]
+        ax.plot(x, y, marker="o", ms=4, lw=1.5 if suffix else 2.2, color="k" if not suffix else f"C{i - 1}",
+                label=label)
+    ax.set(xlim=(40, 100), ylim=(0, 100), xlabel="nominal level of the central band (%)",
+           ylabel="share of the true future inside it (%)", title="reliability of the forecast's bands")
+    ax.legend(fontsize=7, loc="upper left")
     return fig
 
 

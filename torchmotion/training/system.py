@@ -208,7 +208,7 @@ class TuningSystem(L.LightningModule):
         result = self(batch)
         loss, _, _ = self._loss(result)
         self.log(f"{stage}/loss", loss, batch_size=batch.y.shape[0], sync_dist=True)
-        self._scores.setdefault(stage, LevelScores(self.hparams.levels)).update(result, batch.progress)
+        self._scores.setdefault(stage, LevelScores(self.hparams.levels)).update(result, batch.progress, batch.y_future)
         if batch_idx == 0 and stage == "val":
             self._figure_batch = batch
 
@@ -222,11 +222,14 @@ class TuningSystem(L.LightningModule):
         scores = self._scores.pop(stage, None)
         if scores is None:
             return
-        metrics = {f"{stage}/{k}": v for k, v in scores.compute().items() if not k.startswith("count")}
+        computed = scores.compute()
+        metrics = {f"{stage}/{k}": v for k, v in computed.items() if not k.startswith("count")}
         # TensorBoard's hparams view shows hp_metric (Lightning's placeholder is -1): the mean log predictive
         # density of the true futures, on the tuning subjects' fixed levels (val), then on the held-out subject (test)
         metrics["hp_metric"] = metrics[f"{stage}/lpd"]
         self.log_dict(metrics, sync_dist=True)
+        if self.hparams.figures and self.global_rank == 0:
+            self._log_reliability(stage, computed)
 
     def on_validation_epoch_end(self) -> None:
         self._eval_epoch_end("val")
@@ -245,6 +248,16 @@ class TuningSystem(L.LightningModule):
         return torch.optim.Adam(params, lr=self.hparams.lr)
 
     # -- figures ----------------------------------------------------------------------------------------
+    def _log_reliability(self, stage: str, computed: dict[str, float]) -> None:
+        experiment = getattr(self.logger, "experiment", None) if self.logger is not None else None
+        if not hasattr(experiment, "add_figure"):
+            return
+        from torchmotion.training.figures import reliability_figure
+
+        figure = reliability_figure(computed, self.hparams.levels)
+        if figure is not None:
+            experiment.add_figure(f"{stage}/reliability", figure, self.global_step)
+
     def _log_figure(self, batch: Episode) -> None:
         experiment = getattr(self.logger, "experiment", None)
         if not hasattr(experiment, "add_figure"):
