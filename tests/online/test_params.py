@@ -77,3 +77,14 @@ def test_sigma_y_scale_and_p0_refresh_equal_a_predictor_built_with_them(db):
     out.std[0, act].sum().backward()
     g = pred.params.raw_observation_noise_scale.grad
     assert g is not None and math.isfinite(float(g)) and float(g) > 0
+
+
+def test_parameters_read_follow_the_pipeline():
+    from torchmotion.online import OnlineConfig
+    from torchmotion.online.params import parameters_read
+
+    shared = ("conditioning_noise", "initial_variance", "observation_noise_scale")
+    assert parameters_read(OnlineConfig()) == shared + ("belief_obs_weight",)
+    assert parameters_read(OnlineConfig(phase="iekf_paper")) == ("process_noise", "noise_scale") + shared
+    soft = OnlineConfig(onset="soft_dtw")
+    assert "gamma" in parameters_read(soft) and "gamma" not in parameters_read(soft, onset_detected=False)

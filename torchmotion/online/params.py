@@ -41,7 +41,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-__all__ = ["OnlineParameters", "PARAMETER_NAMES"]
+__all__ = ["OnlineParameters", "PARAMETER_NAMES", "parameters_read"]
 
 #: every noise parameter, in this order in checkpoints and logs
 PARAMETER_NAMES: tuple[str, ...] = ("process_noise", "noise_scale", "conditioning_noise", "initial_variance", "gamma",
@@ -49,6 +49,21 @@ PARAMETER_NAMES: tuple[str, ...] = ("process_noise", "noise_scale", "conditionin
 #: fixed units (see the module docstring); process_noise's is the stream rate, given at construction
 _UNITS = {"noise_scale": 1.0, "conditioning_noise": 1.0, "initial_variance": 1.0, "gamma": 1.0,
           "observation_noise_scale": 1.0, "belief_obs_weight": 0.1}
+
+
+def parameters_read(config, onset_detected: bool = True) -> tuple[str, ...]:
+    """The noise parameters that the pipeline of ``config`` (an :class:`~torchmotion.online.OnlineConfig`) reads,
+    in :data:`PARAMETER_NAMES` order: ``Q`` and the ``R`` scale only with the IEKF or MHE (not with the phase
+    belief), the belief's temperature only with the belief, ``gamma`` only where the soft-DTW onset detects the
+    motion (``onset_detected=False``: the motion starts at a labelled onset, no detection runs). A parameter that is
+    not read gets no gradient, which a distributed optimiser (DDP) takes for an error.
+    """
+    belief = config.phase == "belief"
+    read = {"conditioning_noise", "initial_variance", "observation_noise_scale"}
+    read |= {"belief_obs_weight"} if belief else {"process_noise", "noise_scale"}
+    if onset_detected and config.onset == "soft_dtw":
+        read.add("gamma")
+    return tuple(name for name in PARAMETER_NAMES if name in read)
 
 
 class OnlineParameters(nn.Module):

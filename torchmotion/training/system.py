@@ -17,13 +17,14 @@ bytes, with the tuned OnlineConfig), so a checkpoint reloads and exports without
 from __future__ import annotations
 
 import contextvars
+import warnings
 from collections.abc import Sequence
 
 import lightning.pytorch as L
 import torch
 
 from torchmotion.online import MotionPredictor, OnlineConfig
-from torchmotion.online.params import PARAMETER_NAMES
+from torchmotion.online.params import PARAMETER_NAMES, parameters_read
 from torchmotion.training.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_KEY,
@@ -56,7 +57,8 @@ class TuningSystem(L.LightningModule):
         online: OnlineConfig fields: the pipeline's settings and the parameters' initial values (missing: the
             defaults; process_noise per sample, as in every config).
         tune: names of the parameters to learn (torchmotion.online.params.PARAMETER_NAMES); the others stay at
-            their initial values.
+            their initial values, and so do those the pipeline does not read (parameters_read: a warning says
+            which), so that every learned parameter gets a gradient (DDP needs that).
         cross_entropy_weight: weight of the bounded intent cross-entropy in the loss.
         lr: Adam learning rate on the raw parameters (a relative step per update).
         start: onset (each pair's prefix starts inside a motion at its labelled onset) or stream (from the
@@ -101,6 +103,14 @@ class TuningSystem(L.LightningModule):
                              f"{list(PARAMETER_NAMES)}")
         if start not in ("onset", "stream"):
             raise ValueError(f"TuningSystem: start must be 'onset' or 'stream', got {start!r}")
+        read = parameters_read(self.config, onset_detected=start == "stream")
+        unused = [name for name in tune if name not in read]
+        if unused:
+            warnings.warn(f"TuningSystem: {unused} are not read by this pipeline (phase {self.config.phase!r}, onset "
+                          f"{self.config.onset!r}, start {start!r}): they keep their values and are not tuned "
+                          f"(they would get no gradient)", stacklevel=2)
+        #: the parameters that are learned: those of ``tune`` that the pipeline reads
+        self.tuned = tuple(name for name in PARAMETER_NAMES if name in tune and name in read)
         self.predictor: MotionPredictor | None = None
         self._database = None
         self._scores: dict[str, LevelScores] = {}
@@ -113,9 +123,8 @@ class TuningSystem(L.LightningModule):
         """Use ``database`` (a MotionDatabase): the predictor over it (float64) starts at the config's values."""
         self._database = database.double() if hasattr(database, "double") else database
         self.predictor = MotionPredictor(self._database, self.config, dtype=torch.float64)
-        tune = set(self.hparams.tune)
         for name in PARAMETER_NAMES:
-            getattr(self.predictor.params, f"raw_{name}").requires_grad_(name in tune)
+            getattr(self.predictor.params, f"raw_{name}").requires_grad_(name in self.tuned)
 
     @property
     def params(self):
