@@ -11,10 +11,10 @@ before it (metrics.onset_counts), as in the report's table I.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 import torch
+import yaml
 
 from torchmotion.evaluation import metrics
 from torchmotion.evaluation.config import load_config
@@ -22,22 +22,14 @@ from torchmotion.evaluation.experiments import learn_database, online_config, ru
 from torchmotion.evaluation.folds import make_folds
 
 
-def _override(config, items: list[str]):
+def _override(cfg: dict, items: list[str]) -> dict:
+    """The config with ``name=value`` items (values read as YAML) merged into its ``online`` block; the library's
+    own check of the block (``online_config``) then refuses unknown fields and bad values."""
+    online = dict(cfg.get("online") or {})
     for item in items:
         name, _, text = item.partition("=")
-        if not hasattr(config, name):
-            raise SystemExit(f"onset_rules.py: OnlineConfig has no field {name!r}")
-        current = getattr(config, name)
-        if isinstance(current, str):
-            value = text
-        elif isinstance(current, bool):
-            value = text.lower() in ("1", "true", "yes")
-        elif isinstance(current, int):
-            value = int(text)
-        else:  # floats, and the fields that may be None (q_spread)
-            value = None if text == "None" else float(text)
-        config = dataclasses.replace(config, **{name: value})
-    return config
+        online[name] = yaml.safe_load(text)
+    return {**cfg, "online": online}
 
 
 def main() -> None:
@@ -47,9 +39,9 @@ def main() -> None:
     parser.add_argument("overrides", nargs="*", help="OnlineConfig fields, name=value")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    cfg = load_config(args.config)
+    cfg = _override(load_config(args.config), args.overrides)
     folds, info = make_folds(cfg)
-    ocfg = _override(online_config(cfg), args.overrides)
+    ocfg = online_config(cfg)
     tolerance = int(cfg["evaluation"]["onset_tolerance"])
     total, errors, clock = None, [], time.perf_counter()
     for fold in folds:

@@ -33,6 +33,22 @@ def phase_rate(speed, duration_samples):
 
 
 @njit
+def _quadratic(table, a, x, y, N, D):
+    """``sum_d (y_d - m_d)^2 / var_d + log var_d`` of model ``a``'s :func:`marginal_table` row interpolated at grid
+    coordinate ``x`` (``s (N - 1)``), the per-sample part of the belief's log-likelihood."""
+    i0 = min(int(x), N - 2)
+    w = x - i0
+    acc = 0.0
+    for d in range(D):
+        mean = table[a, i0, d] + w * table[a, i0, 3 * D + d]
+        prec = table[a, i0, D + d] + w * table[a, i0, 4 * D + d]
+        log_var = table[a, i0, 2 * D + d] + w * table[a, i0, 5 * D + d]
+        e = y[d] - mean
+        acc += e * e * prec + log_var
+    return acc
+
+
+@njit
 def belief_update_row(log_belief, y, t, origin, rate, table, obs_weight, out):
     """:func:`~torchmotion.functional.phase_belief.belief_update` of one stream: ``out = log_belief + obs_weight ll``.
 
@@ -52,16 +68,7 @@ def belief_update_row(log_belief, y, t, origin, rate, table, obs_weight, out):
             s = rate[a, g] * (t - origin[g])
             grid_x[g] = min(max(s, 0.0), 1.0) * (N - 1)
         for g in range(G):
-            x = grid_x[g]
-            i0 = min(int(x), N - 2)
-            w = x - i0
-            acc = 0.0
-            for d in range(D):
-                mean = table[a, i0, d] + w * table[a, i0, 3 * D + d]
-                prec = table[a, i0, D + d] + w * table[a, i0, 4 * D + d]
-                log_var = table[a, i0, 2 * D + d] + w * table[a, i0, 5 * D + d]
-                e = y[d] - mean
-                acc += e * e * prec + log_var
+            acc = _quadratic(table, a, grid_x[g], y, N, D)
             out[a, g] = log_belief[a, g] + obs_weight * (-0.5 * (acc + const))
 
 
@@ -122,17 +129,7 @@ def belief_log_weights_row(obs, t, keep, origin, rate, log_prior, table, obs_wei
                 if not keep[i]:
                     continue
                 s = rate[a, g] * (t[i] - origin[g])
-                s = min(max(s, 0.0), 1.0)
-                x = s * (N - 1)
-                i0 = min(int(x), N - 2)
-                w = x - i0
-                acc = 0.0
-                for d in range(D):
-                    mean = table[a, i0, d] + w * table[a, i0, 3 * D + d]
-                    prec = table[a, i0, D + d] + w * table[a, i0, 4 * D + d]
-                    log_var = table[a, i0, 2 * D + d] + w * table[a, i0, 5 * D + d]
-                    e = obs[i, d] - mean
-                    acc += e * e * prec + log_var
+                acc = _quadratic(table, a, min(max(s, 0.0), 1.0) * (N - 1), obs[i], N, D)
                 total += -0.5 * (acc + const)
             out[a, g] = log_prior[g] + obs_weight * total
 

@@ -291,9 +291,9 @@ class MotionPredictor(nn.Module):
                                                             None if one else state.active)
             new = new._replace(rows=rows, row_start=row_start)
             check = idle & (torch.remainder(count, cfg.every) == 0)
-            if cfg.onset_posture == "relative":  # no onset without motion (see OnlineConfig.onset_min_displacement)
-                check = check & ((sample.abs() * self._inverse_spread).amax(-1) >= cfg.onset_min_displacement)
             if bool(check.any()):
+                if cfg.onset_posture == "relative":  # no onset without motion (OnlineConfig.onset_min_displacement)
+                    check = check & ((sample.abs() * self._inverse_spread).amax(-1) >= cfg.onset_min_displacement)
                 dec = detect_onset(tb, cfg, rows, row_start, count, state.min_start, check, gamma)
                 detected = dec.detected
                 any_detected = bool(detected.any())

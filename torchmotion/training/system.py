@@ -42,8 +42,9 @@ __all__ = ["TuningSystem", "CheckpointError", "CHECKPOINT_KEY", "database_to_ten
            "DEFAULT_TUNE"]
 
 #: what the default pipeline (phase belief, labelled onset) reads of the noise parameters: Q, R and gamma only
-#: enter the IEKF and the soft-DTW onset
-DEFAULT_TUNE = ("conditioning_noise", "initial_variance", "observation_noise_scale", "belief_obs_weight")
+#: enter the IEKF and the soft-DTW onset (conditioning_noise, initial_variance, observation_noise_scale,
+#: belief_obs_weight)
+DEFAULT_TUNE = parameters_read(OnlineConfig(), onset_detected=False)
 #: the file TuningSystem.load_from_checkpoint is reading (named in errors of its on_load_checkpoint)
 _LOADING: contextvars.ContextVar[str | None] = contextvars.ContextVar("torchmotion_loading_checkpoint", default=None)
 
